@@ -1,0 +1,1 @@
+"""Seeded height-grid terrain: training and test worlds, spawn sampling."""
