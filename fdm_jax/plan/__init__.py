@@ -1,0 +1,23 @@
+"""Planning: a jit-compiled MPPI planner over any planning model (learned FDM, constant velocity, heuristic)."""
+
+from fdm_jax.plan.api import (
+    Planner,
+    PlanningModel,
+    constant_velocity_model,
+    make_planner,
+    planning_model_from_fdm,
+)
+from fdm_jax.plan.mppi import MPPIConfig, PlanInfo, PlannerState
+from fdm_jax.plan.rewards import RewardConfig
+
+__all__ = [
+    "MPPIConfig",
+    "PlanInfo",
+    "Planner",
+    "PlannerState",
+    "PlanningModel",
+    "RewardConfig",
+    "constant_velocity_model",
+    "make_planner",
+    "planning_model_from_fdm",
+]

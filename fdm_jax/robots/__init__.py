@@ -1,0 +1,5 @@
+"""Robots: our own MJCF files, platform specs and their controllers (trot gait, skid steer)."""
+
+from fdm_jax.robots.platforms import PLATFORM_NAMES, Platform, get_platform
+
+__all__ = ["PLATFORM_NAMES", "Platform", "get_platform"]

@@ -1,1 +1,19 @@
-"""Seeded height-grid terrain: training and test worlds, spawn sampling."""
+"""Seeded height-grid terrain: training and test worlds, planning worlds, spawn sampling."""
+
+from fdm_jax.terrain.grid import HeightGrid, World, height_at
+from fdm_jax.terrain.spawn import SpawnConfig, sample_spawns, traversable_mask
+from fdm_jax.terrain.tiles import ObstacleRanges
+from fdm_jax.terrain.worlds import (
+    SEGMENTS,
+    WORLD_NAMES,
+    NavTiles,
+    WorldConfig,
+    build_nav_world,
+    build_world,
+    train_segment_map,
+)
+
+__all__ = [
+    "HeightGrid", "World", "height_at", "SpawnConfig", "sample_spawns", "traversable_mask", "ObstacleRanges",
+    "SEGMENTS", "WORLD_NAMES", "NavTiles", "WorldConfig", "build_nav_world", "build_world", "train_segment_map",
+]

@@ -1,0 +1,285 @@
+"""`python -m fdm_jax collect`: simulate envs on a world, store trajectories and training windows.
+
+Envs run in batches; each finished batch is written (trajectories, then its windows) and recorded in
+progress.json, so memory stays at one batch and an interrupted run resumes with `--resume`, which
+skips the recorded batches and regenerates exactly the same data for the rest (batch b draws from
+seed-and-b streams only). metadata.json is written last and marks the collection complete.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import importlib.metadata
+import math
+import pathlib
+import shutil
+import time
+from typing import Callable, Literal
+
+import jax
+import numpy as np
+import tqdm
+
+from fdm_jax.data import storage
+from fdm_jax.data import windows as windows_lib
+from fdm_jax.io import write_json_atomic
+from fdm_jax.robots import PLATFORM_NAMES
+from fdm_jax.sim import env as env_lib
+from fdm_jax.sim import rollout
+from fdm_jax.sim.backends import resolve_backend
+from fdm_jax.terrain import WORLD_NAMES, build_world
+from fdm_jax.terrain.grid import World
+
+# Trajectory chunks hold at most this many envs (one env's record is ~0.3 MB a second of simulation);
+# the chunk size divides the batch size, so each batch writes whole chunks.
+MAX_CHUNK_ENVS = 64
+VERSIONED_PACKAGES = ("fdm_jax", "jax", "mujoco", "mujoco-mjx", "numpy", "zarr")
+
+# simulate(platform, world, backend, key, n_envs, seconds, progress=callback(ticks_done)) -> records
+SimulateFn = Callable[..., dict]
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectPreset:
+    """Sizes a preset fills in where the command line leaves them out."""
+
+    envs: int
+    seconds: float
+    batch_envs: int
+
+
+PRESETS = {
+    # Minutes on a 2-core CPU.
+    "demo": CollectPreset(envs=64, seconds=20.0, batch_envs=32),
+    # REFERENCE.md: 80k samples per round from 10k parallel envs (about 8 random windows per env here).
+    "paper": CollectPreset(envs=10_000, seconds=20.0, batch_envs=2048),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectArgs:
+    """Simulate envs on a world and store their trajectories and training windows under --out."""
+
+    platform: str
+    """Robot platform (fdm_jax.robots.PLATFORM_NAMES)."""
+    world: str
+    """World to collect in (fdm_jax.terrain.WORLD_NAMES); built from --seed."""
+    out: pathlib.Path
+    """Collection directory; refused if it exists, unless --overwrite or --resume."""
+    envs: int | None = None
+    """Envs in all (default: from --preset)."""
+    seconds: float | None = None
+    """Simulated seconds per env (default: from --preset)."""
+    backend: Literal["auto", "mjx", "mujoco"] = "auto"
+    """Physics backend; auto: mjx on an accelerator, mujoco on a CPU."""
+    seed: int = 0
+    """Seeds the world, spawns, commands and window selection."""
+    batch_envs: int | None = None
+    """Envs simulated (and held in memory) at once (default: from --preset)."""
+    windows_per_env_s: float = windows_lib.WindowConfig.windows_per_env_s
+    """Random windows drawn per simulated env-second (pre-failure windows come on top)."""
+    preset: Literal["demo", "paper"] = "demo"
+    """Sizes for the fields left out: demo (minutes on a 2-core CPU) or paper (10k envs)."""
+    overwrite: bool = False
+    """Delete an existing collection at --out first."""
+    resume: bool = False
+    """Continue the interrupted collection at --out (same arguments)."""
+    progress: bool = True
+    """Show a progress bar (sim-seconds and windows)."""
+
+
+def _choose(name: str, value: str, valid) -> None:
+    if value not in valid:
+        raise ValueError(f"unknown {name} {value!r}; valid {name}s: {', '.join(valid)}")
+
+
+def resolve_args(args: CollectArgs) -> CollectArgs:
+    """Checks every argument and fills preset sizes; raises ValueError naming the bad field.
+
+    The backend is resolved ('auto' -> mjx or mujoco) so that the metadata names what really ran.
+    """
+    _choose("platform", args.platform, PLATFORM_NAMES)
+    _choose("world", args.world, WORLD_NAMES)
+    _choose("preset", args.preset, tuple(PRESETS))
+    if args.overwrite and args.resume:
+        raise ValueError("--overwrite and --resume exclude each other: pick one")
+    preset = PRESETS[args.preset]
+    envs = preset.envs if args.envs is None else args.envs
+    seconds = preset.seconds if args.seconds is None else args.seconds
+    batch_envs = preset.batch_envs if args.batch_envs is None else args.batch_envs
+    for name, value in (("envs", envs), ("seconds", seconds), ("batch_envs", batch_envs)):
+        if not value > 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    if args.windows_per_env_s < 0:
+        raise ValueError(f"--windows-per-env-s must be >= 0, got {args.windows_per_env_s}")
+    cfg = window_config(args)
+    if n_records(seconds, cfg) < cfg.min_records:
+        raise ValueError(
+            f"--seconds {seconds} is too short for one window: it needs at least "
+            f"{(cfg.min_records - 1) * cfg.dt:.2f} s (the first window starts at {cfg.first_start * cfg.dt:g} s, "
+            f"after a full history, and looks {cfg.horizon_ticks * cfg.dt:g} s ahead)")
+    return dataclasses.replace(args, out=pathlib.Path(args.out), envs=int(envs), seconds=float(seconds),
+                               batch_envs=int(min(batch_envs, envs)), backend=resolve_backend(args.backend))
+
+
+def window_config(args: CollectArgs) -> windows_lib.WindowConfig:
+    """Windows cut on the simulator's tick and command hold."""
+    return windows_lib.WindowConfig(dt=env_lib.CONTROL_DT, future_stride=rollout.COMMAND_HOLD_TICKS,
+                                    windows_per_env_s=args.windows_per_env_s)
+
+
+def n_records(seconds: float, cfg: windows_lib.WindowConfig) -> int:
+    """Records per env: one per control tick plus the state before the first."""
+    return int(round(seconds / cfg.dt)) + 1
+
+
+def run_identity(args: CollectArgs) -> dict:
+    """The arguments that determine the data (a resumed run must match them)."""
+    return {k: v for k, v in dataclasses.asdict(args).items()
+            if k not in ("out", "overwrite", "resume", "progress")}
+
+
+def _is_collection(path: pathlib.Path) -> bool:
+    return any((path / name).exists() for name in
+               (storage.STORE_NAME, storage.PROGRESS_NAME, storage.METADATA_NAME))
+
+
+def check_out_dir(args: CollectArgs) -> dict | None:
+    """Decides what to do with --out before any work: returns the progress to resume from, or None
+    for a fresh start. Raises if the directory is in the way."""
+    out = args.out
+    occupied = out.exists() and (not out.is_dir() or any(out.iterdir()))
+    if not occupied:
+        return None
+    if args.resume:
+        if not (out / storage.PROGRESS_NAME).exists():
+            raise ValueError(f"--resume: {out} holds no collection progress ({storage.PROGRESS_NAME}); "
+                             "use --overwrite to start again")
+        progress = storage.read_json(out / storage.PROGRESS_NAME)
+        recorded, wanted = progress["run"], run_identity(args)
+        differ = {k: (recorded.get(k), v) for k, v in wanted.items() if recorded.get(k) != v}
+        if differ:
+            detail = ", ".join(f"{k}: stored {a!r}, given {b!r}" for k, (a, b) in differ.items())
+            raise ValueError(f"--resume: the arguments differ from the interrupted run ({detail})")
+        return progress
+    if not args.overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite to replace it or --resume to continue it")
+    if not _is_collection(out):
+        raise FileExistsError(f"{out} exists and is not a fdm_jax collection; refusing to delete it")
+    return None
+
+
+def package_versions() -> dict[str, str]:
+    return {name: importlib.metadata.version(name) for name in VERSIONED_PACKAGES}
+
+
+def default_simulate(platform: str, world: World, backend: str) -> SimulateFn:
+    """The real rollout, with one Simulator (compiled once) shared by all batches."""
+    simulator = rollout.Simulator(platform, world, backend)
+    return functools.partial(rollout.simulate, simulator=simulator)
+
+
+def batch_windows(traj: dict[str, np.ndarray], world: World, env_start: int, rng: np.random.Generator,
+                  cfg: windows_lib.WindowConfig, sensing: windows_lib.SensingConfig) -> dict[str, np.ndarray]:
+    """All stored windows of one batch, env_id counted over the whole collection."""
+    env, t0 = windows_lib.select_windows(traj, cfg, rng)
+    cut = windows_lib.cut_windows(traj, env, t0, cfg)
+    sensed = windows_lib.sense_windows(world.grid(), traj["pos_world"][env, t0], traj["yaw"][env, t0], sensing)
+    return {**cut, **sensed, "env_id": (cut["env_id"] + env_start).astype(np.int32)}
+
+
+def _advance_by_ticks(bar: tqdm.tqdm, n_envs: int, dt: float) -> Callable[[int], None]:
+    """simulate's progress(ticks_done) callback: moves the bar by the sim-seconds of the new ticks."""
+    seen = 0
+
+    def on_ticks(ticks: int) -> None:
+        nonlocal seen
+        bar.update(n_envs * dt * (ticks - seen))
+        seen = ticks
+
+    return on_ticks
+
+
+def collect_main(args: CollectArgs, simulate: SimulateFn | None = None) -> dict:
+    """Runs a collection (see the module docstring); returns and prints its summary.
+
+    simulate: the rollout function (default: `fdm_jax.sim.rollout.simulate` on one shared Simulator).
+    """
+    args = resolve_args(args)
+    progress = check_out_dir(args)
+    out = args.out
+    if progress is not None and (out / storage.METADATA_NAME).exists():
+        print(f"{out} is already complete; nothing to resume")
+        return storage.read_json(out / storage.METADATA_NAME)
+    cfg = window_config(args)
+    sensing = windows_lib.SensingConfig()
+    if progress is None:
+        if out.exists():
+            shutil.rmtree(out)
+        out.mkdir(parents=True)
+        world = build_world(args.world, args.seed)
+        root = storage.create_store(out, world)
+        progress = {"run": run_identity(args), "batches_done": 0, "windows": 0, "failed_envs": 0,
+                    "ended_envs": 0}
+        write_json_atomic(out / storage.PROGRESS_NAME, progress)
+    else:
+        root = storage.open_store(out, mode="r+")
+        world = storage.read_world(root)
+        storage.truncate_windows(root, progress["windows"])
+    simulate = simulate or default_simulate(args.platform, world, args.backend)
+
+    n_batches = -(-args.envs // args.batch_envs)
+    started = time.perf_counter()
+    total_s = args.envs * args.seconds
+    done_s = min(progress["batches_done"] * args.batch_envs, args.envs) * args.seconds
+    with tqdm.tqdm(total=total_s, initial=done_s, unit="sim-s", desc=f"collect {args.platform}/{args.world}",
+                   bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s [{elapsed}<{remaining}{postfix}]",
+                   disable=not args.progress) as bar:
+        bar.set_postfix(windows=progress["windows"])
+        for b in range(progress["batches_done"], n_batches):
+            env_start = b * args.batch_envs
+            n_envs = min(args.batch_envs, args.envs - env_start)
+            key = jax.random.fold_in(jax.random.key(args.seed), b)
+            traj = simulate(args.platform, world, args.backend, key, n_envs, args.seconds,
+                            progress=_advance_by_ticks(bar, n_envs, cfg.dt))
+            windows = batch_windows(traj, world, env_start, np.random.default_rng([args.seed, b]), cfg, sensing)
+            storage.write_trajectories(root, traj, env_start, args.envs, math.gcd(args.batch_envs, MAX_CHUNK_ENVS))
+            progress = {
+                **progress,
+                "batches_done": b + 1,
+                "windows": storage.append_windows(root, windows),
+                "failed_envs": progress["failed_envs"] + int(traj["failed"][:, -1].sum()),
+                "ended_envs": progress["ended_envs"] + int((~traj["valid"][:, -1]).sum()),
+            }
+            write_json_atomic(out / storage.PROGRESS_NAME, progress)
+            bar.set_postfix(windows=progress["windows"])
+
+    traj_group = root["trajectories"]
+    metadata = {
+        **run_identity(args),
+        "windows": progress["windows"],
+        "failed_envs": progress["failed_envs"],
+        "ended_envs": progress["ended_envs"],
+        "records_per_env": int(traj_group["failed"].shape[1]),
+        "proprio_dim": int(traj_group["proprio"].shape[2]),
+        "dt": cfg.dt,
+        "history_stride": cfg.history_stride,
+        "window_config": dataclasses.asdict(cfg),
+        "fields": {name: [list(a.shape[1:]), str(a.dtype)] for name, a in storage.window_arrays(root).items()},
+        "versions": package_versions(),
+    }
+    write_json_atomic(out / storage.METADATA_NAME, metadata)
+    print(format_summary(metadata, out, time.perf_counter() - started))
+    return storage.read_json(out / storage.METADATA_NAME)
+
+
+def format_summary(metadata: dict, out: pathlib.Path, wall_s: float) -> str:
+    m = metadata
+    return "\n".join([
+        f"collected {m['platform']} on {m['world']} (seed {m['seed']}, backend {m['backend']}): "
+        f"{m['envs']} envs x {m['seconds']:g} s in {wall_s:.1f} s",
+        f"  windows      {m['windows']}",
+        f"  failed envs  {m['failed_envs']}   ended (left the world) {m['ended_envs']}",
+        f"  stored in    {out}  (open with fdm_jax.data.open_dataset)",
+    ])

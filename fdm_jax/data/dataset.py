@@ -1,0 +1,80 @@
+"""Random access to the training windows of a finished collection."""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+
+from fdm_jax.data import storage
+from fdm_jax.terrain.grid import World
+
+# Windows take about 15 kB each (the height scan dominates), so 100k windows fit well under this;
+# reading random batches from memory is far faster than decoding zarr chunks per batch.
+DEFAULT_MAX_MEMORY_BYTES = 4 * 2**30
+
+
+class WindowDataset:
+    """The windows of one collection directory.
+
+    `ds[idx]` with an int array idx [B] returns a dict of numpy arrays [B, ...] (see
+    `fdm_jax.data.windows.cut_windows` and `sense_windows` for the fields); with an int, one window.
+    Datasets up to max_memory_bytes are read into memory when opened, larger ones are read from the
+    store per call (indices sorted and deduplicated, so each chunk is decoded once per call).
+    """
+
+    def __init__(self, path: pathlib.Path, max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES):
+        self.path = pathlib.Path(path)
+        metadata_path = self.path / storage.METADATA_NAME
+        if not self.path.is_dir():
+            raise FileNotFoundError(f"no collection at {self.path}: run `python -m fdm_jax collect --out {self.path}`")
+        if not metadata_path.exists():
+            raise ValueError(
+                f"incomplete collection at {self.path}: {storage.METADATA_NAME} is missing, so the run "
+                "was interrupted or is still going; rerun the same collect command with --resume")
+        self.metadata = storage.read_json(metadata_path)
+        self._root = storage.open_store(self.path)
+        arrays = storage.window_arrays(self._root)
+        self._len = storage.count_windows(self._root)
+        if self._len == 0:
+            raise ValueError(f"collection at {self.path} holds no windows: collect more envs or seconds")
+        if self._len != self.metadata["windows"]:
+            raise ValueError(f"corrupt collection at {self.path}: {self._len} windows stored, "
+                             f"metadata.json says {self.metadata['windows']}; collect it again")
+        if sum(a.nbytes for a in arrays.values()) <= max_memory_bytes:
+            self._arrays = {name: a[...] for name, a in arrays.items()}
+        else:
+            self._arrays = arrays
+
+    @property
+    def platform(self) -> str:
+        return self.metadata["platform"]
+
+    @property
+    def fields(self) -> dict[str, tuple[tuple[int, ...], str]]:
+        """Per field: (shape of one window, dtype name)."""
+        return {name: (tuple(a.shape[1:]), str(a.dtype)) for name, a in self._arrays.items()}
+
+    def world(self) -> World:
+        """The world the data was collected in (heights, spawn mask, origin, resolution, name, seed)."""
+        return storage.read_world(self._root)
+
+    def __len__(self) -> int:
+        return self._len
+
+    def __getitem__(self, idx) -> dict[str, np.ndarray]:
+        idx = np.asarray(idx)
+        if not np.issubdtype(idx.dtype, np.integer):
+            raise TypeError(f"index windows with integers, got dtype {idx.dtype}")
+        if idx.size and (idx.min() < 0 or idx.max() >= self._len):
+            raise IndexError(f"window index out of range [0, {self._len}): min {idx.min()}, max {idx.max()}")
+        if isinstance(next(iter(self._arrays.values())), np.ndarray):
+            return {name: a[idx] for name, a in self._arrays.items()}
+        unique, inverse = np.unique(idx.ravel(), return_inverse=True)
+        return {name: a.oindex[unique][inverse].reshape(idx.shape + a.shape[1:])
+                for name, a in self._arrays.items()}
+
+
+def open_dataset(path, max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES) -> WindowDataset:
+    """The windows collected under path (the --out of `python -m fdm_jax collect`)."""
+    return WindowDataset(path, max_memory_bytes)

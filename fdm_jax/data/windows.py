@@ -1,0 +1,237 @@
+"""Training windows cut from simulated trajectories.
+
+A window starts at a control tick t0 on a command boundary (t0 % 25 == 0) and holds:
+- the history: `history_len` records at a stride of `history_stride` ticks ending at t0
+  (ticks t0 - stride * (history_len - 1 - k));
+- the future: `future_len` prediction steps of one command hold each (ticks t0 + 25 k, k = 1..10),
+  with the command held during each step, the pose at its end in the base frame at t0 and the
+  failure label, both frozen from the env's first failure on;
+- the height scan and lidar at t0 (computed from the world grid, see `sense_windows`).
+
+Selection (the paper's data sampling): random eligible starts, plus every window starting 2..9
+prediction steps before a failure, then windows that move less than 1 m capped at 10 % of the total.
+
+Trajectories are dicts of numpy arrays [envs, T, ...] as `fdm_jax.sim.rollout.simulate` returns them;
+record t is the state at time t * dt.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fdm_jax.sim import sensors
+from fdm_jax.terrain.grid import HeightGrid
+
+
+@dataclasses.dataclass(frozen=True)
+class WindowConfig:
+    """How windows are cut and selected (REFERENCE.md, Timing and Loss and training: samples).
+
+    dt: control tick, s. history_stride: ticks between history steps (0.04 s, the nearest the 50 Hz
+    tick allows to the paper's 0.05 s). future_stride: ticks per prediction step, which is also the
+    command hold (0.5 s). windows_per_env_s: random windows drawn per simulated env-second.
+    failure_lead_steps: (first, last) prediction steps before a failure at which extra windows start.
+    min_displacement: m; windows whose final position is nearer than this to the start are "short"
+    and make at most max_short_fraction of the selected windows.
+    """
+
+    dt: float = 0.02
+    history_len: int = 10
+    history_stride: int = 2
+    future_len: int = 10
+    future_stride: int = 25
+    windows_per_env_s: float = 0.4
+    failure_lead_steps: tuple[int, int] = (2, 9)
+    min_displacement: float = 1.0
+    max_short_fraction: float = 0.1
+
+    @property
+    def history_ticks(self) -> int:
+        """Ticks from the oldest history record to t0."""
+        return (self.history_len - 1) * self.history_stride
+
+    @property
+    def horizon_ticks(self) -> int:
+        """Ticks from t0 to the last prediction step."""
+        return self.future_len * self.future_stride
+
+    @property
+    def first_start(self) -> int:
+        """The earliest command boundary with a full history."""
+        return -(-self.history_ticks // self.future_stride) * self.future_stride
+
+    @property
+    def min_records(self) -> int:
+        """The fewest records a trajectory needs to hold one window."""
+        return self.first_start + self.horizon_ticks + 1
+
+
+def first_failure_tick(failed: np.ndarray) -> np.ndarray:
+    """failed [envs, T] bool -> [envs] int: the first failed tick, T where an env never failed."""
+    n_ticks = failed.shape[1]
+    return np.where(failed.any(axis=1), np.argmax(failed, axis=1), n_ticks)
+
+
+def eligible_starts(failed: np.ndarray, valid: np.ndarray, cfg: WindowConfig) -> np.ndarray:
+    """[envs, T] bool: ticks at which a window may start.
+
+    A start lies on a command boundary, has a full history before it, is not failed, and its whole
+    horizon lies within the env's valid prefix (an env that ended without failure is invalid from
+    then on; failed envs stay valid, frozen).
+    """
+    n_envs, n_ticks = failed.shape
+    valid_prefix = np.logical_and.accumulate(valid, axis=1)
+    ticks = np.arange(n_ticks)
+    on_grid = (ticks % cfg.future_stride == 0) & (ticks >= cfg.first_start)
+    end = ticks + cfg.horizon_ticks
+    in_range = end <= n_ticks - 1
+    end_valid = np.zeros((n_envs, n_ticks), bool)
+    end_valid[:, in_range] = valid_prefix[:, end[in_range]]
+    not_failed = ticks[None, :] < first_failure_tick(failed)[:, None]
+    return on_grid[None, :] & end_valid & not_failed
+
+
+def random_starts(eligible: np.ndarray, n_windows: int, rng: np.random.Generator) -> np.ndarray:
+    """Up to n_windows distinct eligible starts drawn uniformly: flat indices into [envs, T]."""
+    candidates = np.flatnonzero(eligible)
+    n = min(n_windows, candidates.size)
+    return np.sort(rng.choice(candidates, size=n, replace=False))
+
+
+def failure_starts(failed: np.ndarray, eligible: np.ndarray, cfg: WindowConfig) -> np.ndarray:
+    """Eligible starts 2..9 prediction steps before each env's failure: flat indices into [envs, T]."""
+    n_ticks = failed.shape[1]
+    fail_tick = first_failure_tick(failed)
+    first, last = cfg.failure_lead_steps
+    ticks = np.arange(n_ticks)
+    lead = fail_tick[:, None] - ticks[None, :]
+    near = (lead >= first * cfg.future_stride) & (lead <= last * cfg.future_stride)
+    return np.flatnonzero(near & eligible)
+
+
+def cap_short_windows(displacement: np.ndarray, cfg: WindowConfig, rng: np.random.Generator) -> np.ndarray:
+    """[M] bool mask keeping every long window and at most max_short_fraction short ones overall.
+
+    displacement: [M] metres from the start to the final prediction step. With L long windows at most
+    floor(f L / (1 - f)) short ones are kept, so they make at most a fraction f of what is kept.
+    """
+    short = displacement < cfg.min_displacement
+    n_long = int((~short).sum())
+    f = cfg.max_short_fraction
+    max_short = int(np.floor(f * n_long / (1.0 - f) + 1e-9))  # 0.1 * 9 / 0.9 is a hair below 1
+    short_idx = np.flatnonzero(short)
+    keep = ~short
+    keep[rng.permutation(short_idx)[:max_short]] = True
+    return keep
+
+
+def select_windows(traj: dict[str, np.ndarray], cfg: WindowConfig,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Window starts for one batch of envs: (env [M] int, t0 [M] int), sorted by (env, t0).
+
+    Random starts (windows_per_env_s per simulated env-second) joined with the pre-failure starts,
+    deduplicated, then short windows capped (`cap_short_windows`).
+    """
+    failed, valid = traj["failed"], traj["valid"]
+    n_envs, n_ticks = failed.shape
+    eligible = eligible_starts(failed, valid, cfg)
+    n_random = int(round(cfg.windows_per_env_s * n_envs * (n_ticks - 1) * cfg.dt))
+    flat = np.union1d(random_starts(eligible, n_random, rng), failure_starts(failed, eligible, cfg))
+    env, t0 = np.unravel_index(flat, (n_envs, n_ticks))
+    end = np.minimum(t0 + cfg.horizon_ticks, first_failure_tick(failed)[env])
+    xy = traj["pos_world"][..., :2]
+    displacement = np.linalg.norm(xy[env, end] - xy[env, t0], axis=-1)
+    keep = cap_short_windows(displacement, cfg, rng)
+    return env[keep].astype(np.int64), t0[keep].astype(np.int64)
+
+
+def cut_windows(traj: dict[str, np.ndarray], env: np.ndarray, t0: np.ndarray,
+                cfg: WindowConfig) -> dict[str, np.ndarray]:
+    """The history and future arrays of the windows starting at (env [M], t0 [M]).
+
+    Returns a dict of numpy arrays:
+      history_state [M, H, 6]: x, y, sin yaw, cos yaw in the base frame at t0; collision flag; energy
+        (raw sum torque^2 * 1e-3).
+      history_proprio [M, H, P]; history_base_vel [M, H, 6] (linear, angular velocity, base frame).
+      commands [M, F, 3]: the command held during each prediction step.
+      future_pose [M, F, 4]: x, y, sin yaw, cos yaw at the end of each step, base frame at t0, frozen
+        at the first failure.
+      future_failure [M, F] bool: failed by the end of each step.
+      env_id [M], t0 [M] int32 (env index within `traj`); pose_world_t0 [M, 3]: x, y, yaw.
+    """
+    pos, yaw = traj["pos_world"], traj["yaw"]
+    hist = t0[:, None] - cfg.history_stride * np.arange(cfg.history_len - 1, -1, -1)[None, :]
+    steps = t0[:, None] + cfg.future_stride * np.arange(1, cfg.future_len + 1)[None, :]
+    fail_tick = first_failure_tick(traj["failed"])[env][:, None]
+    # The env is frozen after its first failure; reading the failure tick makes the labels frozen
+    # by construction, whatever the records hold afterwards.
+    future = np.minimum(steps, fail_tick)
+    e = env[:, None]
+    ref_xy = pos[env, t0, None, :2]
+    ref_yaw = yaw[env, t0, None]
+
+    def in_t0_frame(ticks):
+        return np.asarray(sensors.pose_in_frame(pos[e, ticks, :2], yaw[e, ticks], ref_xy, ref_yaw),
+                          np.float32)
+
+    history_state = np.concatenate([
+        in_t0_frame(hist),
+        traj["collision"][e, hist, None].astype(np.float32),
+        traj["energy"][e, hist, None].astype(np.float32),
+    ], axis=-1)
+    command_ticks = steps - cfg.future_stride
+    return {
+        "history_state": history_state,
+        "history_proprio": traj["proprio"][e, hist].astype(np.float32),
+        "history_base_vel": traj["base_vel"][e, hist].astype(np.float32),
+        "commands": traj["command"][e, command_ticks].astype(np.float32),
+        "future_pose": in_t0_frame(future),
+        "future_failure": steps >= fail_tick,
+        "env_id": env.astype(np.int32),
+        "t0": t0.astype(np.int32),
+        "pose_world_t0": np.concatenate([pos[env, t0, :2], yaw[env, t0, None]], axis=-1).astype(np.float32),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class SensingConfig:
+    """Sensors evaluated at each window's t0; batch: the most windows per compiled call."""
+
+    height_scan: sensors.HeightScanConfig = sensors.HeightScanConfig()
+    lidar: sensors.LidarConfig = sensors.LidarConfig()
+    batch: int = 512
+
+
+@functools.lru_cache(maxsize=None)
+def _batched_sensors(scan_cfg: sensors.HeightScanConfig, lidar_cfg: sensors.LidarConfig):
+    def one(grid, pos_world, yaw):
+        return sensors.height_scan(grid, pos_world, yaw, scan_cfg), sensors.lidar(grid, pos_world, yaw, lidar_cfg)
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
+
+
+def sense_windows(grid: HeightGrid, pos_world: np.ndarray, yaw: np.ndarray,
+                  cfg: SensingConfig = SensingConfig()) -> dict[str, np.ndarray]:
+    """Exteroception at window starts: pos_world [M, 3] m, yaw [M] rad (world frame).
+
+    Returns height_scan [M, 60, 46] and lidar [M, 360] float32 (see `fdm_jax.sim.sensors`).
+    """
+    fn = _batched_sensors(cfg.height_scan, cfg.lidar)
+    n = len(yaw)
+    # Calls are padded to a power of two (at most cfg.batch): few compilations, little wasted work.
+    size = min(cfg.batch, 1 << max(0, n - 1).bit_length())
+    scans = [np.zeros((0,) + cfg.height_scan.shape, np.float32)]
+    rays = [np.zeros((0, cfg.lidar.n_rays), np.float32)]
+    for start in range(0, n, size):
+        stop = min(start + size, n)
+        pad = size - (stop - start)
+        p = np.pad(np.asarray(pos_world[start:stop], np.float32), ((0, pad), (0, 0)), mode="edge")
+        y = np.pad(np.asarray(yaw[start:stop], np.float32), (0, pad), mode="edge")
+        scan, ray = fn(grid, jnp.asarray(p), jnp.asarray(y))
+        scans.append(np.asarray(scan[:stop - start]))
+        rays.append(np.asarray(ray[:stop - start]))
+    return {"height_scan": np.concatenate(scans, axis=0), "lidar": np.concatenate(rays, axis=0)}

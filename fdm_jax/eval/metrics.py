@@ -1,0 +1,120 @@
+"""Prediction metrics of one method on one test world (paper, Sec. Experiments: tables methods_env and
+model_ablations, figures of the error over the prediction steps and of the final-step error).
+
+Position error: the Euclidean xy distance between the predicted and the true pose at each prediction
+step, base frame at t0, m. Failure: a window is predicted failing if any step's probability exceeds
+`FAILURE_THRESHOLD`, and truly failing if any step's label is set; precision, recall, accuracy and F1
+pool all windows of the world (a positive is a failing window). Everything here is host-side numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FAILURE_THRESHOLD = 0.5  # REFERENCE.md, Model: "in collision" if any step's probability exceeds 0.5
+FINAL_QUANTILE = 0.95  # the paper's final-error figures stop at the 95 % quantile
+
+
+def position_errors(pred_pose: np.ndarray, true_pose: np.ndarray) -> np.ndarray:
+    """pred_pose, true_pose [N, T, >=2] (x, y, ...) m -> xy distance [N, T] m."""
+    pred_pose, true_pose = np.asarray(pred_pose), np.asarray(true_pose)
+    if pred_pose.shape[:-1] != true_pose.shape[:-1] or pred_pose.shape[-1] < 2:
+        raise ValueError(f"predicted poses {pred_pose.shape} do not match the true poses {true_pose.shape}")
+    return np.linalg.norm(pred_pose[..., :2] - true_pose[..., :2], axis=-1)
+
+
+def predicted_failing(failure_prob: np.ndarray, threshold: float = FAILURE_THRESHOLD) -> np.ndarray:
+    """failure_prob [N, T] -> [N] bool: some step's probability exceeds the threshold."""
+    return np.any(np.asarray(failure_prob) > threshold, axis=-1)
+
+
+def truly_failing(future_failure: np.ndarray) -> np.ndarray:
+    """future_failure [N, T] bool labels -> [N] bool: the window fails at some step."""
+    return np.any(np.asarray(future_failure, bool), axis=-1)
+
+
+def _ratio(numerator: int, denominator: int) -> float | None:
+    """numerator / denominator, None where it is undefined (no cases)."""
+    return float(numerator) / denominator if denominator else None
+
+
+def failure_scores(predicted: np.ndarray, actual: np.ndarray) -> dict:
+    """Binary scores of window-level failure predictions (positive = failing).
+
+    Args:
+      predicted, actual: [N] bool.
+
+    Returns:
+      dict of precision, recall, accuracy, f1 (fractions in [0, 1]; None where the denominator is 0:
+      precision without predicted failures, recall without true ones, F1 with neither) and the counts
+      tp, fp, tn, fn.
+    """
+    predicted, actual = np.asarray(predicted, bool), np.asarray(actual, bool)
+    tp = int(np.sum(predicted & actual))
+    fp = int(np.sum(predicted & ~actual))
+    fn = int(np.sum(~predicted & actual))
+    tn = int(np.sum(~predicted & ~actual))
+    return {
+        "precision": _ratio(tp, tp + fp),
+        "recall": _ratio(tp, tp + fn),
+        "accuracy": _ratio(tp + tn, predicted.size),
+        "f1": _ratio(2 * tp, 2 * tp + fp + fn),
+        "tp": tp, "fp": fp, "tn": tn, "fn": fn,
+    }
+
+
+def error_summary(errors: np.ndarray, quantile: float = FINAL_QUANTILE) -> dict:
+    """errors [N] m -> mean, std (population) and the `quantile` quantile in m, and windows = N.
+
+    Statistics of an empty set are None.
+    """
+    errors = np.asarray(errors, np.float64)
+    if errors.size == 0:
+        return {"mean": None, "std": None, "q95": None, "windows": 0}
+    return {
+        "mean": float(np.mean(errors)),
+        "std": float(np.std(errors)),
+        "q95": float(np.quantile(errors, quantile)),
+        "windows": int(errors.size),
+    }
+
+
+def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure: np.ndarray) -> dict:
+    """All metrics of one method on one world.
+
+    Args:
+      errors: [N, T] position error per window and prediction step, m (`position_errors`).
+      failure_prob: [N, T] predicted failure probability per step.
+      future_failure: [N, T] bool true labels.
+
+    Returns:
+      dict with final_error_mean, final_error_std, final_error_q95 (m, last step), step_error_mean and
+      step_error_std ([T] m), precision, recall, accuracy, f1 (see `failure_scores`), windows (N), and
+      split: {"failing": ..., "not_failing": ...} final-error summaries (`error_summary`) of the windows
+      that truly fail and that do not.
+    """
+    errors = np.asarray(errors, np.float64)
+    if errors.ndim != 2 or errors.shape[0] == 0:
+        raise ValueError(f"errors must be [N > 0, T], got shape {errors.shape}: the test set holds no windows")
+    if np.asarray(failure_prob).shape != errors.shape or np.asarray(future_failure).shape != errors.shape:
+        raise ValueError(
+            f"failure_prob {np.shape(failure_prob)} and future_failure {np.shape(future_failure)} "
+            f"must match errors {errors.shape}"
+        )
+    final = errors[:, -1]
+    failing = truly_failing(future_failure)
+    summary = error_summary(final)
+    scores = failure_scores(predicted_failing(failure_prob), failing)
+    return {
+        "final_error_mean": summary["mean"],
+        "final_error_std": summary["std"],
+        "final_error_q95": summary["q95"],
+        "step_error_mean": np.mean(errors, axis=0).tolist(),
+        "step_error_std": np.std(errors, axis=0).tolist(),
+        **{name: scores[name] for name in ("precision", "recall", "accuracy", "f1")},
+        "windows": int(errors.shape[0]),
+        "split": {
+            "failing": error_summary(final[failing]),
+            "not_failing": error_summary(final[~failing]),
+        },
+    }

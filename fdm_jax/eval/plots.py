@@ -1,0 +1,203 @@
+"""Figures of the prediction evaluation (paper: error over the prediction steps, final-step error split
+by failing and non-failing windows, predicted paths over the height scan), rendered off-screen to PNG.
+
+Figures are built on `matplotlib.figure.Figure` with the Agg canvas directly, so no pyplot state or
+global backend is touched. Colours are the paper's (`\\definecolor` in the tex source).
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
+
+from fdm_jax.eval.metrics import FAILURE_THRESHOLD, FINAL_QUANTILE
+from fdm_jax.sim.sensors import HeightScanConfig
+
+METHOD_LABELS = {
+    "const_vel": "Constant Vel.",
+    "kim": "Kim et al.",
+    "fdm": "Ours",
+    "no_past_state": "Ours W/o State Obs.",
+    "no_proprio": "Ours W/o Proprio. Obs.",
+    "no_height_scan": "Ours W/o Height Scan",
+}
+METHOD_COLORS = {
+    "const_vel": (0.588, 0.141, 0.569),
+    "kim": (0.655, 0.800, 0.431),
+    "fdm": (0.369, 0.506, 0.675),
+    "no_past_state": "tab:orange",
+    "no_proprio": "tab:brown",
+    "no_height_scan": "tab:gray",
+}
+COMPARED_METHODS = ("const_vel", "kim", "fdm")  # the methods of the paper's comparison figures
+COLLISION_COLOR = (0.824, 0.169, 0.149)
+TRUE_PATH_COLOR = "black"
+
+
+def png_bytes(fig: Figure, dpi: int = 120) -> bytes:
+    """The figure rendered by the Agg canvas as PNG bytes."""
+    FigureCanvasAgg(fig)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight")
+    return buffer.getvalue()
+
+
+def _compared(methods) -> list[str]:
+    return [m for m in COMPARED_METHODS if m in methods]
+
+
+def _world_axes(n_worlds: int, width: float = 4.2, height: float = 3.4) -> tuple[Figure, list]:
+    fig = Figure(figsize=(width * n_worlds, height), layout="constrained")
+    return fig, list(np.atleast_1d(fig.subplots(1, n_worlds, squeeze=False)[0]))
+
+
+def step_error_figure(errors: dict[str, dict[str, np.ndarray]], dt_s: float) -> Figure:
+    """Position error over the prediction steps, one panel per world.
+
+    Args:
+      errors: world -> method -> [N, T] position error, m. Methods outside COMPARED_METHODS are left out.
+      dt_s: seconds per prediction step.
+
+    Returns:
+      a figure with the mean per step as a line and mean +- std (clipped at 0) as a band.
+    """
+    fig, axes = _world_axes(len(errors))
+    for ax, (world, per_method) in zip(axes, errors.items()):
+        for method in _compared(per_method):
+            err = np.asarray(per_method[method])
+            t = dt_s * np.arange(1, err.shape[1] + 1)
+            mean, std = err.mean(axis=0), err.std(axis=0)
+            color = METHOD_COLORS[method]
+            ax.plot(t, mean, marker="o", ms=3, color=color, label=METHOD_LABELS[method])
+            ax.fill_between(t, np.maximum(mean - std, 0.0), mean + std, color=color, alpha=0.2, lw=0)
+        ax.set_title(world)
+        ax.set_xlabel("prediction time (s)")
+        ax.set_ylabel("position error (m)")
+        ax.set_ylim(bottom=0.0)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize="small")
+    fig.suptitle("Position error over the prediction horizon (line: mean, band: +- 1 std)")
+    return fig
+
+
+def final_error_split_figure(
+    final_errors: dict[str, dict[str, np.ndarray]], failing: dict[str, np.ndarray]
+) -> Figure:
+    """Final-step position error distributions per world, split by windows that truly fail or not.
+
+    Args:
+      final_errors: world -> method -> [N] final-step position error, m.
+      failing: world -> [N] bool, the window truly fails at some step.
+
+    Returns:
+      a figure of violins (each distribution shown up to its 95 % quantile, as in the paper), the
+      methods side by side within each of the groups "failing" and "not failing".
+    """
+    fig, axes = _world_axes(len(final_errors), width=4.8)
+    for ax, (world, per_method) in zip(axes, final_errors.items()):
+        methods = _compared(per_method)
+        groups = (("failing", np.asarray(failing[world], bool)), ("not failing", ~np.asarray(failing[world], bool)))
+        width = 0.8 / max(len(methods), 1)
+        for g, (group, mask) in enumerate(groups):
+            for m, method in enumerate(methods):
+                values = np.asarray(per_method[method])[mask]
+                if values.size < 2:
+                    continue
+                shown = values[values <= np.quantile(values, FINAL_QUANTILE)]
+                position = g + (m - (len(methods) - 1) / 2) * width
+                parts = ax.violinplot([shown], positions=[position], widths=0.9 * width, showmedians=True)
+                for body in parts["bodies"]:
+                    body.set_facecolor(METHOD_COLORS[method])
+                    body.set_alpha(0.7)
+                for name in ("cbars", "cmins", "cmaxes", "cmedians"):
+                    parts[name].set_color("black")
+                    parts[name].set_linewidth(0.8)
+        ax.set_xticks([0, 1])
+        ax.set_xlim(-0.5, 1.5)  # both groups stay in view even where one is empty
+        ax.set_xticklabels([f"{name}\n(n = {int(mask.sum())})" for name, mask in groups])
+        ax.set_title(world)
+        ax.set_ylabel("final-step position error (m)")
+        ax.set_ylim(bottom=0.0)
+        ax.grid(alpha=0.3, axis="y")
+    handles = [
+        Patch(facecolor=METHOD_COLORS[m], alpha=0.7, label=METHOD_LABELS[m])
+        for m in _compared(next(iter(final_errors.values())))
+    ]
+    axes[0].legend(handles=handles, loc="upper left", fontsize="small")
+    fig.suptitle(f"Final-step position error (up to the {FINAL_QUANTILE:.0%} quantile; line: median)")
+    return fig
+
+
+def _scan_extent(cfg: HeightScanConfig) -> tuple[float, float, float, float]:
+    """imshow extent (left, right, bottom, top), m: cell centres at the scan's sample points."""
+    half = cfg.resolution / 2
+    return (cfg.x_range[0] - half, cfg.x_range[1] + half, cfg.y_range[0] - half, cfg.y_range[1] + half)
+
+
+def _fit_view(ax, extent: tuple[float, float, float, float], paths: list[np.ndarray], margin: float = 0.2) -> None:
+    """Shows the whole scan and every path (paths may leave the scan: 5 s at 1.5 m/s is 7.5 m)."""
+    points = np.concatenate([np.asarray(p).reshape(-1, 2) for p in paths] + [np.reshape(extent, (2, 2)).T])
+    ax.set_xlim(points[:, 0].min() - margin, points[:, 0].max() + margin)
+    ax.set_ylim(points[:, 1].min() - margin, points[:, 1].max() + margin)
+
+
+def example_paths_figure(
+    world: str,
+    height_scan: np.ndarray,
+    true_pose: np.ndarray,
+    true_failure: np.ndarray,
+    predictions: dict[str, tuple[np.ndarray, np.ndarray]],
+    scan_cfg: HeightScanConfig = HeightScanConfig(),
+) -> Figure:
+    """Predicted and true paths of a few windows drawn over their height scans (base frame at t0).
+
+    Args:
+      world: the test world's name (title).
+      height_scan: [K, 60, 46] rows = y, cols = x (see `HeightScanConfig`), terrain z + 0.5 - base z, m.
+      true_pose: [K, T, >=2] true (x, y, ...), m; true_failure: [K, T] bool labels.
+      predictions: method -> (pose [K, T, >=2], failure_prob [K, T]); methods outside COMPARED_METHODS
+        are left out. Steps whose predicted probability exceeds the threshold are drawn as crosses in
+        the collision colour.
+
+    Returns:
+      a figure with one panel per window; the scan in grey levels, high (walls, no hit) dark.
+    """
+    n = height_scan.shape[0]
+    fig = Figure(figsize=(4.0 * n + 1.0, 4.4), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, n, squeeze=False)[0])
+    extent = _scan_extent(scan_cfg)
+    image = None
+    for k, ax in enumerate(axes):
+        image = ax.imshow(height_scan[k], origin="lower", extent=extent, cmap="gray_r",
+                          vmin=scan_cfg.clip[0], vmax=scan_cfg.clip[1], interpolation="nearest")
+        start = np.zeros((1, 2))
+        true_xy = np.concatenate([start, true_pose[k, :, :2]])
+        # Dashed and on top, so the true path stays visible under accurate predictions.
+        ax.plot(true_xy[:, 0], true_xy[:, 1], color=TRUE_PATH_COLOR, lw=1.5, ls="--", marker="o", ms=3,
+                zorder=5, label="true path")
+        for method in _compared(predictions):
+            pose, prob = predictions[method]
+            xy = np.concatenate([start, np.asarray(pose)[k, :, :2]])
+            ax.plot(xy[:, 0], xy[:, 1], color=METHOD_COLORS[method], lw=1.6, marker="o", ms=3,
+                    label=METHOD_LABELS[method])
+            risky = np.asarray(prob)[k] > FAILURE_THRESHOLD
+            ax.plot(xy[1:][risky, 0], xy[1:][risky, 1], linestyle="none", marker="X", ms=7,
+                    color=COLLISION_COLOR, markeredgecolor=METHOD_COLORS[method])
+        _fit_view(ax, extent, [line.get_xydata() for line in ax.get_lines()])
+        fails = np.flatnonzero(np.asarray(true_failure[k], bool))
+        outcome = f"fails in step {fails[0] + 1}" if fails.size else "no failure"
+        ax.set_title(f"{world}: window {k + 1} (true: {outcome})", fontsize="medium")
+        ax.set_xlabel("x, base frame at t0 (m)")
+        ax.set_ylabel("y, base frame at t0 (m)")
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    handles.append(axes[0].plot([], [], linestyle="none", marker="X", ms=7, color=COLLISION_COLOR)[0])
+    labels.append(f"predicted failure (p > {FAILURE_THRESHOLD})")
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize="small")
+    fig.colorbar(image, ax=list(axes), label="height scan: terrain z + 0.5 - base z (m)", shrink=0.8)
+    return fig

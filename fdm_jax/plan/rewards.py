@@ -1,0 +1,117 @@
+"""The planner's reward (paper, Path Planning): a terminal goal term and a risk term, as costs to minimise.
+
+reward = -(pose_cost + risk_cost + neighbour_cost), per candidate command sequence:
+- pose_cost = lambda_pose * ||p_T - g||, times lambda_pull when closer than delta_pose (a pull towards the
+  goal once it is within reach);
+- risk_cost = lambda_risk if the predicted failure probability of any step exceeds delta_risk;
+- neighbour_cost = sum over the q candidates whose predicted paths (all steps' xy, flattened) lie nearest
+  of their risk_cost divided by their distance: a candidate beside risky ones is distrusted too, which
+  guards against an isolated false negative of the model's failure prediction.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Weights and thresholds of the reward (REFERENCE.md, Planner (MPPI): the authors' code values).
+
+    pose_weight: lambda_pose, cost per metre of terminal distance to the goal.
+    pull_distance: delta_pose, m; pull_factor: lambda_pull, the pose cost's multiplier inside it.
+    risk_weight: lambda_risk, the cost of a candidate with any step's failure probability > risk_threshold.
+    neighbours: q, how many nearest other candidates add their risk cost (the paper: 3 for the FDM, 4 for
+      the heuristic baseline).
+    neighbour_distance_floor: m; neighbour distances are clipped below at this, so near-duplicates of a
+      risky path cost a bounded amount instead of dividing by zero.
+    """
+
+    pose_weight: float = 10.0
+    pull_distance: float = 0.3
+    pull_factor: float = 0.1
+    risk_weight: float = 1000.0
+    risk_threshold: float = 0.5
+    neighbours: int = 3
+    neighbour_distance_floor: float = 0.1
+
+    def __post_init__(self):
+        for name in ("pose_weight", "pull_distance", "pull_factor", "risk_weight", "neighbour_distance_floor"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"RewardConfig.{name} = {getattr(self, name)}: must not be negative")
+        if not 0.0 <= self.risk_threshold < 1.0:
+            raise ValueError(f"RewardConfig.risk_threshold = {self.risk_threshold}: a probability in [0, 1)")
+        if self.neighbours < 0:
+            raise ValueError(f"RewardConfig.neighbours = {self.neighbours}: must be 0 (off) or more")
+
+
+@struct.dataclass
+class Rewards:
+    """Per-candidate terms [K] (costs are >= 0) and their total, reward = -(sum of the costs)."""
+
+    reward: jnp.ndarray
+    pose_cost: jnp.ndarray
+    risk_cost: jnp.ndarray
+    neighbour_cost: jnp.ndarray
+
+
+def pose_cost(terminal_xy: jnp.ndarray, goal_xy: jnp.ndarray, cfg: RewardConfig) -> jnp.ndarray:
+    """terminal_xy [K, 2], goal_xy [2], both m in the robot frame at t0 -> cost [K]."""
+    distance = jnp.linalg.norm(terminal_xy - goal_xy, axis=-1)
+    pull = jnp.where(distance < cfg.pull_distance, cfg.pull_factor, 1.0)
+    return cfg.pose_weight * pull * distance
+
+
+def risk_cost(failure_prob: jnp.ndarray, cfg: RewardConfig) -> jnp.ndarray:
+    """failure_prob [K, T] -> cost [K]: risk_weight where any step exceeds the threshold, else 0."""
+    risky = jnp.any(failure_prob > cfg.risk_threshold, axis=-1)
+    return jnp.where(risky, cfg.risk_weight, 0.0)
+
+
+def neighbour_cost(path_xy: jnp.ndarray, own_risk_cost: jnp.ndarray, cfg: RewardConfig) -> jnp.ndarray:
+    """Risk cost of each candidate's q nearest other candidates, each over its distance.
+
+    Args:
+      path_xy: [K, T, 2] predicted positions, m; paths are compared as flattened [2T] vectors.
+      own_risk_cost: [K] from `risk_cost`.
+
+    Returns:
+      [K] sum over the q nearest j != i of own_risk_cost[j] / max(||path_i - path_j||, floor).
+    """
+    if cfg.neighbours == 0:
+        return jnp.zeros_like(own_risk_cost)
+    flat = path_xy.reshape(path_xy.shape[0], -1)
+    # |a - b|^2 through one matmul: K^2 x 2T work instead of K^2 x 2T memory.
+    sq_norm = jnp.sum(flat**2, axis=-1)
+    sq_dist = jnp.maximum(sq_norm[:, None] + sq_norm[None, :] - 2.0 * flat @ flat.T, 0.0)
+    sq_dist = jnp.fill_diagonal(sq_dist, jnp.inf, inplace=False)
+    neg_sq_dist, nearest = jax.lax.top_k(-sq_dist, cfg.neighbours)
+    distance = jnp.maximum(jnp.sqrt(-neg_sq_dist), cfg.neighbour_distance_floor)
+    return jnp.sum(own_risk_cost[nearest] / distance, axis=-1)
+
+
+def candidate_rewards(
+    pose: jnp.ndarray, failure_prob: jnp.ndarray, goal_xy: jnp.ndarray, cfg: RewardConfig
+) -> Rewards:
+    """Scores K predicted futures.
+
+    Args:
+      pose: [K, T, 4] (x, y, sin yaw, cos yaw), robot frame at t0.
+      failure_prob: [K, T] in [0, 1].
+      goal_xy: [2] m, robot frame at t0.
+
+    Returns:
+      Rewards with [K] fields.
+    """
+    if pose.shape[0] <= cfg.neighbours:
+        raise ValueError(
+            f"{pose.shape[0]} candidates cannot each have {cfg.neighbours} neighbours; "
+            "use a larger population or fewer RewardConfig.neighbours"
+        )
+    path_xy = pose[..., :2]
+    goal = pose_cost(path_xy[:, -1], goal_xy, cfg)
+    risk = risk_cost(failure_prob, cfg)
+    neighbours = neighbour_cost(path_xy, risk, cfg)
+    return Rewards(reward=-(goal + risk + neighbours), pose_cost=goal, risk_cost=risk, neighbour_cost=neighbours)

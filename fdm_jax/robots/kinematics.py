@@ -1,0 +1,144 @@
+"""Rigid-body helpers and the quadruped leg's kinematics, in jax.numpy.
+
+Frames: ``world`` (z up), ``heading`` (origin at the base, yawed with it, z up), ``base`` (the base body).
+A leg is HAA (about base x), then HFE and KFE (about the thigh's y); at zero angles the leg points straight
+down and a positive HFE angle swings the foot backwards. The knees point inwards, as on ANYmal: the front
+knees bend backwards (KFE < 0), the hind knees forwards (KFE > 0). With all knees one way, the legs'
+compliance under the trot's vertical load pushes the body steadily that way; in each diagonal pair the
+two cancel.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+
+def quat_to_matrix(quat_wxyz: jnp.ndarray) -> jnp.ndarray:
+    """[4] unit quaternion (w, x, y, z) -> [3, 3] rotation, frame -> world."""
+    w, x, y, z = quat_wxyz
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def yaw_quat(yaw) -> jnp.ndarray:
+    """[4] quaternion (w, x, y, z) of a rotation by ``yaw`` (rad) about world z."""
+    return jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])
+
+
+def matrix_to_rpy(rot: jnp.ndarray) -> jnp.ndarray:
+    """[3, 3] rotation -> [3] (roll, pitch, yaw), with rot = Rz(yaw) Ry(pitch) Rx(roll)."""
+    roll = jnp.arctan2(rot[2, 1], rot[2, 2])
+    pitch = jnp.arcsin(jnp.clip(-rot[2, 0], -1.0, 1.0))
+    yaw = jnp.arctan2(rot[1, 0], rot[0, 0])
+    return jnp.array([roll, pitch, yaw])
+
+
+def rpy_to_matrix(roll, pitch, yaw) -> jnp.ndarray:
+    """(roll, pitch, yaw) rad -> [3, 3] Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = jnp.cos(roll), jnp.sin(roll)
+    cp, sp = jnp.cos(pitch), jnp.sin(pitch)
+    cy, sy = jnp.cos(yaw), jnp.sin(yaw)
+    rz = jnp.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = jnp.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rx = jnp.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return rz @ ry @ rx
+
+
+def rotate_2d(xy: jnp.ndarray, angle) -> jnp.ndarray:
+    """Rotate [..., 2] vectors by ``angle`` (rad, counter-clockwise)."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    return jnp.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class QuadrupedGeometry:
+    """Leg layout of ``quadruped.xml`` (legs in the order LF, RF, LH, RH); a test checks it against the MJCF.
+
+    hip_pos_base: HAA joint positions in the base frame, metres.
+    hip_lateral_offset: HAA -> HFE offset along the HAA-rotated y axis, metres (outwards).
+    knee_direction: sign of each leg's KFE angle (-1: knee bends backwards).
+    """
+
+    hip_pos_base: tuple[tuple[float, float, float], ...] = (
+        (0.2, 0.12, 0.0), (0.2, -0.12, 0.0), (-0.2, 0.12, 0.0), (-0.2, -0.12, 0.0))
+    hip_lateral_offset: tuple[float, ...] = (0.08, -0.08, 0.08, -0.08)
+    knee_direction: tuple[float, ...] = (-1.0, -1.0, 1.0, 1.0)
+    thigh_length: float = 0.3
+    shank_length: float = 0.3
+    foot_radius: float = 0.03
+
+    @property
+    def hips(self) -> jnp.ndarray:
+        """[4, 3] HAA positions, base frame."""
+        return jnp.array(self.hip_pos_base)
+
+    @property
+    def lateral(self) -> jnp.ndarray:
+        """[4] HAA -> HFE lateral offsets."""
+        return jnp.array(self.hip_lateral_offset)
+
+    @property
+    def knees(self) -> jnp.ndarray:
+        """[4] KFE signs."""
+        return jnp.array(self.knee_direction)
+
+    @property
+    def nominal_feet_base(self) -> jnp.ndarray:
+        """[4, 3] feet straight under the HFE joints at z = 0 (base frame)."""
+        return self.hips + jnp.stack([jnp.zeros(4), self.lateral, jnp.zeros(4)], axis=-1)
+
+
+def leg_forward(geometry: QuadrupedGeometry, q_leg: jnp.ndarray, lateral) -> jnp.ndarray:
+    """Foot centre relative to the HAA joint (base-frame axes) for joint angles [3] (HAA, HFE, KFE) -> [3]."""
+    l1, l2 = geometry.thigh_length, geometry.shank_length
+    haa, hfe, kfe = q_leg
+    x = -(l1 * jnp.sin(hfe) + l2 * jnp.sin(hfe + kfe))
+    z_leg = -(l1 * jnp.cos(hfe) + l2 * jnp.cos(hfe + kfe))
+    y = lateral * jnp.cos(haa) - z_leg * jnp.sin(haa)
+    z = lateral * jnp.sin(haa) + z_leg * jnp.cos(haa)
+    return jnp.array([x, y, z])
+
+
+def leg_inverse(geometry: QuadrupedGeometry, foot_rel_hip: jnp.ndarray, lateral, knee) -> jnp.ndarray:
+    """Joint angles [3] (HAA, HFE, KFE) that put the foot at ``foot_rel_hip`` [3] (relative to HAA, base axes),
+    for a leg whose KFE angle has the sign ``knee``.
+
+    Out-of-reach targets are pulled onto the reachable shell along the same direction, so the leg stretches
+    (or folds) towards them instead of producing NaNs.
+    """
+    l1, l2 = geometry.thigh_length, geometry.shank_length
+    fx, fy, fz = foot_rel_hip
+    r_sq = fy * fy + fz * fz
+    z_leg = -jnp.sqrt(jnp.maximum(r_sq - lateral * lateral, 1e-6))
+    haa = jnp.arctan2(fz, fy) - jnp.arctan2(z_leg, lateral)
+    haa = jnp.arctan2(jnp.sin(haa), jnp.cos(haa))
+    dist = jnp.clip(jnp.sqrt(fx * fx + z_leg * z_leg), 0.15, l1 + l2 - 1e-3)
+    cos_knee = (dist * dist - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+    kfe = knee * jnp.arccos(jnp.clip(cos_knee, -1.0, 1.0))
+    hfe = jnp.arctan2(-fx, -z_leg) - jnp.arctan2(l2 * jnp.sin(kfe), l1 + l2 * jnp.cos(kfe))
+    return jnp.array([haa, hfe, kfe])
+
+
+def legs_forward(geometry: QuadrupedGeometry, joints: jnp.ndarray) -> jnp.ndarray:
+    """[12] joint angles (legs LF, RF, LH, RH) -> [4, 3] foot centres in the base frame."""
+    rel = jax.vmap(leg_forward, in_axes=(None, 0, 0))(geometry, joints.reshape(4, 3), geometry.lateral)
+    return geometry.hips + rel
+
+
+def legs_inverse(geometry: QuadrupedGeometry, feet_base: jnp.ndarray) -> jnp.ndarray:
+    """[4, 3] foot targets in the base frame -> [12] joint angles."""
+    q = jax.vmap(leg_inverse, in_axes=(None, 0, 0, 0))(geometry, feet_base - geometry.hips, geometry.lateral,
+                                                     geometry.knees)
+    return q.reshape(12)
+
+
+def legs_jacobian(geometry: QuadrupedGeometry, joints: jnp.ndarray) -> jnp.ndarray:
+    """[12] joint angles -> [4, 3, 3] d(foot relative to hip, base axes) / d(leg joints)."""
+    jac = jax.jacfwd(leg_forward, argnums=1)
+    return jax.vmap(jac, in_axes=(None, 0, 0))(geometry, joints.reshape(4, 3), geometry.lateral)

@@ -1,0 +1,174 @@
+"""Platform specs: which MJCF, which controller, and the arrays the env reads from a robot's state.
+
+Every method is a pure JAX function of one env's arrays (jit- and vmap-able); the env vmaps them. A
+``Platform`` is a frozen dataclass of hashable configs, so it can also be a static argument.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import jax.numpy as jnp
+
+from fdm_jax.robots import skid_steer, trot
+from fdm_jax.robots.kinematics import QuadrupedGeometry, legs_inverse, yaw_quat
+from fdm_jax.terrain.grid import HeightGrid
+
+_HERE = pathlib.Path(__file__).parent
+
+
+@dataclasses.dataclass(frozen=True)
+class ServoConfig:
+    """Joint servos of ``quadruped.xml`` (a test checks them against the MJCF)."""
+
+    kp: float = 150.0
+    kv: float = 4.0
+    torque_limit: float = 80.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Quadruped:
+    """The 12-joint quadruped with its trot controller; qpos [19], qvel [18], ctrl [12] joint targets."""
+
+    gait: trot.TrotConfig = dataclasses.field(default_factory=trot.perceptive_config)
+    geometry: QuadrupedGeometry = dataclasses.field(default_factory=QuadrupedGeometry)
+    servo: ServoConfig = dataclasses.field(default_factory=ServoConfig)
+    mjcf: str = "quadruped.xml"
+    n_joints: int = 12
+    base_box_half: tuple[float, float, float] = (0.3, 0.12, 0.1)
+    base_box_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def nominal_height(self) -> float:
+        return self.gait.nominal_height
+
+    def initial_qpos(self, xy, yaw, ground_z) -> jnp.ndarray:
+        feet = self.geometry.nominal_feet_base.at[:, 2].set(-(self.nominal_height - self.geometry.foot_radius))
+        base = jnp.stack([xy[0], xy[1], ground_z + self.nominal_height])
+        return jnp.concatenate([base, yaw_quat(yaw), legs_inverse(self.geometry, feet)])
+
+    def controller_init(self, qpos):
+        return trot.trot_init(self.gait, self.geometry, qpos)
+
+    def controller_step(self, ctrl_state, qpos, qvel, command, grid: HeightGrid):
+        return trot.trot_step(self.gait, self.geometry, ctrl_state, qpos, qvel, command, grid)
+
+    def joint_torque(self, ctrl, qpos, qvel) -> jnp.ndarray:
+        """[12] torque (N m) the position servos apply for targets ``ctrl``."""
+        torque = self.servo.kp * (ctrl - qpos[7:19]) - self.servo.kv * qvel[6:18]
+        return jnp.clip(torque, -self.servo.torque_limit, self.servo.torque_limit)
+
+    def joint_positions(self, qpos) -> jnp.ndarray:
+        return qpos[7:19]
+
+    def joint_velocities(self, qvel) -> jnp.ndarray:
+        return qvel[6:18]
+
+
+@dataclasses.dataclass(frozen=True)
+class Wheeled:
+    """The skid-steer robot; qpos [11], qvel [10], ctrl [4] wheel speed targets (rad/s)."""
+
+    drive: skid_steer.SkidSteerConfig = dataclasses.field(default_factory=skid_steer.SkidSteerConfig)
+    mjcf: str = "wheeled.xml"
+    n_joints: int = 4
+    base_box_half: tuple[float, float, float] = (0.3, 0.2, 0.08)
+    base_box_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def nominal_height(self) -> float:
+        return self.drive.nominal_height
+
+    def initial_qpos(self, xy, yaw, ground_z) -> jnp.ndarray:
+        return skid_steer.wheeled_initial_qpos(self.drive, xy, yaw, ground_z)
+
+    def controller_init(self, qpos):
+        return skid_steer.skid_steer_init()
+
+    def controller_step(self, ctrl_state, qpos, qvel, command, grid: HeightGrid):
+        return skid_steer.skid_steer_step(self.drive, ctrl_state, qpos, qvel, command)
+
+    def joint_torque(self, ctrl, qpos, qvel) -> jnp.ndarray:
+        """[4] wheel torque (N m) the velocity servos apply for speed targets ``ctrl``."""
+        torque = self.drive.kv * (ctrl - qvel[6:10])
+        return jnp.clip(torque, -self.drive.torque_limit, self.drive.torque_limit)
+
+    def joint_positions(self, qpos) -> jnp.ndarray:
+        """[4] wheel angles wrapped to (-pi, pi]: a wheel's absolute angle carries no information."""
+        return jnp.angle(jnp.exp(1j * qpos[7:11]))
+
+    def joint_velocities(self, qvel) -> jnp.ndarray:
+        return qvel[6:10]
+
+
+@dataclasses.dataclass(frozen=True)
+class Platform:
+    """A named robot: its MJCF (robot only; ``scene.build_model`` adds the terrain) and its controller.
+
+    Root body ``base`` with a free joint first: qpos[0:3] position (world), qpos[3:7] quaternion (w, x, y, z),
+    qpos[7:] joints; qvel[0:3] linear velocity (world), qvel[3:6] angular velocity (base frame).
+    """
+
+    name: str
+    robot: Quadruped | Wheeled
+
+    @property
+    def mjcf_path(self) -> pathlib.Path:
+        return _HERE / self.robot.mjcf
+
+    @property
+    def n_joints(self) -> int:
+        return self.robot.n_joints
+
+    @property
+    def base_box_half(self) -> tuple[float, float, float]:
+        return self.robot.base_box_half
+
+    @property
+    def base_box_offset(self) -> tuple[float, float, float]:
+        return self.robot.base_box_offset
+
+    @property
+    def nominal_height(self) -> float:
+        """Base height (m) over flat ground when standing."""
+        return self.robot.nominal_height
+
+    def initial_qpos(self, xy, yaw, ground_z) -> jnp.ndarray:
+        """[nq] standing pose at world ``xy`` [2] with heading ``yaw`` on ground at height ``ground_z``."""
+        return self.robot.initial_qpos(xy, yaw, ground_z)
+
+    def controller_init(self, qpos):
+        """Controller state (pytree) for a robot standing at ``qpos``."""
+        return self.robot.controller_init(qpos)
+
+    def controller_step(self, ctrl_state, qpos, qvel, command, grid: HeightGrid):
+        """(state, qpos, qvel, command [3] = (vx, vy, yaw rate) heading frame, grid) -> (state, ctrl [nu]);
+        ``ctrl`` is held for the next 0.02 s (four physics steps)."""
+        return self.robot.controller_step(ctrl_state, qpos, qvel, command, grid)
+
+    def joint_torque(self, ctrl, qpos, qvel) -> jnp.ndarray:
+        """[n_joints] torque (N m) the actuators apply: the energy label."""
+        return self.robot.joint_torque(ctrl, qpos, qvel)
+
+    def joint_positions(self, qpos) -> jnp.ndarray:
+        """[n_joints] the joint positions that go into proprioception."""
+        return self.robot.joint_positions(qpos)
+
+    def joint_velocities(self, qvel) -> jnp.ndarray:
+        """[n_joints] the joint velocities that go into proprioception."""
+        return self.robot.joint_velocities(qvel)
+
+
+PLATFORM_NAMES: tuple[str, ...] = ("quadruped", "quadruped_quiet", "wheeled")
+
+
+def get_platform(name: str) -> Platform:
+    """The platform called ``name`` (one of ``PLATFORM_NAMES``)."""
+    if name == "quadruped":
+        return Platform(name, Quadruped())
+    if name == "quadruped_quiet":
+        return Platform(name, Quadruped(gait=trot.blind_config()))
+    if name == "wheeled":
+        return Platform(name, Wheeled())
+    raise ValueError(f"unknown platform {name!r}: choose one of {', '.join(PLATFORM_NAMES)}")

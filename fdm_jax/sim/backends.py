@@ -1,0 +1,117 @@
+"""Physics backends behind one interface: advance a batch of envs by one control tick.
+
+Both hold a batched physics state and expose its (qpos, qvel); everything else (controller,
+sensors, labels) is shared JAX code in `env`.
+
+- `MjxBackend`: pure JAX (`vmap` of `mjx.step`), so a whole rollout jit-compiles into one scan;
+  the path for accelerators.
+- `MujocoBackend`: MuJoCo C through `mujoco.rollout` with a persistent thread pool, called once per
+  tick for all envs; on a CPU it runs 50-100x faster than MJX on hfield scenes.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import mujoco.rollout
+import numpy as np
+from mujoco import mjx
+
+from fdm_jax.sim.env import PHYSICS_STEPS_PER_TICK
+
+BACKEND_NAMES = ("auto", "mjx", "mujoco")
+
+
+def resolve_backend(name: str) -> str:
+    """'auto' -> 'mjx' where an accelerator is present, 'mujoco' on a CPU."""
+    if name not in BACKEND_NAMES:
+        raise ValueError(f"unknown backend {name!r}; choose one of {', '.join(BACKEND_NAMES)}")
+    if name == "auto":
+        return "mujoco" if jax.default_backend() == "cpu" else "mjx"
+    return name
+
+
+class MjxBackend:
+    """Batched mjx.Data; `advance` is a pure function, safe inside jit and scan."""
+
+    name = "mjx"
+
+    def __init__(self, model: mujoco.MjModel):
+        self.mj_model = model
+        self.model = mjx.put_model(model)
+
+        def one(q, v):
+            return mjx.forward(self.model, mjx.make_data(self.model).replace(qpos=q, qvel=v))
+        self._init = jax.jit(jax.vmap(one))
+
+    def init(self, qpos: jnp.ndarray, qvel: jnp.ndarray) -> mjx.Data:
+        """qpos [N, nq], qvel [N, nv] -> batched mjx.Data with kinematics computed."""
+        return self._init(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
+
+    def advance(self, data: mjx.Data, ctrl: jnp.ndarray) -> mjx.Data:
+        """ctrl [N, nu] held for PHYSICS_STEPS_PER_TICK steps."""
+        def one(d, u):
+            d = d.replace(ctrl=u)
+            return jax.lax.fori_loop(0, PHYSICS_STEPS_PER_TICK, lambda _, x: mjx.step(self.model, x), d)
+        return jax.vmap(one)(data, ctrl)
+
+    @staticmethod
+    def qpos_qvel(data: mjx.Data):
+        return data.qpos, data.qvel
+
+    @staticmethod
+    def select(keep: jnp.ndarray, old: mjx.Data, new: mjx.Data) -> mjx.Data:
+        """Per env: old where keep [N] else new (frozen envs stop moving)."""
+        return jax.tree.map(
+            lambda o, n: jnp.where(keep.reshape((-1,) + (1,) * (n.ndim - 1)), o, n), old, new)
+
+
+class MujocoBackend:
+    """Batched MuJoCo C state vectors [N, nstate] (mjSTATE_FULLPHYSICS), advanced on the host."""
+
+    name = "mujoco"
+    _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+    def __init__(self, model: mujoco.MjModel, nthread: int | None = None):
+        self.mj_model = model
+        self._nthread = nthread or max(1, min(len(jax.devices("cpu")), 8))
+        self._runner = mujoco.rollout.Rollout(nthread=self._nthread)
+        self._datas = [mujoco.MjData(model) for _ in range(self._nthread)]
+        self._nstate = mujoco.mj_stateSize(model, self._SPEC)
+        # FULLPHYSICS is laid out as [time, qpos, qvel, act, ...].
+        self._qpos = slice(1, 1 + model.nq)
+        self._qvel = slice(1 + model.nq, 1 + model.nq + model.nv)
+
+    def close(self):
+        self._runner.close()
+
+    def init(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """qpos [N, nq], qvel [N, nv] -> state [N, nstate] float64."""
+        data = mujoco.MjData(self.mj_model)
+        states = np.empty((len(qpos), self._nstate))
+        for i, (q, v) in enumerate(zip(np.asarray(qpos), np.asarray(qvel))):
+            mujoco.mj_resetData(self.mj_model, data)
+            data.qpos[:], data.qvel[:] = q, v
+            mujoco.mj_forward(self.mj_model, data)
+            mujoco.mj_getState(self.mj_model, data, states[i], self._SPEC)
+        return states
+
+    def advance(self, state: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
+        """ctrl [N, nu] held for PHYSICS_STEPS_PER_TICK steps; returns the new state [N, nstate]."""
+        control = np.asarray(ctrl, np.float64)[:, None, :]
+        out, _ = self._runner.rollout(
+            self.mj_model, self._datas, state, control, nstep=PHYSICS_STEPS_PER_TICK)
+        return out[:, -1]
+
+    def qpos_qvel(self, state: np.ndarray):
+        return state[:, self._qpos], state[:, self._qvel]
+
+    @staticmethod
+    def select(keep: np.ndarray, old: np.ndarray, new: np.ndarray) -> np.ndarray:
+        return np.where(np.asarray(keep)[:, None], old, new)
+
+
+def make_backend(name: str, model: mujoco.MjModel):
+    name = resolve_backend(name)
+    return MjxBackend(model) if name == "mjx" else MujocoBackend(model)

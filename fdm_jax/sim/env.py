@@ -1,0 +1,143 @@
+"""The environment: one control tick = controller at 50 Hz + 4 physics steps at 200 Hz.
+
+The tick is split at the physics call so that both backends share everything else:
+
+    control(state, qpos, qvel, command) -> (state, ctrl)          pure JAX, one env (callers vmap)
+    physics: ctrl -> (qpos, qvel) after 4 steps                     MJX (jit) or MuJoCo C (host)
+    observe(before, after, qpos, qvel, ctrl, command) -> state      pure JAX: sensors, labels, freezing
+
+After an env's first failure (or once it has left the world) its state is frozen: the record it reports
+stays exactly the one of that tick, so labels never change afterwards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from fdm_jax.robots import Platform
+from fdm_jax.sim import failure as failure_lib
+from fdm_jax.sim import sensors
+from fdm_jax.terrain.grid import HeightGrid, height_at
+
+CONTROL_DT = 0.02
+PHYSICS_STEPS_PER_TICK = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """failure: thresholds of the failure labels. edge_margin: m; an env ends (without a failure label)
+    when its base comes closer than this to the world's edge, long before a foot could leave it."""
+
+    failure: failure_lib.FailureConfig = failure_lib.FailureConfig()
+    energy: sensors.EnergyConfig = sensors.EnergyConfig()
+    edge_margin: float = 1.5
+
+
+@struct.dataclass
+class Terrain:
+    """What the env reads of the world at every tick: the height grid and the base's colliders."""
+
+    grid: HeightGrid
+    colliders: failure_lib.BoxColliders
+
+
+@struct.dataclass
+class TickRecord:
+    """What one env reports at one tick (the state at time tick * CONTROL_DT).
+
+    pos_world [3] m; yaw [] rad; proprio [P] (its command part is the one of the tick just run);
+    collision [] base-terrain contact now; failed [] true since the first failure; valid [] false once the
+    env ended without failure; energy [] sum(torque^2) * 1e-3; base_vel [6] linear (m/s) and angular
+    (rad/s) velocity in the base frame. Commands are inputs, not observations: the runner records them.
+    """
+
+    pos_world: jnp.ndarray
+    yaw: jnp.ndarray
+    proprio: jnp.ndarray
+    collision: jnp.ndarray
+    failed: jnp.ndarray
+    valid: jnp.ndarray
+    energy: jnp.ndarray
+    base_vel: jnp.ndarray
+
+
+@struct.dataclass
+class EnvState:
+    """One env's state besides its physics; `record` is its (frozen-after-failure) report."""
+
+    controller: object
+    last_action: jnp.ndarray  # [nu], applied during the last tick
+    prev_action: jnp.ndarray  # [nu], the one before
+    failure: failure_lib.FailureState
+    record: TickRecord
+
+    @property
+    def frozen(self) -> jnp.ndarray:
+        return self.record.failed | ~self.record.valid
+
+
+def _inside_world(grid: HeightGrid, xy: jnp.ndarray, margin: float) -> jnp.ndarray:
+    return jnp.all((xy >= grid.origin + margin) & (xy <= grid.extent - margin))
+
+
+def _sense(platform: Platform, terrain: Terrain, cfg: EnvConfig, qpos, qvel, command, last_action,
+           prev_action, failure: failure_lib.FailureState, was_valid):
+    """Sensors and labels of one env at one tick. Returns (record, failure state)."""
+    base = sensors.base_kinematics(qpos, qvel)
+    proprio = sensors.proprioception(base, platform.joint_positions(qpos), platform.joint_velocities(qvel),
+                                     command, last_action, prev_action)
+    failure, flags = failure_lib.failure_step(failure, terrain.grid, base, command, terrain.colliders,
+                                              CONTROL_DT, cfg.failure)
+    torque = platform.joint_torque(last_action, qpos, qvel)
+    record = TickRecord(
+        pos_world=base.pos_world,
+        yaw=base.yaw,
+        proprio=proprio,
+        collision=flags.contact,
+        failed=failure.failed,
+        valid=was_valid & _inside_world(terrain.grid, base.pos_world[:2], cfg.edge_margin),
+        energy=sensors.energy(torque, cfg.energy),
+        base_vel=jnp.concatenate([base.lin_vel_base, base.ang_vel_base]),
+    )
+    return record, failure
+
+
+def spawn_qpos(platform: Platform, grid: HeightGrid, xy: jnp.ndarray, yaw: jnp.ndarray) -> jnp.ndarray:
+    """Standing pose at a spawn point: xy [2] world m, yaw [] rad. Returns qpos [nq]."""
+    return platform.initial_qpos(xy, yaw, height_at(grid, xy))
+
+
+def reset(platform: Platform, terrain: Terrain, cfg: EnvConfig, qpos, qvel) -> EnvState:
+    """Env state for physics at (qpos [nq], qvel [nv]) under a zero command."""
+    # Actions before the first tick are unknown; zeros reach only the first two history records.
+    no_action = jnp.zeros(platform.n_joints)
+    record, failure = _sense(platform, terrain, cfg, qpos, qvel, jnp.zeros(3), no_action, no_action,
+                             failure_lib.FailureState.initial(), jnp.ones((), bool))
+    return EnvState(platform.controller_init(qpos), no_action, no_action, failure, record)
+
+
+def control(platform: Platform, terrain: Terrain, state: EnvState, qpos, qvel, command):
+    """Controller half of a tick. command [3] (vx, vy, yaw rate) in the base frame.
+
+    Returns (state with the new controller state, ctrl [nu] to hold for the tick).
+    """
+    controller, ctrl = platform.controller_step(state.controller, qpos, qvel, command, terrain.grid)
+    return state.replace(controller=controller), ctrl
+
+
+def observe(platform: Platform, terrain: Terrain, cfg: EnvConfig, before: EnvState, after: EnvState,
+            qpos, qvel, ctrl, command) -> EnvState:
+    """Sensor half of a tick at the new physics state (qpos, qvel), then freezing.
+
+    before: the state at the start of the tick (what a frozen env keeps); after: what `control` returned;
+    ctrl, command: what the tick applied.
+    """
+    record, failure = _sense(platform, terrain, cfg, qpos, qvel, command, ctrl,
+                             before.last_action, before.failure, before.record.valid)
+    stepped = after.replace(last_action=ctrl, prev_action=before.last_action, failure=failure,
+                            record=record)
+    return jax.tree.map(lambda old, new: jnp.where(before.frozen, old, new), before, stepped)

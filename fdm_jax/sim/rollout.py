@@ -1,0 +1,162 @@
+"""Batched closed-loop rollouts: envs x control ticks, on either physics backend.
+
+`Simulator` binds a platform, a world and a backend, and compiles the shared tick halves once;
+`simulate` is the one-call form used by collection and tests.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fdm_jax.data import commands as commands_lib
+from fdm_jax.robots import Platform, get_platform
+from fdm_jax.sim import env as env_lib
+from fdm_jax.sim.backends import MjxBackend, make_backend
+from fdm_jax.sim.failure import BoxColliders
+from fdm_jax.sim.scene import build_model
+from fdm_jax.terrain import sample_spawns
+from fdm_jax.terrain.grid import World
+
+COMMAND_HOLD_TICKS = 25  # 0.5 s at 50 Hz
+
+
+def _stack_records(records: list, commands: np.ndarray) -> dict[str, np.ndarray]:
+    """[T+1] list of batched TickRecords and the [T, N, 3] commands run -> dict of [N, T+1, ...] arrays.
+
+    Record t's command is the one in force during [t, t+1) ticks; the last record repeats the last one.
+    """
+    stacked = jax.tree.map(lambda *xs: np.stack(xs, axis=1), *records)
+    out = {name: np.asarray(getattr(stacked, name)) for name in stacked.__dataclass_fields__}
+    out["command"] = np.concatenate([commands, commands[-1:]], axis=0).transpose(1, 0, 2)
+    return out
+
+
+class Simulator:
+    """Closed-loop rollouts of one platform on one world.
+
+    `run(qpos, qvel, command_fn, n_ticks)` steps N envs for n_ticks, with command_fn(tick) -> [N, 3]
+    giving the command of each tick; it returns the per-tick records as [N, T+1, ...] arrays
+    (record 0 is the state before the first tick) plus `command` [N, T+1, 3], the command in force
+    after each record (commands keep coming after a failure: a window's future commands stay the ones
+    the robot was given).
+    """
+
+    def __init__(self, platform: Platform | str, world: World, backend: str = "auto",
+                 cfg: env_lib.EnvConfig = env_lib.EnvConfig()):
+        self.platform = get_platform(platform) if isinstance(platform, str) else platform
+        self.world = world
+        self.grid = world.grid()
+        self.cfg = cfg
+        self.model = build_model(self.platform.mjcf_path, world)
+        self.backend = make_backend(backend, self.model)
+        # The terrain is an argument of every compiled function, not a constant baked into it.
+        self.terrain = env_lib.Terrain(self.grid, BoxColliders.from_model(self.model, "base"))
+        p, c = self.platform, cfg
+        self._reset = jax.jit(jax.vmap(lambda t, q, v: env_lib.reset(p, t, c, q, v), in_axes=(None, 0, 0)))
+        self._control = jax.vmap(functools.partial(env_lib.control, p), in_axes=(None, 0, 0, 0, 0))
+        self._observe = jax.vmap(lambda t, *a: env_lib.observe(p, t, c, *a), in_axes=(None, 0, 0, 0, 0, 0, 0))
+        self._spawn_qpos = jax.jit(jax.vmap(lambda g, xy, yaw: env_lib.spawn_qpos(p, g, xy, yaw),
+                                            in_axes=(None, 0, 0)))
+        self._control_jit = jax.jit(self._control)
+        self._observe_jit = jax.jit(self._observe)
+
+    def spawn(self, seed: int, n_envs: int) -> tuple[np.ndarray, np.ndarray]:
+        """Standing poses at n_envs spawn points sampled on traversable cells: qpos [N, nq], qvel [N, nv]."""
+        xy, yaw = sample_spawns(self.world, np.random.default_rng(seed), n_envs)
+        return self.standing(xy, yaw)
+
+    def standing(self, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Standing poses at xy [N, 2] world m with yaw [N] rad: qpos [N, nq], qvel [N, nv] (at rest)."""
+        qpos = self._spawn_qpos(self.grid, jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32))
+        return np.asarray(qpos), np.zeros((len(qpos), self.model.nv), np.float32)
+
+    def run(self, qpos: np.ndarray, qvel: np.ndarray, command_fn: Callable[[int], np.ndarray],
+            n_ticks: int, progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+        if isinstance(self.backend, MjxBackend):
+            return self._run_mjx(qpos, qvel, command_fn, n_ticks, progress)
+        return self._run_host(qpos, qvel, command_fn, n_ticks, progress)
+
+    def _run_host(self, qpos, qvel, command_fn, n_ticks, progress):
+        backend = self.backend
+        phys = backend.init(qpos, qvel)
+        state = self._reset(self.terrain, jnp.asarray(qpos, jnp.float32),
+                            jnp.asarray(qvel, jnp.float32))
+        records, commands = [state.record], []
+        for tick in range(n_ticks):
+            command = jnp.asarray(command_fn(tick), jnp.float32)
+            q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(phys))
+            after, ctrl = self._control_jit(self.terrain, state, q, v, command)
+            new_phys = backend.advance(phys, np.asarray(ctrl))
+            q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(new_phys))
+            frozen = np.asarray(state.frozen)
+            state = self._observe_jit(self.terrain, state, after, q, v, ctrl, command)
+            phys = backend.select(frozen, phys, new_phys)
+            records.append(state.record)
+            commands.append(np.asarray(command))
+            if progress:
+                progress(tick + 1)
+        return _stack_records(records, np.stack(commands))
+
+    def _run_mjx(self, qpos, qvel, command_fn, n_ticks, progress, chunk_ticks: int = 250):
+        backend = self.backend
+        commands = np.stack([command_fn(t) for t in range(n_ticks)], axis=0)  # [T, N, 3]
+        phys = backend.init(qpos, qvel)
+        state = self._reset(self.terrain, jnp.asarray(qpos, jnp.float32),
+                            jnp.asarray(qvel, jnp.float32))
+        records = [jax.tree.map(np.asarray, state.record)]
+        done = 0
+        while done < n_ticks:
+            chunk = commands[done:done + chunk_ticks]
+            (phys, state), recs = self._scan_mjx(self.terrain, phys, state, jnp.asarray(chunk, jnp.float32))
+            recs = jax.tree.map(np.asarray, recs)
+            records.extend(jax.tree.map(lambda x, i=i: x[i], recs) for i in range(len(chunk)))
+            done += len(chunk)
+            if progress:
+                progress(done)
+        return _stack_records(records, commands)
+
+    @functools.cached_property
+    def _scan_mjx(self):
+        backend = self.backend
+
+        def rollout(terrain, phys, state, commands):
+            def tick(carry, command):
+                phys, state = carry
+                after, ctrl = self._control(terrain, state, phys.qpos, phys.qvel, command)
+                new_phys = backend.advance(phys, ctrl)
+                new_state = self._observe(terrain, state, after, new_phys.qpos, new_phys.qvel, ctrl, command)
+                phys = backend.select(state.frozen, phys, new_phys)
+                return (phys, new_state), new_state.record
+            return jax.lax.scan(tick, (phys, state), commands)
+
+        return jax.jit(rollout)
+
+
+def command_schedule(key: jax.Array, n_envs: int, n_ticks: int,
+                     cfg: commands_lib.CommandConfig) -> np.ndarray:
+    """Time-correlated commands for every env, one per 0.5 s hold: [N, n_commands, 3]."""
+    n_commands = -(-n_ticks // COMMAND_HOLD_TICKS)
+    keys = jax.random.split(key, n_envs)
+    return np.asarray(jax.vmap(lambda k: commands_lib.sample_command_sequence(k, n_commands, cfg))(keys))
+
+
+def simulate(platform: Platform | str, world: World, backend: str, key: jax.Array, n_envs: int,
+             seconds: float, command_cfg: commands_lib.CommandConfig = commands_lib.CommandConfig(),
+             simulator: Simulator | None = None,
+             progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+    """Spawn n_envs robots on `world` and drive them with random time-correlated commands.
+
+    Returns the records as numpy arrays [N, T, ...] with T = seconds / 0.02 + 1 (see `TickRecord`).
+    Pass a `simulator` to reuse its compiled functions across calls.
+    """
+    sim = simulator or Simulator(platform, world, backend)
+    n_ticks = int(round(seconds / env_lib.CONTROL_DT))
+    spawn_key, command_key = jax.random.split(key)
+    qpos, qvel = sim.spawn(int(jax.random.randint(spawn_key, (), 0, 2**31 - 1)), n_envs)
+    schedule = command_schedule(command_key, n_envs, n_ticks, command_cfg)
+    return sim.run(qpos, qvel, lambda t: schedule[:, t // COMMAND_HOLD_TICKS], n_ticks, progress)

@@ -1,0 +1,106 @@
+"""`python -m fdm_jax bench train`: FDM training throughput at batch 2048 against this machine's own matmul rate.
+
+The model's FLOPs per step come from XLA's cost analysis of the compiled forward + backward pass (the
+augmentation and optimiser update are excluded: they are not model FLOPs); the achieved rate is those
+FLOPs times the measured steps per second of the full train step (augmentation, loss, grads, Adam).
+"""
+
+import resource
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fdm_jax.io import write_json_atomic
+from fdm_jax.models.fdm import FDMConfig
+from fdm_jax.train.augment import AugmentConfig
+from fdm_jax.train.families import get_family
+from fdm_jax.train.losses import FDMLossConfig
+from fdm_jax.train.optim import OptimConfig, make_optimizer, make_plateau
+from fdm_jax.train.synthetic import half_command_windows
+from fdm_jax.train.trainer import LABEL_FIELDS, initial_state, make_train_step
+
+BATCH = 2048
+MATMUL_SIZE = 2048
+
+
+def _seconds_per_call(fn, *args, repeats: int) -> float:
+    jax.block_until_ready(fn(*args))  # compile and warm up
+    start = time.perf_counter()
+    for _ in range(repeats):
+        out = fn(*args)
+    jax.block_until_ready(out)
+    return (time.perf_counter() - start) / repeats
+
+
+def matmul_gflops(size: int = MATMUL_SIZE, repeats: int = 5) -> float:
+    """float32 [size, size] @ [size, size] GFLOP/s of this machine (through XLA, like the model)."""
+    a = jax.random.normal(jax.random.key(0), (size, size), jnp.float32)
+    b = jax.random.normal(jax.random.key(1), (size, size), jnp.float32)
+    seconds = _seconds_per_call(jax.jit(jnp.matmul), a, b, repeats=repeats)
+    return 2.0 * size**3 / seconds / 1e9
+
+
+def _model_flops_per_step(family, module, variables, normalizer, windows) -> float:
+    """FLOPs of forward + backward of the loss for one batch (XLA cost analysis)."""
+
+    def loss(params, key):
+        inputs = family.normalize(windows, normalizer)
+        outputs, _ = family.apply_train(module, {**variables, "params": params}, inputs, key)
+        return family.loss(outputs, windows["future_pose"], windows["future_failure"], FDMLossConfig())[0]
+
+    compiled = jax.jit(jax.grad(loss)).lower(variables["params"], jax.random.key(0)).compile()
+    analysis = compiled.cost_analysis()
+    analysis = analysis[0] if isinstance(analysis, (list, tuple)) else analysis
+    return float(analysis["flops"])
+
+
+def bench_train(json_path=None, steps: int = 5, augment: bool = True) -> dict:
+    """Measures FDM training at batch 2048 on synthetic windows.
+
+    Returns:
+      {"train": {"samples_per_s", "peak_rss_mb", "model_gflops" (achieved GFLOP/s of the model's forward and
+      backward), "matmul_gflops" (this machine, same run), "ratio", "flops_per_sample", "batch",
+      "augmentation", "device"}}.
+    """
+    family = get_family("fdm")
+    data = half_command_windows(BATCH, seed=0)
+    raw = data[np.arange(BATCH)]
+    windows = {name: jnp.asarray(raw[name]) for name in family.input_fields + LABEL_FIELDS}
+    shapes = {name: raw[name].shape[1:] for name in family.input_fields}
+    module = family.build(FDMConfig(), shapes)
+    optim = OptimConfig()
+    optimizer, plateau = make_optimizer(optim), make_plateau(optim)
+    state = initial_state(family, module, windows, optimizer, plateau, jax.random.key(0))
+    normalizer = family.fit_normalizer(data, np.arange(BATCH))
+    step = make_train_step(family, module, FDMLossConfig(), optimizer, AugmentConfig() if augment else None)
+    flops = _model_flops_per_step(family, module, state.variables, normalizer, windows)
+
+    key = jax.random.key(1)
+    state, _ = step(state, normalizer, windows, key)  # compile
+    jax.block_until_ready(state)
+    start = time.perf_counter()
+    for _ in range(steps):
+        state, metrics = step(state, normalizer, windows, key)
+    jax.block_until_ready(state)
+    seconds = (time.perf_counter() - start) / steps
+
+    model_gflops = flops / seconds / 1e9
+    machine = matmul_gflops()
+    result = {
+        "train": {
+            "samples_per_s": BATCH / seconds,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "model_gflops": model_gflops,
+            "matmul_gflops": machine,
+            "ratio": model_gflops / machine,
+            "flops_per_sample": flops / BATCH,
+            "batch": BATCH,
+            "augmentation": augment,
+            "device": jax.devices()[0].device_kind,
+        }
+    }
+    if json_path is not None:
+        write_json_atomic(json_path, result)
+    return result

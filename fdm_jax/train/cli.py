@@ -1,0 +1,182 @@
+"""`python -m fdm_jax train`: train a model on collected windows (--data) or in collect-then-train rounds.
+
+With --rounds R each round collects fresh windows on a new terrain seed (fdm_jax.data.collect) into
+RUN_DIR/rounds/round_K and trains `epochs` more epochs on them, continuing the same run (paper: 15 rounds
+of 8 epochs); the input normalisation is fitted on the first round's data and kept.
+"""
+
+import dataclasses
+import pathlib
+import time
+from typing import Annotated, Literal
+
+import numpy as np
+import tyro
+
+from fdm_jax.io import write_json_atomic
+from fdm_jax.models.fdm import ABLATIONS
+from fdm_jax.train.augment import AugmentConfig
+from fdm_jax.train.families import get_family
+from fdm_jax.train.loader import ConcatDataset, holdout_split
+from fdm_jax.train.optim import OptimConfig
+from fdm_jax.train.trainer import TrainConfig, fit
+
+Paths = Annotated[tuple[pathlib.Path, ...], tyro.conf.UseAppendAction]
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainPreset:
+    """Sizes a preset fills in where the command line leaves them out (batch None: the family's own)."""
+
+    epochs: int
+    batch_size: int | None
+    rounds: int
+
+
+PRESETS = {
+    "demo": TrainPreset(epochs=6, batch_size=256, rounds=2),  # minutes on a 2-core CPU
+    "paper": TrainPreset(epochs=8, batch_size=None, rounds=15),  # REFERENCE.md: 8 epochs per round, 15 rounds
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainArgs:
+    """Train a forward dynamics model; writes RUN_DIR (run.json, metrics.jsonl, checkpoints, metrics.json)."""
+
+    out: pathlib.Path
+    """Run directory; refused if it holds a run, unless --resume."""
+    data: Paths = ()
+    """Training collection directories (repeat --data for several); excludes --rounds."""
+    val: Paths = ()
+    """Validation collections; without them a share (--val-fraction) of the training windows is held out."""
+    model: str = "fdm"
+    """Model family (fdm_jax.train.families)."""
+    ablation: Literal[ABLATIONS] = "none"
+    """FDM input ablation."""
+    preset: Literal["demo", "paper"] = "demo"
+    epochs: int | None = None
+    """Epochs in all (with --rounds: per round); default from --preset."""
+    batch_size: int | None = None
+    lr: float | None = None
+    """Learning rate (default: the family's)."""
+    weight_decay: float = OptimConfig.weight_decay
+    decoupled_weight_decay: bool = False
+    """AdamW-style decay (paper) instead of L2 (authors' code)."""
+    augment: bool = True
+    """Train-time noise, missing patches and occlusion."""
+    val_fraction: float = 0.1
+    rounds: int | None = None
+    """Collect-then-train rounds (needs --platform, --world); 0 or unset: train on --data."""
+    platform: str = "quadruped"
+    """Platform to collect with in rounds."""
+    world: str = "train"
+    """World to collect in, in rounds (a new seed each round)."""
+    envs: int | None = None
+    """Envs per round (default: the collect preset's)."""
+    seconds: float | None = None
+    """Simulated seconds per env per round (default: the collect preset's)."""
+    backend: Literal["auto", "mjx", "mujoco"] = "auto"
+    seed: int = 0
+    resume: bool = False
+    """Continue the run in --out from its last checkpoint."""
+    progress: bool = True
+
+
+def _model_config(family, ablation: str):
+    if ablation == "none":
+        return family.config_type()
+    if "ablation" not in {f.name for f in dataclasses.fields(family.config_type)}:
+        raise ValueError(f"--ablation {ablation} applies to the fdm model only, not to {family.name!r}")
+    return family.config_type(ablation=ablation)
+
+
+def _train_config(args: TrainArgs, family, epochs: int) -> TrainConfig:
+    preset = PRESETS[args.preset]
+    batch_size = args.batch_size or preset.batch_size or family.default_batch_size
+    lr = args.lr or family.default_learning_rate
+    for name, value in (("epochs", epochs), ("batch-size", batch_size), ("lr", lr)):
+        if not value > 0:
+            raise ValueError(f"--{name} must be positive, got {value}")
+    optim = OptimConfig(learning_rate=lr, weight_decay=args.weight_decay, decoupled_weight_decay=args.decoupled_weight_decay)
+    return TrainConfig(
+        epochs=epochs, batch_size=batch_size, seed=args.seed, optim=optim,
+        augment=AugmentConfig() if args.augment else None, progress=args.progress,
+    )
+
+
+def _open(paths) -> ConcatDataset:
+    from fdm_jax.data import open_dataset
+
+    return ConcatDataset([open_dataset(p) for p in paths])
+
+
+def _splits(train_data, val_paths, val_fraction: float, seed: int):
+    """(train indices, validation data, validation indices)."""
+    if val_paths:
+        val_data = _open(val_paths)
+        return np.arange(len(train_data)), val_data, np.arange(len(val_data))
+    train_idx, val_idx = holdout_split(len(train_data), val_fraction, seed)
+    return train_idx, train_data, val_idx
+
+
+def _train_on_data(args: TrainArgs, family, model_config) -> dict:
+    epochs = args.epochs or PRESETS[args.preset].epochs
+    cfg = _train_config(args, family, epochs)
+    train_data = _open(args.data)
+    train_idx, val_data, val_idx = _splits(train_data, args.val, args.val_fraction, args.seed)
+    return fit(family.name, model_config, family.loss_config_type(), cfg, train_data, train_idx, val_data, val_idx,
+               args.out, resume=args.resume)
+
+
+def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict:
+    from fdm_jax.data.collect import CollectArgs, collect_main
+
+    per_round = args.epochs or PRESETS[args.preset].epochs
+    summary = None
+    for round_index in range(rounds):
+        data_dir = args.out / "rounds" / f"round_{round_index}"
+        collect_main(CollectArgs(
+            platform=args.platform, world=args.world, out=data_dir, envs=args.envs, seconds=args.seconds,
+            backend=args.backend, seed=args.seed + round_index, preset=args.preset,
+            resume=data_dir.exists(), progress=args.progress,
+        ))
+        train_data = _open([data_dir])
+        train_idx, val_data, val_idx = _splits(train_data, args.val, args.val_fraction, args.seed + round_index)
+        cfg = _train_config(args, family, per_round * (round_index + 1))
+        continuing = round_index > 0 or args.resume
+        summary = fit(family.name, model_config, family.loss_config_type(), cfg, train_data, train_idx, val_data,
+                      val_idx, args.out, resume=continuing, log_extra={"round": round_index})
+    return {**summary, "rounds": rounds}
+
+
+def train_main(args: TrainArgs) -> dict:
+    """Runs the training described by `args`; writes RUN_DIR/metrics.json and returns the same summary."""
+    family = get_family(args.model)
+    model_config = _model_config(family, args.ablation)
+    rounds = args.rounds or 0
+    if rounds < 0:
+        raise ValueError(f"--rounds must be >= 0, got {rounds}")
+    if bool(rounds) == bool(args.data):
+        raise ValueError("give either --data DIR (train on collected windows) or --rounds R (collect and train)")
+    started = time.perf_counter()
+    if rounds:
+        summary = _train_in_rounds(args, family, model_config, rounds)
+    else:
+        summary = _train_on_data(args, family, model_config)
+    summary = {**summary, "model": family.name, "ablation": args.ablation, "wall_s": time.perf_counter() - started}
+    write_json_atomic(pathlib.Path(args.out) / "metrics.json", summary)
+    _print_summary(summary)
+    return summary
+
+
+def _print_summary(summary: dict) -> None:
+    last = summary["last"] or {}
+    print(
+        f"trained {summary['model']} ({summary['num_params']:,} parameters) for {summary['epochs']} epochs in "
+        f"{summary['wall_s']:.0f} s -> {summary['run_dir']}\n"
+        f"  best validation loss {summary['best_val_loss']:.4f} (epoch {summary['best_epoch']})\n"
+        f"  last epoch: final-step error {last.get('val_final_error_m', float('nan')):.3f} m "
+        f"(constant velocity {last.get('val_const_vel_final_error_m', float('nan')):.3f} m), "
+        f"failure F1 {last.get('val_f1')}"
+    )
+

@@ -1,0 +1,324 @@
+"""Training loop: a jitted train step (augment, normalise, forward, loss, grads, optax update), validation
+after every epoch, reduce-on-plateau on the validation loss, best and last checkpoints, `--resume`.
+
+Host side: batches are read from the dataset while the previous step runs; every epoch appends one JSON line
+to RUN_DIR/metrics.jsonl. A batch that makes the loss or gradients non-finite leaves the weights untouched
+and stops training with `NonFiniteLossError` naming the fields that hold NaN or inf.
+"""
+
+import dataclasses
+import json
+import pathlib
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import tqdm
+from flax import struct
+
+from fdm_jax.eval.metrics import failure_scores
+from fdm_jax.models.fdm import count_params
+from fdm_jax.models.integrate import integrate_velocities
+from fdm_jax.train import checkpoint as ckpt
+from fdm_jax.train.augment import AugmentConfig
+from fdm_jax.train.families import ModelFamily, check_window_shapes, get_family, window_shapes
+from fdm_jax.train.loader import epoch_batches, padded_batches
+from fdm_jax.train.optim import OptimConfig, make_optimizer, make_plateau, step_plateau
+
+LABEL_FIELDS = ("future_pose", "future_failure")
+METRICS_FILE = "metrics.jsonl"
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Schedule of one training run (REFERENCE.md, Loss and training: batch 2048, 8 epochs per round)."""
+
+    epochs: int = 8
+    batch_size: int = 2048
+    eval_batch_size: int = 2048
+    seed: int = 0
+    optim: OptimConfig = OptimConfig()
+    augment: AugmentConfig | None = AugmentConfig()  # None: no augmentation
+    progress: bool = True
+
+
+class NonFiniteLossError(RuntimeError):
+    """A batch gave a NaN or inf loss or gradient; the weights were left as they were before it."""
+
+
+@struct.dataclass
+class TrainState:
+    variables: dict
+    opt_state: Any
+    plateau_state: Any
+    step: jnp.ndarray
+
+
+def _device_fields(windows: dict, family: ModelFamily) -> dict:
+    """The fields a step reads (inputs and labels), as numpy arrays; other fields stay on the host."""
+    return {name: np.asarray(windows[name]) for name in family.input_fields + LABEL_FIELDS}
+
+
+def make_train_step(family: ModelFamily, module, loss_config, optimizer, augment: AugmentConfig | None):
+    """Returns jitted step(state, normalizer, windows, key) -> (state, metrics).
+
+    windows: raw fields of `_device_fields`, [B, ...]. The key is folded with the step count, so a resumed
+    run draws the same augmentation and dropout as an uninterrupted one.
+    """
+
+    def step(state: TrainState, normalizer, windows: dict, key: jax.Array):
+        augment_key, dropout_key = jax.random.split(jax.random.fold_in(key, state.step))
+        raw = family.augment(augment_key, windows, augment) if augment is not None and family.augment else windows
+        inputs = family.normalize(raw, normalizer)
+        params = state.variables["params"]
+
+        def loss_fn(params):
+            outputs, collections = family.apply_train(module, {**state.variables, "params": params}, inputs, dropout_key)
+            loss, terms = family.loss(outputs, windows["future_pose"], windows["future_failure"], loss_config)
+            return loss, (terms, collections)
+
+        (loss, (terms, collections)), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+        grad_norm = optax.tree.norm(grads)
+        updates, opt_state = optimizer.update(grads, state.opt_state, params)
+        # The plateau schedule's scale on Adam's updates is a scale on its learning rate.
+        updates = jax.tree_util.tree_map(lambda u: state.plateau_state.scale * u, updates)
+        updated = state.replace(
+            variables={**state.variables, **collections, "params": optax.apply_updates(params, updates)},
+            opt_state=opt_state,
+            step=state.step + 1,
+        )
+        finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
+        state = jax.tree_util.tree_map(lambda new, old: jnp.where(finite, new, old), updated, state)
+        return state, {"loss": loss, **terms, "grad_norm": grad_norm, "finite": finite}
+
+    return jax.jit(step, donate_argnums=0)
+
+
+def make_eval_step(family: ModelFamily, module, loss_config):
+    """Returns jitted step(variables, normalizer, windows, weight [B]) -> per-batch sums and window-level
+    predictions for the validation metrics (padded rows have weight 0)."""
+
+    def step(variables, normalizer, windows: dict, weight: jnp.ndarray):
+        outputs = family.apply_eval(module, variables, family.normalize(windows, normalizer))
+        loss, terms = family.loss(outputs, windows["future_pose"], windows["future_failure"], loss_config, weight)
+        pose, prob = family.predict(outputs)
+        final_error = jnp.linalg.norm(pose[:, -1, :2] - windows["future_pose"][:, -1, :2], axis=-1)
+        const_vel = integrate_velocities(windows["commands"])
+        const_vel_error = jnp.linalg.norm(const_vel[:, -1, :2] - windows["future_pose"][:, -1, :2], axis=-1)
+        n = jnp.sum(weight)
+        sums = {"loss": loss * n, **{k: v * n for k, v in terms.items()}}
+        sums["final_error_m"] = jnp.sum(final_error * weight)
+        sums["const_vel_final_error_m"] = jnp.sum(const_vel_error * weight)
+        return sums, n, jnp.any(prob > 0.5, axis=1)
+
+    return jax.jit(step)
+
+
+def evaluate(eval_step, variables, normalizer, dataset, indices: np.ndarray, batch_size: int, family) -> dict:
+    """Validation metrics over dataset[indices]: weighted means of the loss terms, mean final-step position
+    error of the model and of constant velocity (m), and window-level failure F1 ("any step > 0.5")."""
+    totals, count, predicted, actual = {}, 0.0, [], []
+    for windows, weight in padded_batches(dataset, indices, batch_size):
+        fields = _device_fields(windows, family)
+        sums, n, failing = eval_step(variables, normalizer, fields, weight)
+        for key, value in sums.items():
+            totals[key] = totals.get(key, 0.0) + float(value)
+        count += float(n)
+        real = weight > 0
+        predicted.append(np.asarray(failing)[real])
+        actual.append(np.any(fields["future_failure"], axis=1)[real])
+    metrics = {key: value / count for key, value in totals.items()}
+    scores = failure_scores(np.concatenate(predicted), np.concatenate(actual))
+    metrics.update({k: scores[k] for k in ("f1", "precision", "recall", "accuracy")})
+    return metrics
+
+
+def _nan_report(windows: dict) -> str:
+    bad = [name for name, value in windows.items() if np.issubdtype(value.dtype, np.floating) and not np.all(np.isfinite(value))]
+    if bad:
+        return f"the batch holds NaN or inf in {bad}; clean or re-collect those windows"
+    return "the inputs are finite, so training diverged; lower --lr"
+
+
+def _run_meta(family: ModelFamily, model_config, loss_config, cfg: TrainConfig, platform: str, shapes: dict) -> dict:
+    return {
+        "family": family.name,
+        "platform": platform,
+        "input_shapes": {name: list(shape) for name, shape in shapes.items()},
+        "model_config": ckpt.config_to_dict(model_config),
+        "loss_config": ckpt.config_to_dict(loss_config),
+        "train_config": ckpt.config_to_dict(cfg),
+    }
+
+
+def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
+    expected = json.loads(json.dumps(expected))  # compare as stored: tuples become lists
+    for key in ("family", "platform", "input_shapes", "model_config", "loss_config"):
+        if meta.get(key) != expected[key]:
+            raise ckpt.CheckpointError(
+                f"cannot resume {run_dir}: its {key} is {meta.get(key)!r}, this run's is {expected[key]!r}; "
+                "use a new --out or the original settings"
+            )
+
+
+def _append_metrics(run_dir: pathlib.Path, line: dict) -> None:
+    with open(run_dir / METRICS_FILE, "a") as f:
+        f.write(json.dumps(line) + "\n")
+
+
+def _truncate_metrics(run_dir: pathlib.Path, last_epoch: int) -> None:
+    """Drops log lines of epochs after the checkpoint a run resumes from (they are trained again)."""
+    path = run_dir / METRICS_FILE
+    if path.exists():
+        lines = [line for line in path.read_text().splitlines() if line and json.loads(line)["epoch"] <= last_epoch]
+        path.write_text("".join(line + "\n" for line in lines))
+
+
+def fit(
+    family_name: str,
+    model_config,
+    loss_config,
+    cfg: TrainConfig,
+    train_data,
+    train_indices: np.ndarray,
+    val_data,
+    val_indices: np.ndarray,
+    run_dir,
+    resume: bool = False,
+    log_extra: dict | None = None,
+) -> dict:
+    """Trains until `cfg.epochs` epochs are done in `run_dir` (a resumed run continues from its last epoch).
+
+    Args:
+      train_data, val_data: datasets (`len`, `ds[int array] -> dict`, `ds.metadata["platform"]`).
+      train_indices, val_indices: windows of each to use.
+      log_extra: fields added to every metrics line (e.g. the round).
+
+    Returns:
+      summary: run_dir, epochs, best_epoch, best_val_loss, last (the last epoch's metrics line), num_params.
+    """
+    family = get_family(family_name)
+    run_dir = pathlib.Path(run_dir)
+    platform = train_data.metadata["platform"]
+    if val_data.metadata["platform"] != platform:
+        raise ValueError(f"validation data are of platform {val_data.metadata['platform']!r}, training data of {platform!r}")
+    batch_size = min(cfg.batch_size, len(train_indices))
+    if batch_size < 1:
+        raise ValueError("the training set holds no windows")
+    if len(val_indices) < 1:
+        raise ValueError("the validation set holds no windows")
+    probe = train_data[train_indices[:1]]
+    shapes = window_shapes(probe, family.input_fields)
+    check_window_shapes(val_data[val_indices[:1]], shapes, "the training data")
+    module = family.build(model_config, shapes)
+    optimizer = make_optimizer(cfg.optim)
+    plateau = make_plateau(cfg.optim)
+    meta = _run_meta(family, model_config, loss_config, cfg, platform, shapes)
+    init_key, step_key = jax.random.split(jax.random.key(cfg.seed))
+
+    if resume:
+        _check_resumable(ckpt.read_run_meta(run_dir), meta, run_dir)
+        template = initial_state(family, module, ckpt.example_windows(shapes), optimizer, plateau, init_key, abstract=True)
+        restored = ckpt.restore_checkpoint(
+            run_dir, "last", {"model": {"variables": template.variables, "normalizer": family.normalizer_template(shapes)},
+                              "train": {"opt_state": template.opt_state, "plateau_state": template.plateau_state, "step": template.step},
+                              "progress": None},
+        )
+        normalizer = jax.tree_util.tree_map(jnp.asarray, restored["model"]["normalizer"])
+        state = TrainState(variables=restored["model"]["variables"], **restored["train"])
+        state = jax.tree_util.tree_map(jnp.asarray, state)
+        progress = restored["progress"]
+        _truncate_metrics(run_dir, progress["epoch"])
+    else:
+        if (run_dir / ckpt.RUN_FILE).exists():
+            raise ckpt.CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it or choose a new --out")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        ckpt.write_run_meta(run_dir, meta)
+        normalizer = family.fit_normalizer(train_data, train_indices)
+        state = initial_state(family, module, probe, optimizer, plateau, init_key)
+        progress = {"epoch": 0, "best_epoch": None, "best_val_loss": None}
+
+    train_step = make_train_step(family, module, loss_config, optimizer, cfg.augment)
+    eval_step = make_eval_step(family, module, loss_config)
+    last_line = None
+    for epoch in range(progress["epoch"] + 1, cfg.epochs + 1):
+        start = time.perf_counter()
+        state, train_metrics = _train_epoch(train_step, state, normalizer, train_data, train_indices, batch_size,
+                                            np.random.default_rng([cfg.seed, epoch]), step_key, family, epoch, cfg.progress)
+        val = evaluate(eval_step, state.variables, normalizer, val_data, val_indices, min(cfg.eval_batch_size, len(val_indices)), family)
+        state = state.replace(plateau_state=step_plateau(plateau, state.plateau_state, state.variables["params"], val["loss"]))
+        seconds = time.perf_counter() - start
+        improved = progress["best_val_loss"] is None or val["loss"] < progress["best_val_loss"]
+        if improved:
+            progress = {**progress, "best_epoch": epoch, "best_val_loss": val["loss"]}
+        progress = {**progress, "epoch": epoch}
+        model_tree = {"variables": state.variables, "normalizer": normalizer}
+        train_tree = {"opt_state": state.opt_state, "plateau_state": state.plateau_state, "step": state.step}
+        if improved:
+            ckpt.save_checkpoint(run_dir, "best", epoch, model_tree, train_tree, progress)
+        ckpt.save_checkpoint(run_dir, "last", epoch, model_tree, train_tree, progress)
+        last_line = {
+            "epoch": epoch,
+            **(log_extra or {}),
+            **{f"train_{k}": v for k, v in train_metrics.items()},
+            **{f"val_{k}": v for k, v in val.items()},
+            "learning_rate": cfg.optim.learning_rate * float(state.plateau_state.scale),
+            "seconds": seconds,
+            "train_samples_per_s": (len(train_indices) // batch_size) * batch_size / seconds,
+        }
+        _append_metrics(run_dir, last_line)
+        if cfg.progress:
+            tqdm.tqdm.write(
+                f"epoch {epoch}: train loss {train_metrics['loss']:.4f}, val loss {val['loss']:.4f}, final error "
+                f"{val['final_error_m']:.3f} m (const vel {val['const_vel_final_error_m']:.3f} m), F1 {val['f1']}"
+            )
+    return {
+        "run_dir": str(run_dir),
+        "epochs": progress["epoch"],
+        "best_epoch": progress["best_epoch"],
+        "best_val_loss": progress["best_val_loss"],
+        "last": last_line,
+        "num_params": count_params(state.variables["params"]),
+    }
+
+
+def initial_state(family, module, windows, optimizer, plateau, key, abstract: bool = False) -> TrainState:
+    def build():
+        variables = family.init(module, key, windows)
+        return TrainState(
+            variables=variables,
+            opt_state=optimizer.init(variables["params"]),
+            plateau_state=plateau.init(variables["params"]),
+            step=jnp.zeros((), jnp.int32),
+        )
+
+    return jax.eval_shape(build) if abstract else jax.jit(build)()
+
+
+def _train_epoch(train_step, state, normalizer, dataset, indices, batch_size, rng, key, family, epoch, progress):
+    """One pass over shuffled full batches; returns (state, mean train metrics)."""
+    batches = epoch_batches(indices, batch_size, rng)
+    sums, pending = {}, None
+    bar = tqdm.tqdm(total=len(batches), desc=f"epoch {epoch}", disable=not progress, leave=False)
+
+    def finish(metrics, windows):
+        metrics = jax.device_get(metrics)
+        if not metrics.pop("finite"):
+            raise NonFiniteLossError(f"epoch {epoch}: a batch gave a non-finite loss; {_nan_report(windows)}")
+        for name, value in metrics.items():
+            sums[name] = sums.get(name, 0.0) + float(value)
+        bar.update(1)
+        bar.set_postfix(loss=f"{float(metrics['loss']):.4f}")
+
+    with bar:
+        for idx in batches:
+            windows = _device_fields(dataset[idx], family)  # read while the previous step computes
+            if pending is not None:
+                finish(*pending)
+            state, metrics = train_step(state, normalizer, windows, key)
+            pending = (metrics, windows)
+        finish(*pending)
+    return state, {name: value / len(batches) for name, value in sums.items()}

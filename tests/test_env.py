@@ -1,0 +1,104 @@
+"""The env on both backends: shapes, no NaNs, failure labels and freezing, backend equivalence."""
+
+import numpy as np
+import pytest
+
+from fdm_jax.robots import get_platform
+from fdm_jax.sim.rollout import Simulator
+from fdm_jax.sim.sensors import proprio_dim
+from fdm_jax.terrain.grid import World
+
+RES = 0.05
+
+
+def _flat(size_m=16.0):
+    n = int(size_m / RES) + 1
+    return np.zeros((n, n), np.float32)
+
+
+def _wall_world(wall_x=1.5):
+    """Flat ground with a 1.5 m high wall across the world at x >= wall_x (robots start at x = 0)."""
+    heights = _flat()
+    world = World.from_heights(heights, RES, name="wall")
+    xs = world.origin[0] + RES * np.arange(heights.shape[1])
+    heights[:, xs >= wall_x] = 1.5
+    return World.from_heights(heights, RES, name="wall")
+
+
+@pytest.fixture(scope="module")
+def wall_sim():
+    return Simulator("quadruped", _wall_world(), backend="mujoco")
+
+
+@pytest.fixture(scope="module")
+def wall_run(wall_sim):
+    """Three robots at x = 0 walking at 0.8 m/s towards the wall at x = 1.5, for 4 s."""
+    xy = np.array([[0.0, -2.0], [0.0, 0.0], [0.0, 2.0]])
+    qpos, qvel = wall_sim.standing(xy, np.zeros(3))
+    command = np.tile([[0.8, 0.0, 0.0]], (3, 1)).astype(np.float32)
+    return wall_sim.run(qpos, qvel, lambda t: command, 200)
+
+
+def test_records_have_documented_shapes_and_no_nans(wall_run):
+    n, t = 3, 201
+    p = proprio_dim(get_platform("quadruped").n_joints)
+    expected = {"pos_world": (n, t, 3), "yaw": (n, t), "proprio": (n, t, p), "command": (n, t, 3),
+                "collision": (n, t), "failed": (n, t), "valid": (n, t), "energy": (n, t), "base_vel": (n, t, 6)}
+    assert {k: v.shape for k, v in wall_run.items()} == expected
+    for name, values in wall_run.items():
+        assert np.all(np.isfinite(values)), name
+
+
+def test_walking_into_a_wall_fails_within_one_second_of_contact(wall_run):
+    failed = wall_run["failed"]
+    assert failed[:, -1].all(), "every robot walked into the wall"
+    first_fail = failed.argmax(axis=1)
+    # Contact is first possible when the base box front (0.3 m ahead of the base origin) reaches the wall's
+    # foot: the hfield (and the grid) rise linearly over the last cell before x = 1.5.
+    front_x = wall_run["pos_world"][:, :, 0] + get_platform("quadruped").base_box_half[0]
+    reached = front_x >= 1.5 - RES - 0.02
+    assert reached.any(axis=1).all()
+    first_touch = reached.argmax(axis=1)
+    assert np.all(first_fail >= first_touch) and np.all(first_fail - first_touch <= 50), (first_touch, first_fail)
+
+
+def test_labels_and_state_stay_frozen_after_failure(wall_run):
+    first_fail = wall_run["failed"].argmax(axis=1)
+    observed = {k: v for k, v in wall_run.items() if k != "command"}  # commands are inputs, not frozen
+    for env, t in enumerate(first_fail):
+        for name, values in observed.items():
+            np.testing.assert_array_equal(values[env, t:], np.broadcast_to(values[env, t], values[env, t:].shape),
+                                          err_msg=name)
+
+
+def test_leaving_the_world_ends_an_env_without_failure():
+    heights = np.zeros((int(6 / RES) + 1, int(6 / RES) + 1), np.float32)
+    sim = Simulator("quadruped", World.from_heights(heights, RES), backend="mujoco")
+    qpos, qvel = sim.standing(np.array([[0.0, 0.0]]), np.zeros(1))
+    rec = sim.run(qpos, qvel, lambda t: np.array([[1.0, 0.0, 0.0]], np.float32), 150)
+    assert not rec["valid"][0, -1] and not rec["failed"][0].any()
+
+
+def test_mjx_and_mujoco_backends_agree_over_one_second():
+    """Same model, controller and commands on both engines for 1 s (50 ticks).
+
+    MJX runs float32 and MuJoCo C float64, and contact solving is iterative, so trajectories drift apart
+    slowly; on flat ground over 1 s a few centimetres is the expected size of that drift (prototype: about
+    1 cm), while a frame, sign or timing bug would show up as decimetres or radians.
+    """
+    world = World.from_heights(_flat(8.0), RES)
+    xy = np.array([[0.0, 0.0], [1.0, 1.0]])
+    yaw = np.array([0.0, 0.7])
+    command = np.array([[0.6, 0.2, 0.3], [0.4, -0.2, -0.5]], np.float32)
+    runs = {}
+    for backend in ("mujoco", "mjx"):
+        sim = Simulator("quadruped", world, backend=backend)
+        qpos, qvel = sim.standing(xy, yaw)
+        runs[backend] = sim.run(qpos, qvel, lambda t: command, 50)
+    c, j = runs["mujoco"], runs["mjx"]
+    assert np.abs(c["pos_world"] - j["pos_world"]).max() < 0.03
+    dyaw = np.angle(np.exp(1j * (c["yaw"] - j["yaw"])))
+    assert np.abs(dyaw).max() < 0.05
+    # Both walked (from standing, under the gait's acceleration limit, 1 s covers about 0.1-0.2 m):
+    # agreement is not just two robots standing still.
+    assert np.linalg.norm(c["pos_world"][:, -1, :2] - c["pos_world"][:, 0, :2], axis=-1).min() > 0.08

@@ -1,0 +1,99 @@
+"""Prediction metrics on constructed predictions with known answers."""
+
+import numpy as np
+import pytest
+
+from fdm_jax.eval import metrics
+
+
+def test_position_error_is_xy_distance_ignoring_heading():
+    true = np.zeros((1, 2, 4))
+    pred = np.array([[[3.0, 4.0, 1.0, 0.0], [0.0, -2.0, 0.0, -1.0]]])
+    np.testing.assert_allclose(metrics.position_errors(pred, true), [[5.0, 2.0]])
+
+
+def test_position_error_rejects_mismatched_shapes():
+    with pytest.raises(ValueError, match="do not match"):
+        metrics.position_errors(np.zeros((2, 10, 4)), np.zeros((2, 9, 4)))
+
+
+def test_a_window_fails_if_any_step_exceeds_the_threshold():
+    prob = np.array([
+        [0.1, 0.2, 0.51, 0.0],  # one step above 0.5
+        [0.5, 0.5, 0.5, 0.5],  # never strictly above
+        [0.0, 0.0, 0.0, 0.9],  # the last step
+    ])
+    np.testing.assert_array_equal(metrics.predicted_failing(prob), [True, False, True])
+    np.testing.assert_array_equal(metrics.truly_failing(prob > 0.5), [True, False, True])
+
+
+def test_failure_scores_on_known_counts():
+    # 3 true positives, 1 false positive, 2 false negatives, 4 true negatives.
+    predicted = np.array([1, 1, 1, 1, 0, 0, 0, 0, 0, 0], bool)
+    actual = np.array([1, 1, 1, 0, 1, 1, 0, 0, 0, 0], bool)
+    scores = metrics.failure_scores(predicted, actual)
+    assert (scores["tp"], scores["fp"], scores["fn"], scores["tn"]) == (3, 1, 2, 4)
+    assert scores["precision"] == pytest.approx(0.75)
+    assert scores["recall"] == pytest.approx(0.6)
+    assert scores["accuracy"] == pytest.approx(0.7)
+    assert scores["f1"] == pytest.approx(2 * 0.75 * 0.6 / (0.75 + 0.6))
+
+
+def test_undefined_scores_are_none():
+    never = np.zeros(4, bool)
+    some = np.array([1, 0, 0, 0], bool)
+    no_prediction = metrics.failure_scores(never, some)
+    assert no_prediction["precision"] is None
+    assert no_prediction["recall"] == 0.0 and no_prediction["f1"] == 0.0
+    assert no_prediction["accuracy"] == pytest.approx(0.75)
+    nothing_at_all = metrics.failure_scores(never, never)
+    assert nothing_at_all["recall"] is None and nothing_at_all["f1"] is None
+    assert nothing_at_all["accuracy"] == 1.0
+
+
+def test_error_summary_quantile_mean_std():
+    errors = np.arange(101, dtype=float)  # 0, 1, ..., 100 m
+    summary = metrics.error_summary(errors)
+    assert summary["mean"] == pytest.approx(50.0)
+    assert summary["std"] == pytest.approx(np.sqrt((101**2 - 1) / 12))
+    assert summary["q95"] == pytest.approx(95.0)
+    assert summary["windows"] == 101
+    assert metrics.error_summary(np.zeros(0)) == {"mean": None, "std": None, "q95": None, "windows": 0}
+
+
+def test_method_metrics_on_constructed_predictions():
+    horizon = 10
+    n_fail, n_pass = 4, 6
+    steps = np.arange(1, horizon + 1) * 0.1
+    # Failing windows err twice as much as passing ones, growing linearly over the steps.
+    errors = np.concatenate([np.tile(2 * steps, (n_fail, 1)), np.tile(steps, (n_pass, 1))])
+    labels = np.zeros((n_fail + n_pass, horizon), bool)
+    labels[:n_fail, 5:] = True
+    prob = np.zeros((n_fail + n_pass, horizon))
+    prob[:3, 7] = 0.9  # 3 of the 4 failing windows found
+    prob[n_fail, 2] = 0.8  # one false alarm
+
+    m = metrics.method_metrics(errors, prob, labels)
+
+    final = np.concatenate([np.full(n_fail, 2.0), np.full(n_pass, 1.0)])
+    assert m["final_error_mean"] == pytest.approx(final.mean())
+    assert m["final_error_std"] == pytest.approx(final.std())
+    assert m["final_error_q95"] == pytest.approx(2.0)
+    np.testing.assert_allclose(m["step_error_mean"], steps * (2 * n_fail + n_pass) / (n_fail + n_pass))
+    assert len(m["step_error_std"]) == horizon
+    assert m["precision"] == pytest.approx(0.75)
+    assert m["recall"] == pytest.approx(0.75)
+    assert m["accuracy"] == pytest.approx(0.8)
+    assert m["f1"] == pytest.approx(0.75)
+    assert m["windows"] == n_fail + n_pass
+    assert m["split"]["failing"]["mean"] == pytest.approx(2.0)
+    assert m["split"]["failing"]["windows"] == n_fail
+    assert m["split"]["not_failing"]["mean"] == pytest.approx(1.0)
+    assert m["split"]["not_failing"]["std"] == pytest.approx(0.0)
+
+
+def test_method_metrics_rejects_empty_and_mismatched_inputs():
+    with pytest.raises(ValueError, match="no windows"):
+        metrics.method_metrics(np.zeros((0, 10)), np.zeros((0, 10)), np.zeros((0, 10), bool))
+    with pytest.raises(ValueError, match="must match"):
+        metrics.method_metrics(np.zeros((3, 10)), np.zeros((3, 9)), np.zeros((3, 10), bool))

@@ -1,0 +1,222 @@
+"""Training: learning on synthetic dynamics, checkpoints (save, load, resume, refusals), NaN handling, CLI."""
+
+import json
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+from fdm_jax.eval.metrics import failure_scores, predicted_failing, truly_failing
+from fdm_jax.models.const_vel import ConstantVelocityModel
+from fdm_jax.models.fdm import FDMConfig
+from fdm_jax.train import checkpoint as ckpt
+from fdm_jax.train.families import get_family
+from fdm_jax.train.losses import FDMLossConfig
+from fdm_jax.train.optim import OptimConfig, make_optimizer, make_plateau
+from fdm_jax.train.synthetic import InMemoryDataset, half_command_windows, wall_windows
+from fdm_jax.train.trainer import NonFiniteLossError, TrainConfig, initial_state, fit, make_train_step
+
+# Same architecture, narrow layers: for the mechanics tests, where learning quality does not matter.
+SMALL = FDMConfig(
+    history_hidden=16, cnn_channels=(4, 8, 8, 16), action_features=8, bottleneck_features=(8, 4),
+    forecast_hidden=16, state_head_features=(32, 16), collision_head_features=(16,),
+)
+
+
+def run_fit(config, train, val, run_dir, epochs, batch_size, resume=False):
+    cfg = TrainConfig(epochs=epochs, batch_size=batch_size, progress=False)
+    return fit("fdm", config, FDMLossConfig(), cfg, train, np.arange(len(train)), val, np.arange(len(val)),
+               run_dir, resume=resume)
+
+
+def final_errors(pose, windows):
+    return np.linalg.norm(pose[:, -1, :2] - windows["future_pose"][:, -1, :2], axis=-1)
+
+
+@pytest.fixture(scope="module")
+def half_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("half") / "run"
+    run_fit(FDMConfig(), half_command_windows(1024, seed=0), half_command_windows(256, seed=1), run_dir, 3, 128)
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("small") / "run"
+    summary = run_fit(SMALL, half_command_windows(256, seed=0), half_command_windows(64, seed=1), run_dir, 2, 64)
+    return run_dir, summary
+
+
+def test_learns_that_the_robot_achieves_half_its_command(half_run):
+    model = ckpt.load_model(half_run)
+    test = half_command_windows(512, seed=2)
+    windows = test[np.arange(len(test))]
+    pose, _ = model.predict(windows)
+    const_pose, _ = ConstantVelocityModel().predict(windows)
+    assert final_errors(pose, windows).mean() < 0.2 * final_errors(const_pose, windows).mean()
+
+
+def test_failure_head_learns_a_visible_wall(tmp_path):
+    run_dir = tmp_path / "run"
+    run_fit(FDMConfig(), wall_windows(1024, seed=0), wall_windows(256, seed=1), run_dir, 4, 128)
+    test = wall_windows(512, seed=2)
+    windows = test[np.arange(len(test))]
+    _, prob = ckpt.load_model(run_dir).predict(windows)
+    scores = failure_scores(predicted_failing(prob), truly_failing(windows["future_failure"]))
+    assert scores["f1"] > 0.9, scores
+
+
+def test_run_directory_records_every_epoch(small_run):
+    run_dir, summary = small_run
+    lines = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [line["epoch"] for line in lines] == [1, 2]
+    assert {"train_loss", "val_loss", "val_final_error_m", "val_f1", "learning_rate"} <= set(lines[0])
+    assert summary["best_val_loss"] == min(line["val_loss"] for line in lines)
+    meta = ckpt.read_run_meta(run_dir)
+    assert meta["platform"] == "quadruped" and meta["input_shapes"]["history_proprio"] == [10, 60]
+
+
+def test_loaded_best_model_reproduces_its_validation_metrics(small_run):
+    run_dir, summary = small_run
+    model = ckpt.load_model(run_dir, "best")
+    val = half_command_windows(64, seed=1)
+    windows = val[np.arange(len(val))]
+    pose, prob = model.predict(windows)
+    assert pose.shape == (64, 10, 4) and prob.shape == (64, 10)
+    best = [json.loads(l) for l in (run_dir / "metrics.jsonl").read_text().splitlines()][summary["best_epoch"] - 1]
+    np.testing.assert_allclose(final_errors(pose, windows).mean(), best["val_final_error_m"], rtol=1e-4)
+    assert model.num_params == sum(np.size(p) for p in jax.tree_util.tree_leaves(model.variables["params"]))
+    # The normalisation statistics travel with the model.
+    proprio = windows["history_proprio"].reshape(-1, 60)
+    train_proprio = half_command_windows(256, seed=0)[np.arange(256)]["history_proprio"].reshape(-1, 60)
+    np.testing.assert_allclose(model.normalizer.proprio_mean, train_proprio.mean(axis=0), atol=1e-5)
+    assert not np.allclose(model.normalizer.proprio_mean, proprio.mean(axis=0), atol=1e-5)
+
+
+def test_resume_continues_as_if_uninterrupted(small_run, tmp_path):
+    run_dir, _ = small_run
+    resumed = tmp_path / "resumed"
+    shutil.copytree(run_dir, resumed)
+    train, val = half_command_windows(256, seed=0), half_command_windows(64, seed=1)
+    run_fit(SMALL, train, val, resumed, 3, 64, resume=True)
+    straight = tmp_path / "straight"
+    run_fit(SMALL, train, val, straight, 3, 64)
+    a = ckpt.load_model(resumed, "last").variables
+    b = ckpt.load_model(straight, "last").variables
+    jax.tree_util.tree_map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), a, b)
+    epochs = [json.loads(l)["epoch"] for l in (resumed / "metrics.jsonl").read_text().splitlines()]
+    assert epochs == [1, 2, 3]
+
+
+def test_an_existing_run_is_not_overwritten(small_run):
+    run_dir, _ = small_run
+    with pytest.raises(ckpt.CheckpointError, match="--resume"):
+        run_fit(SMALL, half_command_windows(64, seed=0), half_command_windows(16, seed=1), run_dir, 1, 32)
+
+
+def test_refuses_another_platform(small_run):
+    run_dir, _ = small_run
+    with pytest.raises(ckpt.CheckpointError, match="quadruped"):
+        ckpt.load_model(run_dir, platform="wheeled")
+
+
+def test_refuses_windows_of_another_input_size(small_run):
+    run_dir, _ = small_run
+    model = ckpt.load_model(run_dir)
+    other = half_command_windows(4, seed=3, proprio_dim=12 + 4 * 4)
+    with pytest.raises(ValueError, match="history_proprio"):
+        model.predict(other[np.arange(4)])
+    with pytest.raises(ckpt.CheckpointError, match="input_shapes"):
+        run_fit(SMALL, other, other, run_dir, 3, 4, resume=True)
+
+
+def test_refuses_a_checkpoint_that_does_not_fit_its_configuration(small_run, tmp_path):
+    run_dir, _ = small_run
+    edited = tmp_path / "edited"
+    shutil.copytree(run_dir, edited)
+    meta = ckpt.read_run_meta(edited)
+    meta["model_config"]["forecast_hidden"] = 32
+    ckpt.write_run_meta(edited, meta)
+    with pytest.raises(ckpt.CheckpointError, match="checkpoint"):
+        ckpt.load_model(edited)
+
+
+def test_refuses_corrupt_files(small_run, tmp_path):
+    run_dir, _ = small_run
+    broken = tmp_path / "broken"
+    shutil.copytree(run_dir, broken)
+    data_files = [p for p in (broken / "checkpoints" / "best").rglob("*") if p.is_file() and "model" in p.parts
+                  and p.stat().st_size > 1000]
+    assert data_files
+    for path in data_files:
+        path.write_bytes(b"\0garbage" * 16)
+    with pytest.raises(ckpt.CheckpointError, match="cannot be read"):
+        ckpt.load_model(broken)
+    (broken / ckpt.RUN_FILE).write_text("{not json")
+    with pytest.raises(ckpt.CheckpointError, match="corrupt"):
+        ckpt.load_model(broken)
+    with pytest.raises(ckpt.CheckpointError, match="not a training run"):
+        ckpt.load_model(tmp_path / "nothing")
+
+
+def with_nan_commands(ds: InMemoryDataset, row: int) -> InMemoryDataset:
+    arrays = {k: v.copy() for k, v in ds.arrays.items()}
+    arrays["commands"][row, 3, 0] = np.nan
+    return InMemoryDataset(arrays, ds.metadata)
+
+
+def test_a_nan_batch_stops_training_with_a_clear_error(tmp_path):
+    train = with_nan_commands(half_command_windows(64, seed=0), row=5)
+    with pytest.raises(NonFiniteLossError, match="commands"):
+        run_fit(SMALL, train, half_command_windows(16, seed=1), tmp_path / "run", 1, 64)
+
+
+def test_a_nan_batch_leaves_the_weights_untouched():
+    family = get_family("fdm")
+    windows = with_nan_commands(half_command_windows(8, seed=0), row=1)[np.arange(8)]
+    shapes = {k: windows[k].shape[1:] for k in family.input_fields}
+    module = family.build(SMALL, shapes)
+    optim = OptimConfig()
+    optimizer, plateau = make_optimizer(optim), make_plateau(optim)
+    state = initial_state(family, module, windows, optimizer, plateau, jax.random.key(0))
+    before = jax.tree_util.tree_map(np.asarray, state.variables)
+    normalizer = family.fit_normalizer(half_command_windows(8, seed=0), np.arange(8))
+    step = make_train_step(family, module, FDMLossConfig(), optimizer, None)
+    fields = {k: windows[k] for k in family.input_fields + ("future_pose", "future_failure")}
+    state, metrics = step(state, normalizer, fields, jax.random.key(1))
+    assert not bool(metrics["finite"])
+    jax.tree_util.tree_map(np.testing.assert_array_equal, jax.tree_util.tree_map(np.asarray, state.variables), before)
+    assert int(state.step) == 0
+
+
+def write_collection(path, ds: InMemoryDataset):
+    """A collection directory as `collect` leaves it, holding the windows of ds."""
+    from fdm_jax.data import storage
+    from fdm_jax.io import write_json_atomic
+    from fdm_jax.terrain.grid import World
+
+    root = storage.create_store(path, World.from_heights(np.zeros((8, 8), np.float32), 0.1))
+    storage.append_windows(root, ds[np.arange(len(ds))])
+    write_json_atomic(path / storage.METADATA_NAME, {"platform": ds.metadata["platform"], "windows": len(ds)})
+    return path
+
+
+def test_train_cli_on_collected_windows(tmp_path):
+    from fdm_jax.train.cli import TrainArgs, train_main
+
+    data = write_collection(tmp_path / "train_data", half_command_windows(128, seed=0))
+    out = tmp_path / "run"
+    summary = train_main(TrainArgs(out=out, data=(data,), epochs=1, batch_size=64, progress=False))
+    assert summary["epochs"] == 1 and summary["num_params"] == 1_076_364
+    assert json.loads((out / "metrics.json").read_text())["best_epoch"] == 1
+    model = ckpt.load_model(out)
+    pose, _ = model.predict(half_command_windows(3, seed=5)[np.arange(3)])
+    assert pose.shape == (3, 10, 4) and np.all(np.isfinite(pose))
+
+
+def test_train_cli_needs_data_or_rounds(tmp_path):
+    from fdm_jax.train.cli import TrainArgs, train_main
+
+    with pytest.raises(ValueError, match="--data"):
+        train_main(TrainArgs(out=tmp_path / "run"))
