@@ -102,3 +102,21 @@ def test_mjx_and_mujoco_backends_agree_over_one_second():
     # Both walked (from standing, under the gait's acceleration limit, 1 s covers about 0.1-0.2 m):
     # agreement is not just two robots standing still.
     assert np.linalg.norm(c["pos_world"][:, -1, :2] - c["pos_world"][:, 0, :2], axis=-1).min() > 0.08
+
+
+def test_wheeled_pressed_against_a_wall_fails_by_stalling():
+    """Its wheels reach past its base box, so it can push against a wall without base contact: the
+    stall label (commanded forward, no progress for 1 s, obstacle ahead) must catch it."""
+    sim = Simulator("wheeled", _wall_world(), backend="mujoco")
+    assert sim.cfg.failure.stall_enabled
+    qpos, qvel = sim.standing(np.array([[0.0, 0.0]]), np.zeros(1))
+    rec = sim.run(qpos, qvel, lambda t: np.array([[0.8, 0.0, 0.0]], np.float32), 300)
+    speed = np.linalg.norm(np.diff(rec["pos_world"][0, :, :2], axis=0), axis=-1) / 0.02
+    assert rec["failed"][0, -1]
+    first_fail = rec["failed"][0].argmax()
+    started = (speed > 0.3).argmax()
+    stopped = started + (speed[started:] < 0.05).argmax()
+    # It drove up to the wall (its wheels' front, 0.32 m ahead of the base, at the wall) and was labelled
+    # within 1.5 s of coming to a stop there.
+    assert rec["pos_world"][0, first_fail, 0] > 1.5 - 0.4
+    assert 0 <= first_fail - stopped <= 75, (started, stopped, first_fail)

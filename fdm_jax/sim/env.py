@@ -16,6 +16,8 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import mujoco
+import numpy as np
 from flax import struct
 
 from fdm_jax.robots import Platform
@@ -35,6 +37,27 @@ class EnvConfig:
     failure: failure_lib.FailureConfig = failure_lib.FailureConfig()
     energy: sensors.EnergyConfig = sensors.EnergyConfig()
     edge_margin: float = 1.5
+
+
+def colliders_reach_past_base(model: mujoco.MjModel, body: str = "base") -> bool:
+    """Whether a collider off the base (a wheel, a foot) reaches past the base box ahead or behind in
+    the model's default pose: such a platform can be pressed against a wall without base contact."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
+    rot = data.xmat[base].reshape(3, 3)
+    box_front = max(model.geom_size[g, 0] + abs(model.geom_pos[g, 0]) for g in range(model.ngeom)
+                    if model.geom_bodyid[g] == base and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX)
+    reach = [abs((rot.T @ (data.geom_xpos[g] - data.xpos[base]))[0]) + model.geom_rbound[g]
+             for g in range(model.ngeom)
+             if model.geom_bodyid[g] not in (0, base) and model.geom_contype[g]]
+    return bool(reach) and max(reach) > box_front
+
+
+def default_config(model: mujoco.MjModel) -> EnvConfig:
+    """Stalls count as failures exactly for platforms whose colliders reach past the base box."""
+    failure = dataclasses.replace(EnvConfig.failure, stall_enabled=colliders_reach_past_base(model))
+    return EnvConfig(failure=failure)
 
 
 @struct.dataclass

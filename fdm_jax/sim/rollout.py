@@ -47,16 +47,16 @@ class Simulator:
     """
 
     def __init__(self, platform: Platform | str, world: World, backend: str = "auto",
-                 cfg: env_lib.EnvConfig = env_lib.EnvConfig()):
+                 cfg: env_lib.EnvConfig | None = None):
         self.platform = get_platform(platform) if isinstance(platform, str) else platform
         self.world = world
         self.grid = world.grid()
-        self.cfg = cfg
         self.model = build_model(self.platform.mjcf_path, world)
+        self.cfg = cfg or env_lib.default_config(self.model)
         self.backend = make_backend(backend, self.model)
         # The terrain is an argument of every compiled function, not a constant baked into it.
         self.terrain = env_lib.Terrain(self.grid, BoxColliders.from_model(self.model, "base"))
-        p, c = self.platform, cfg
+        p, c = self.platform, self.cfg
         self._reset = jax.jit(jax.vmap(lambda t, q, v: env_lib.reset(p, t, c, q, v), in_axes=(None, 0, 0)))
         self._control = jax.vmap(functools.partial(env_lib.control, p), in_axes=(None, 0, 0, 0, 0))
         self._observe = jax.vmap(lambda t, *a: env_lib.observe(p, t, c, *a), in_axes=(None, 0, 0, 0, 0, 0, 0))
