@@ -6,8 +6,9 @@ STAMP := $(VENV)/.installed
 OUT ?= out
 # Two CPU devices let the sharding code run on this machine's cores.
 export XLA_FLAGS ?= --xla_force_host_platform_device_count=2
+FDM := $(PY) -m fdm_jax
 
-.PHONY: setup test run collect bench clean
+.PHONY: setup test run collect train eval navigate bench clean
 
 setup: $(STAMP)
 
@@ -20,14 +21,27 @@ $(STAMP): pyproject.toml
 test: setup
 	$(PY) -m pytest -q tests
 
-collect: setup
-	$(PY) -m fdm_jax collect --preset demo --platform quadruped --world train --out $(OUT)/data/train --overwrite
-
+# The main job at demo scale: collect, train, evaluate against the baselines, plan; prints the tables.
 run: setup
-	$(PY) -m fdm_jax collect --preset demo --platform quadruped --world train --out $(OUT)/data/train --overwrite
+	$(PY) experiments/comparison.py --scale demo --out $(OUT)
+	$(MAKE) --no-print-directory navigate
+
+collect: setup
+	$(FDM) collect --preset demo --platform quadruped --world train --out $(OUT)/data/train --resume
+
+train: collect
+	$(FDM) train --preset demo --data $(OUT)/data/train --model fdm --out $(OUT)/runs/fdm --resume
+
+eval: setup
+	$(PY) experiments/comparison.py --scale demo --out $(OUT)
+
+navigate: setup
+	$(PY) experiments/navigation.py --scale demo --out $(OUT)
 
 bench: setup
-	$(PY) -m fdm_jax bench collect --json $(OUT)/bench_collect.json
+	$(FDM) bench collect --json $(OUT)/bench_collect.json
+	$(FDM) bench train --json $(OUT)/bench_train.json
+	$(FDM) bench plan --json $(OUT)/bench_plan.json
 
 clean:
 	rm -rf $(OUT)

@@ -50,6 +50,10 @@ def _bench(args: BenchArgs):
 
 
 def main() -> None:
+    from absl import logging as absl_logging
+
+    # orbax reports every read-only checkpoint open as a warning; the CLI's own summary says what matters.
+    absl_logging.set_verbosity(absl_logging.ERROR)
     from fdm_jax.data.collect import CollectArgs
     from fdm_jax.eval.report import EvalArgs
     from fdm_jax.train.cli import TrainArgs

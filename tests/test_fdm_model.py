@@ -195,3 +195,13 @@ def test_synthetic_wall_labels_are_frozen_after_failure_and_follow_the_wall():
         np.testing.assert_array_equal(w["future_pose"][i, first:], np.repeat(w["future_pose"][i, first:first + 1], 10 - first, 0))
     walls = (w["height_scan"] == 1.5).any(axis=(1, 2))
     assert not failing[~walls].any()  # nothing fails without a wall
+
+
+def test_max_pool_equals_flax_max_pool():
+    import flax.linen as nn
+
+    from fdm_jax.models.fdm import max_pool_same
+
+    x = jax.random.normal(jax.random.key(0), (2, 54, 40, 3))
+    expected = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
+    np.testing.assert_array_equal(max_pool_same(x), expected)

@@ -220,3 +220,31 @@ def test_train_cli_needs_data_or_rounds(tmp_path):
 
     with pytest.raises(ValueError, match="--data"):
         train_main(TrainArgs(out=tmp_path / "run"))
+
+
+def test_occlusion_hides_what_lies_behind_a_wall():
+    from fdm_jax.train.augment import AugmentConfig, occlusion_mask
+
+    scan = np.zeros((2, 60, 46), np.float32)  # flat ground 0.5 m below the base
+    scan[1, :, 20:22] = 1.0  # a 0.5 m wall (above the cameras) at x = 1.5 .. 1.6 m
+    occluded = np.asarray(occlusion_mask(jax.numpy.asarray(scan), AugmentConfig()))
+    assert not occluded[0].any()
+    assert not occluded[1, 30, :21].any()  # up to the wall's face
+    assert occluded[1, 30, 22:].all()  # everything behind it
+
+
+def test_augmentation_noise_stays_within_its_ranges():
+    from fdm_jax.train.augment import NO_HIT, AugmentConfig, augment_batch, proprio_noise_scale
+
+    cfg = AugmentConfig(max_missing_patches=0, occluded_fraction=0.0)
+    windows = half_command_windows(16, seed=0)[np.arange(16)]
+    windows["height_scan"][:, :5] = NO_HIT
+    out = augment_batch(jax.random.key(0), windows, cfg)
+    noise = np.asarray(out["history_proprio"]) - windows["history_proprio"]
+    scale = proprio_noise_scale(cfg, 60)
+    assert np.all(np.abs(noise) <= scale + 1e-6)
+    assert np.all(noise[..., scale == 0] == 0)  # commands and actions are known exactly
+    assert np.abs(noise[..., scale > 0]).max() > 0.5 * scale.max()
+    scan_noise = np.asarray(out["height_scan"]) - windows["height_scan"]
+    assert np.all(np.asarray(out["height_scan"])[:, :5] == NO_HIT)  # no hit stays no hit
+    assert np.abs(scan_noise).max() <= cfg.height_scan_noise + 1e-6

@@ -55,6 +55,17 @@ class InputSpec:
         )
 
 
+def example_inputs(spec: InputSpec) -> dict:
+    """One all-zero window of every input field ([1, ...], float32), e.g. for `FDM.init` or `jax.eval_shape`."""
+    shapes = {
+        "history_state": (spec.history_len, spec.state_dim),
+        "history_proprio": (spec.history_len, spec.proprio_dim),
+        "height_scan": tuple(spec.scan_shape),
+        "commands": (spec.horizon, spec.command_dim),
+    }
+    return {name: jnp.zeros((1,) + shape, jnp.float32) for name, shape in shapes.items()}
+
+
 @dataclasses.dataclass(frozen=True)
 class FDMConfig:
     """Architecture of the FDM; defaults are the paper's listing (REFERENCE.md, Model)."""

@@ -164,7 +164,9 @@ def augment_batch(key: jax.Array, batch: dict, cfg: AugmentConfig) -> dict:
     # The line-of-sight test is the costly part, so it runs only on the leading share of the batch; batches
     # are shuffled, so which windows that is stays random.
     n_occluded = int(round(cfg.occluded_fraction * n))
-    occluded = jnp.zeros(scan.shape, bool).at[:n_occluded].set(occlusion_mask(scan[:n_occluded], cfg))
+    occluded = jnp.zeros(scan.shape, bool)
+    if n_occluded:
+        occluded = occluded.at[:n_occluded].set(occlusion_mask(scan[:n_occluded], cfg))
     missing = missing_patch_mask(keys[2], n, cfg)
     scan = jnp.where(occluded | missing, NO_HIT, noisy)
     return {**batch, "history_proprio": proprio, "height_scan": scan}

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fdm_jax.models import fdm as fdm_lib
+from fdm_jax.models import kim as kim_lib
 from fdm_jax.train.augment import augment_batch
 from fdm_jax.train.losses import FDMLossConfig, fdm_loss
 from fdm_jax.train.normalize import fit_fdm_normalizer
@@ -107,6 +108,28 @@ FDM_FAMILY = ModelFamily(
     default_batch_size=2048,
 )
 register_family(FDM_FAMILY)
+
+# Kim et al. (2022): lidar + history MLP setting an LSTM's cell state; its own loss and Adam 3e-4, batch 512.
+# No augmentation: the paper's noise model is defined on our inputs (proprioception, height scan).
+KIM_FAMILY = ModelFamily(
+    name="kim",
+    config_type=kim_lib.KimConfig,
+    loss_config_type=kim_lib.KimLossConfig,
+    input_fields=kim_lib.INPUT_FIELDS,
+    build=kim_lib.build,
+    init=kim_lib.init_variables,
+    apply_train=kim_lib.apply_train,
+    apply_eval=kim_lib.apply_eval,
+    loss=kim_lib.kim_loss,
+    predict=kim_lib.predictions,
+    fit_normalizer=kim_lib.fit_normalizer,
+    normalize=kim_lib.normalize,
+    normalizer_template=kim_lib.normalizer_template,
+    augment=None,
+    default_learning_rate=kim_lib.KimTrainDefaults.learning_rate,
+    default_batch_size=kim_lib.KimTrainDefaults.batch_size,
+)
+register_family(KIM_FAMILY)
 
 
 def window_shapes(windows: dict, fields: tuple[str, ...]) -> dict[str, tuple[int, ...]]:

@@ -7,6 +7,7 @@ and stops training with `NonFiniteLossError` naming the fields that hold NaN or 
 """
 
 import dataclasses
+import functools
 import json
 import pathlib
 import time
@@ -222,19 +223,11 @@ def fit(
     if resume:
         _check_resumable(ckpt.read_run_meta(run_dir), meta, run_dir)
         template = initial_state(family, module, ckpt.example_windows(shapes), optimizer, plateau, init_key, abstract=True)
-        restored = ckpt.restore_checkpoint(
-            run_dir, "last", {"model": {"variables": template.variables, "normalizer": family.normalizer_template(shapes)},
-                              "train": {"opt_state": template.opt_state, "plateau_state": template.plateau_state, "step": template.step},
-                              "progress": None},
-        )
-        normalizer = jax.tree_util.tree_map(jnp.asarray, restored["model"]["normalizer"])
-        state = TrainState(variables=restored["model"]["variables"], **restored["train"])
-        state = jax.tree_util.tree_map(jnp.asarray, state)
-        progress = restored["progress"]
+        state, normalizer, progress = _restore_last(run_dir, template, family.normalizer_template(shapes))
         _truncate_metrics(run_dir, progress["epoch"])
     else:
         if (run_dir / ckpt.RUN_FILE).exists():
-            raise ckpt.CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it or choose a new --out")
+            raise ckpt.CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it or use a new --out")
         run_dir.mkdir(parents=True, exist_ok=True)
         ckpt.write_run_meta(run_dir, meta)
         normalizer = family.fit_normalizer(train_data, train_indices)
@@ -246,17 +239,19 @@ def fit(
     last_line = None
     for epoch in range(progress["epoch"] + 1, cfg.epochs + 1):
         start = time.perf_counter()
+        shuffle = np.random.default_rng([cfg.seed, epoch])
         state, train_metrics = _train_epoch(train_step, state, normalizer, train_data, train_indices, batch_size,
-                                            np.random.default_rng([cfg.seed, epoch]), step_key, family, epoch, cfg.progress)
-        val = evaluate(eval_step, state.variables, normalizer, val_data, val_indices, min(cfg.eval_batch_size, len(val_indices)), family)
-        state = state.replace(plateau_state=step_plateau(plateau, state.plateau_state, state.variables["params"], val["loss"]))
+                                            shuffle, step_key, family, epoch, cfg.progress)
+        val = evaluate(eval_step, state.variables, normalizer, val_data, val_indices,
+                       min(cfg.eval_batch_size, len(val_indices)), family)
+        plateau_state = step_plateau(plateau, state.plateau_state, state.variables["params"], val["loss"])
+        state = state.replace(plateau_state=plateau_state)
         seconds = time.perf_counter() - start
         improved = progress["best_val_loss"] is None or val["loss"] < progress["best_val_loss"]
         if improved:
             progress = {**progress, "best_epoch": epoch, "best_val_loss": val["loss"]}
         progress = {**progress, "epoch": epoch}
-        model_tree = {"variables": state.variables, "normalizer": normalizer}
-        train_tree = {"opt_state": state.opt_state, "plateau_state": state.plateau_state, "step": state.step}
+        model_tree, train_tree = _checkpoint_trees(state, normalizer)
         if improved:
             ckpt.save_checkpoint(run_dir, "best", epoch, model_tree, train_tree, progress)
         ckpt.save_checkpoint(run_dir, "last", epoch, model_tree, train_tree, progress)
@@ -283,6 +278,22 @@ def fit(
         "last": last_line,
         "num_params": count_params(state.variables["params"]),
     }
+
+
+def _checkpoint_trees(state: TrainState, normalizer) -> tuple[dict, dict]:
+    """(model item: what a predictor needs, train item: what resuming also needs)."""
+    model = {"variables": state.variables, "normalizer": normalizer}
+    train = {"opt_state": state.opt_state, "plateau_state": state.plateau_state, "step": state.step}
+    return model, train
+
+
+def _restore_last(run_dir: pathlib.Path, template: TrainState, normalizer_template):
+    """(state, normalizer, progress) from the run's last checkpoint, restored into the template's structure."""
+    model, train = _checkpoint_trees(template, normalizer_template)
+    restored = ckpt.restore_checkpoint(run_dir, "last", {"model": model, "train": train, "progress": None})
+    as_arrays = functools.partial(jax.tree_util.tree_map, jnp.asarray)
+    state = TrainState(variables=restored["model"]["variables"], **restored["train"])
+    return as_arrays(state), as_arrays(restored["model"]["normalizer"]), restored["progress"]
 
 
 def initial_state(family, module, windows, optimizer, plateau, key, abstract: bool = False) -> TrainState:
