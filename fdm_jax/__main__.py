@@ -1,4 +1,4 @@
-"""Command line: python -m fdm_jax {collect,train,eval,bench} ... (each command's --help lists its fields)."""
+"""Command line: python -m fdm_jax {collect,train,eval,navigate,bench} ... (each command's --help lists its fields)."""
 
 from __future__ import annotations
 
@@ -34,6 +34,11 @@ def _eval(args):
     return eval_main(args)
 
 
+def _navigate(args):
+    from fdm_jax.plan.navigate import navigate_main
+    return navigate_main(args)
+
+
 def _bench(args: BenchArgs):
     if args.what == "collect":
         from fdm_jax.sim.bench import bench_collect as run
@@ -56,12 +61,14 @@ def main() -> None:
     absl_logging.set_verbosity(absl_logging.ERROR)
     from fdm_jax.data.collect import CollectArgs
     from fdm_jax.eval.report import EvalArgs
+    from fdm_jax.plan.navigate import NavigateArgs
     from fdm_jax.train.cli import TrainArgs
 
     commands = {
         "collect": (CollectArgs, _collect),
         "train": (TrainArgs, _train),
         "eval": (EvalArgs, _eval),
+        "navigate": (NavigateArgs, _navigate),
         "bench": (BenchArgs, _bench),
     }
     parsed = tyro.extras.subcommand_cli_from_dict({name: cls for name, (cls, _) in commands.items()})

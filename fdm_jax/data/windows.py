@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Mapping
 
 import jax
 import jax.numpy as jnp
@@ -150,14 +151,51 @@ def select_windows(traj: dict[str, np.ndarray], cfg: WindowConfig,
     return env[keep].astype(np.int64), t0[keep].astype(np.int64)
 
 
+# The record fields a window's history is computed from (`history_features`).
+HISTORY_FIELDS = ("pos_world", "yaw", "collision", "energy", "proprio", "base_vel")
+
+
+def history_features(records: Mapping[str, jnp.ndarray], cfg: WindowConfig) -> dict[str, jnp.ndarray]:
+    """The history inputs of one window from its records: the one definition shared by the training
+    windows (`cut_windows`) and the planner's online observation (`fdm_jax.plan.observe`).
+
+    Args:
+      records: the `HISTORY_FIELDS` of the last history_ticks + 1 ticks, oldest first, ending at t0:
+        pos_world [S, 3] m and yaw [S] rad (world frame), collision [S] bool, energy [S], proprio [S, P],
+        base_vel [S, 6] (S = 19 by default). Pure jnp: jit, vmap (over windows or envs) and scan apply.
+      cfg: the history layout (history_len, history_stride).
+
+    Returns:
+      history_state [H, 6]: x, y, sin yaw, cos yaw in the base frame at t0, collision flag, energy (raw
+        sum torque^2 * 1e-3); history_proprio [H, P]; history_base_vel [H, 6] (linear, angular velocity,
+        base frame); all float32, from the records at ticks t0 - stride * (H - 1 - k).
+    """
+    span = cfg.history_ticks + 1
+    for name in HISTORY_FIELDS:
+        if jnp.shape(records[name])[0] != span:
+            raise ValueError(f"records[{name!r}] holds {jnp.shape(records[name])[0]} ticks; a history needs "
+                             f"the last history_ticks + 1 = {span}, oldest first")
+    picked = {name: jnp.asarray(records[name])[::cfg.history_stride] for name in HISTORY_FIELDS}
+    xy, yaw = picked["pos_world"][:, :2], picked["yaw"]
+    history_state = jnp.concatenate([
+        sensors.pose_in_frame(xy, yaw, xy[-1], yaw[-1]),
+        picked["collision"][:, None].astype(jnp.float32),
+        picked["energy"][:, None].astype(jnp.float32),
+    ], axis=-1).astype(jnp.float32)
+    return {
+        "history_state": history_state,
+        "history_proprio": picked["proprio"].astype(jnp.float32),
+        "history_base_vel": picked["base_vel"].astype(jnp.float32),
+    }
+
+
 def cut_windows(traj: dict[str, np.ndarray], env: np.ndarray, t0: np.ndarray,
                 cfg: WindowConfig) -> dict[str, np.ndarray]:
     """The history and future arrays of the windows starting at (env [M], t0 [M]).
 
     Returns a dict of numpy arrays:
-      history_state [M, H, 6]: x, y, sin yaw, cos yaw in the base frame at t0; collision flag; energy
-        (raw sum torque^2 * 1e-3).
-      history_proprio [M, H, P]; history_base_vel [M, H, 6] (linear, angular velocity, base frame).
+      history_state [M, H, 6], history_proprio [M, H, P], history_base_vel [M, H, 6]: see
+        `history_features`.
       commands [M, F, 3]: the command held during each prediction step.
       future_pose [M, F, 4]: x, y, sin yaw, cos yaw at the end of each step, base frame at t0, frozen
         at the first failure.
@@ -165,32 +203,22 @@ def cut_windows(traj: dict[str, np.ndarray], env: np.ndarray, t0: np.ndarray,
       env_id [M], t0 [M] int32 (env index within `traj`); pose_world_t0 [M, 3]: x, y, yaw.
     """
     pos, yaw = traj["pos_world"], traj["yaw"]
-    hist = t0[:, None] - cfg.history_stride * np.arange(cfg.history_len - 1, -1, -1)[None, :]
+    span = t0[:, None] - np.arange(cfg.history_ticks, -1, -1)[None, :]
     steps = t0[:, None] + cfg.future_stride * np.arange(1, cfg.future_len + 1)[None, :]
     fail_tick = first_failure_tick(traj["failed"])[env][:, None]
     # The env is frozen after its first failure; reading the failure tick makes the labels frozen
     # by construction, whatever the records hold afterwards.
     future = np.minimum(steps, fail_tick)
     e = env[:, None]
-    ref_xy = pos[env, t0, None, :2]
-    ref_yaw = yaw[env, t0, None]
-
-    def in_t0_frame(ticks):
-        return np.asarray(sensors.pose_in_frame(pos[e, ticks, :2], yaw[e, ticks], ref_xy, ref_yaw),
-                          np.float32)
-
-    history_state = np.concatenate([
-        in_t0_frame(hist),
-        traj["collision"][e, hist, None].astype(np.float32),
-        traj["energy"][e, hist, None].astype(np.float32),
-    ], axis=-1)
+    history = jax.vmap(functools.partial(history_features, cfg=cfg))(
+        {name: traj[name][e, span] for name in HISTORY_FIELDS})
+    future_pose = sensors.pose_in_frame(pos[e, future, :2], yaw[e, future], pos[env, t0, None, :2],
+                                        yaw[env, t0, None])
     command_ticks = steps - cfg.future_stride
     return {
-        "history_state": history_state,
-        "history_proprio": traj["proprio"][e, hist].astype(np.float32),
-        "history_base_vel": traj["base_vel"][e, hist].astype(np.float32),
+        **{name: np.asarray(value) for name, value in history.items()},
         "commands": traj["command"][e, command_ticks].astype(np.float32),
-        "future_pose": in_t0_frame(future),
+        "future_pose": np.asarray(future_pose, np.float32),
         "future_failure": steps >= fail_tick,
         "env_id": env.astype(np.int32),
         "t0": t0.astype(np.int32),

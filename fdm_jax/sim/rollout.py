@@ -25,7 +25,7 @@ from fdm_jax.terrain.grid import World
 COMMAND_HOLD_TICKS = 25  # 0.5 s at 50 Hz
 
 
-def _stack_records(records: list, commands: np.ndarray) -> dict[str, np.ndarray]:
+def stack_records(records: list, commands: np.ndarray) -> dict[str, np.ndarray]:
     """[T+1] list of batched TickRecords and the [T, N, 3] commands run -> dict of [N, T+1, ...] arrays.
 
     Record t's command is the one in force during [t, t+1) ticks; the last record repeats the last one.
@@ -75,63 +75,58 @@ class Simulator:
         qpos = self._spawn_qpos(self.grid, jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32))
         return np.asarray(qpos), np.zeros((len(qpos), self.model.nv), np.float32)
 
+    def initial(self, qpos: np.ndarray, qvel: np.ndarray):
+        """(physics, env state) of N envs at (qpos [N, nq], qvel [N, nv])."""
+        state = self._reset(self.terrain, jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
+        return self.backend.init(qpos, qvel), state
+
+    def tick(self, terrain: env_lib.Terrain, phys, state: env_lib.EnvState, command: jnp.ndarray):
+        """One control tick of all envs, pure JAX (MJX backend; use inside jit/scan): (phys, state).
+
+        command: [N, 3]. Frozen envs (failed or ended) keep their physics and state.
+        """
+        after, ctrl = self._control(terrain, state, phys.qpos, phys.qvel, command)
+        new_phys = self.backend.advance(phys, ctrl)
+        new_state = self._observe(terrain, state, after, new_phys.qpos, new_phys.qvel, ctrl, command)
+        return self.backend.select(state.frozen, phys, new_phys), new_state
+
+    def host_tick(self, phys, state: env_lib.EnvState, command) -> tuple:
+        """The same tick with the physics on the host (MuJoCo C backend): (phys, state)."""
+        backend, command = self.backend, jnp.asarray(command, jnp.float32)
+        q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(phys))
+        after, ctrl = self._control_jit(self.terrain, state, q, v, command)
+        new_phys = backend.advance(phys, np.asarray(ctrl))
+        q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(new_phys))
+        new_state = self._observe_jit(self.terrain, state, after, q, v, ctrl, command)
+        return backend.select(np.asarray(state.frozen), phys, new_phys), new_state
+
     def run(self, qpos: np.ndarray, qvel: np.ndarray, command_fn: Callable[[int], np.ndarray],
             n_ticks: int, progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
-        if isinstance(self.backend, MjxBackend):
-            return self._run_mjx(qpos, qvel, command_fn, n_ticks, progress)
-        return self._run_host(qpos, qvel, command_fn, n_ticks, progress)
-
-    def _run_host(self, qpos, qvel, command_fn, n_ticks, progress):
-        backend = self.backend
-        phys = backend.init(qpos, qvel)
-        state = self._reset(self.terrain, jnp.asarray(qpos, jnp.float32),
-                            jnp.asarray(qvel, jnp.float32))
-        records, commands = [state.record], []
-        for tick in range(n_ticks):
-            command = jnp.asarray(command_fn(tick), jnp.float32)
-            q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(phys))
-            after, ctrl = self._control_jit(self.terrain, state, q, v, command)
-            new_phys = backend.advance(phys, np.asarray(ctrl))
-            q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(new_phys))
-            frozen = np.asarray(state.frozen)
-            state = self._observe_jit(self.terrain, state, after, q, v, ctrl, command)
-            phys = backend.select(frozen, phys, new_phys)
-            records.append(state.record)
-            commands.append(np.asarray(command))
-            if progress:
-                progress(tick + 1)
-        return _stack_records(records, np.stack(commands))
-
-    def _run_mjx(self, qpos, qvel, command_fn, n_ticks, progress, chunk_ticks: int = 250):
-        backend = self.backend
-        commands = np.stack([command_fn(t) for t in range(n_ticks)], axis=0)  # [T, N, 3]
-        phys = backend.init(qpos, qvel)
-        state = self._reset(self.terrain, jnp.asarray(qpos, jnp.float32),
-                            jnp.asarray(qvel, jnp.float32))
+        commands = np.stack([command_fn(t) for t in range(n_ticks)]).astype(np.float32)  # [T, N, 3]
+        phys, state = self.initial(qpos, qvel)
         records = [jax.tree.map(np.asarray, state.record)]
-        done = 0
-        while done < n_ticks:
-            chunk = commands[done:done + chunk_ticks]
-            (phys, state), recs = self._scan_mjx(self.terrain, phys, state, jnp.asarray(chunk, jnp.float32))
-            recs = jax.tree.map(np.asarray, recs)
-            records.extend(jax.tree.map(lambda x, i=i: x[i], recs) for i in range(len(chunk)))
-            done += len(chunk)
+        chunk = self.MJX_CHUNK_TICKS if isinstance(self.backend, MjxBackend) else 1
+        for done in range(0, n_ticks, chunk):
+            if chunk == 1:
+                phys, state = self.host_tick(phys, state, commands[done])
+                records.append(state.record)
+            else:
+                (phys, state), recs = self._scan_mjx(self.terrain, phys, state, commands[done:done + chunk])
+                recs = jax.tree.map(np.asarray, recs)
+                records.extend(jax.tree.map(lambda x, i=i: x[i], recs) for i in range(len(recs.yaw)))
             if progress:
-                progress(done)
-        return _stack_records(records, commands)
+                progress(min(done + chunk, n_ticks))
+        return stack_records(records, commands)
+
+    # Ticks per compiled MJX scan: long enough to amortise dispatch, short enough for a progress bar.
+    MJX_CHUNK_TICKS = 250
 
     @functools.cached_property
     def _scan_mjx(self):
-        backend = self.backend
-
         def rollout(terrain, phys, state, commands):
             def tick(carry, command):
-                phys, state = carry
-                after, ctrl = self._control(terrain, state, phys.qpos, phys.qvel, command)
-                new_phys = backend.advance(phys, ctrl)
-                new_state = self._observe(terrain, state, after, new_phys.qpos, new_phys.qvel, ctrl, command)
-                phys = backend.select(state.frozen, phys, new_phys)
-                return (phys, new_state), new_state.record
+                phys, state = self.tick(terrain, *carry, command)
+                return (phys, state), state.record
             return jax.lax.scan(tick, (phys, state), commands)
 
         return jax.jit(rollout)
