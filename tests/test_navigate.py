@@ -12,6 +12,7 @@ import pytest
 
 from fdm_jax.data import windows
 from fdm_jax.plan import mppi, navigate as N, observe
+from fdm_jax.plan.api import planning_model_from_kim
 from fdm_jax.plan.heuristic import heuristic_mppi_config, heuristic_model
 from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS, Simulator
 from fdm_jax.terrain.grid import World
@@ -199,7 +200,7 @@ def test_kim_adapter_predicts_as_the_model():
     commands = rng.normal(size=(4, 10, 3)).astype(np.float32)
     variables = module.init(jax.random.key(0), obs["history_state"][None], obs["history_base_vel"][None],
                             obs["lidar"][None], commands[:1])
-    model = N.planning_model_from_kim(module, variables, shapes)
+    model = planning_model_from_kim(module, variables, shapes)
     pose, prob = mppi.rollout(model, model.params, obs, jnp.asarray(commands))
     batch = {k: np.repeat(v[None], 4, axis=0) for k, v in obs.items()}
     want_pose, want_prob = predictions(module.apply(variables, batch["history_state"], batch["history_base_vel"],

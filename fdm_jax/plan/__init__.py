@@ -5,7 +5,9 @@ from fdm_jax.plan.api import (
     PlanningModel,
     constant_velocity_model,
     make_planner,
+    planning_model,
     planning_model_from_fdm,
+    planning_model_from_kim,
 )
 from fdm_jax.plan.mppi import MPPIConfig, PlanInfo, PlannerState
 from fdm_jax.plan.rewards import RewardConfig
@@ -19,5 +21,7 @@ __all__ = [
     "RewardConfig",
     "constant_velocity_model",
     "make_planner",
+    "planning_model",
     "planning_model_from_fdm",
+    "planning_model_from_kim",
 ]

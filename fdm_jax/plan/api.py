@@ -102,6 +102,35 @@ def planning_model_from_fdm(module, variables, normalizer) -> PlanningModel:
     return PlanningModel(encode, forecast, params=(variables, normalizer), inputs=inputs, name="fdm")
 
 
+def planning_model_from_kim(module, variables, input_shapes: dict) -> PlanningModel:
+    """Wraps the Kim et al. baseline (`fdm_jax.models.kim.KimFDM`) in the planning protocol.
+
+    input_shapes: its per-window input shapes (`TrainedModel.input_shapes`). The encoding is the LSTM cell
+    state [1, 100], shared by every candidate; poses carry no yaw (the model predicts none).
+    """
+    from fdm_jax.models.kim import KimFDM, kim_observation, predictions
+
+    def encode(variables, observation):
+        flat = kim_observation(observation["history_state"][None], observation["history_base_vel"][None],
+                               observation["lidar"][None])
+        return module.apply(variables, flat, method=KimFDM.encode_observation)
+
+    def forecast(variables, cell, commands):
+        return predictions(module.apply(variables, cell, commands, method=KimFDM.forecast))
+
+    inputs = {name: tuple(input_shapes[name]) for name in ("history_state", "history_base_vel", "lidar")}
+    return PlanningModel(encode, forecast, params=variables, inputs=inputs, name="kim")
+
+
+def planning_model(trained) -> PlanningModel:
+    """The planning model of a trained run (`fdm_jax.load_model(RUN_DIR)`), by its model family."""
+    if trained.family.name == "fdm":
+        return planning_model_from_fdm(trained.module, trained.variables, trained.normalizer)
+    if trained.family.name == "kim":
+        return planning_model_from_kim(trained.module, trained.variables, trained.input_shapes)
+    raise ValueError(f"no planning adapter for model family {trained.family.name!r} (known: fdm, kim)")
+
+
 def _is_traced(x) -> bool:
     return isinstance(x, jax.core.Tracer)
 
@@ -211,8 +240,10 @@ class Planner:
         return self._batched_step(self.model.params, state, inputs, goal_xy, jax.random.split(key, batch[0]))
 
 
-def make_planner(model: PlanningModel, config: mppi.MPPIConfig = mppi.MPPIConfig()) -> Planner:
-    """A jitted MPPI planner for `model` (a `PlanningModel`) with `config`."""
+def make_planner(model, config: mppi.MPPIConfig = mppi.MPPIConfig()) -> Planner:
+    """A jitted MPPI planner for `model`, a `PlanningModel` or a trained run from `fdm_jax.load_model`."""
+    if hasattr(model, "family") and hasattr(model, "module"):
+        model = planning_model(model)
     if not isinstance(model, PlanningModel):
         raise ValueError(
             f"make_planner needs a PlanningModel (encode, forecast, params), got {type(model).__name__}; "

@@ -37,7 +37,7 @@ from flax import struct
 
 from fdm_jax.io import write_bytes_atomic, write_json_atomic
 from fdm_jax.plan import mppi, observe
-from fdm_jax.plan.api import PlanningModel, planning_model_from_fdm, select_inputs
+from fdm_jax.plan.api import PlanningModel, planning_model, select_inputs
 from fdm_jax.plan.heuristic import heuristic_mppi_config, heuristic_model
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.sim import env as env_lib
@@ -53,26 +53,6 @@ METRIC_KEYS = ("success_rate", "mpl_success", "mpl_all", "mpt_success", "mpt_all
 
 
 # --- planning models of trained runs --------------------------------------------------------------------
-
-def planning_model_from_kim(module, variables, input_shapes: dict) -> PlanningModel:
-    """Wraps the Kim et al. baseline (`fdm_jax.models.kim.KimFDM`) in the planning protocol.
-
-    input_shapes: its per-window input shapes (`TrainedModel.input_shapes`). The encoding is the LSTM cell
-    state [1, 100], shared by every candidate; poses carry no yaw (the model predicts none).
-    """
-    from fdm_jax.models.kim import KimFDM, kim_observation, predictions
-
-    def encode(variables, observation):
-        flat = kim_observation(observation["history_state"][None], observation["history_base_vel"][None],
-                               observation["lidar"][None])
-        return module.apply(variables, flat, method=KimFDM.encode_observation)
-
-    def forecast(variables, cell, commands):
-        return predictions(module.apply(variables, cell, commands, method=KimFDM.forecast))
-
-    inputs = {name: tuple(input_shapes[name]) for name in ("history_state", "history_base_vel", "lidar")}
-    return PlanningModel(encode, forecast, params=variables, inputs=inputs, name="kim")
-
 
 def kim_mppi_config(base: mppi.MPPIConfig) -> mppi.MPPIConfig:
     """The paper's tuning for the Kim et al. baseline (appendix): half the population, a tenth of the risk
@@ -107,10 +87,7 @@ def load_planner(planner: str, run: pathlib.Path | None,
         raise ValueError(f"--run {run} was trained on platform {trained.platform!r}, not --platform {platform!r}")
     platform = trained.platform
     base = mppi.MPPIConfig.for_platform(platform)
-    if planner == "fdm":
-        return planning_model_from_fdm(trained.module, trained.variables, trained.normalizer), base, platform
-    return (planning_model_from_kim(trained.module, trained.variables, trained.input_shapes),
-            kim_mppi_config(base), platform)
+    return planning_model(trained), (base if planner == "fdm" else kim_mppi_config(base)), platform
 
 
 # --- the policy: MPPI on the online observation ---------------------------------------------------------

@@ -1,0 +1,53 @@
+"""The paper's planning benchmark (table "planning_performance"): three planners on nav2d and nav3d,
+plus the risk-term ablation of our planner.
+
+    python experiments/navigation.py --scale demo  --out out    # after experiments/comparison.py (make navigate)
+    python experiments/navigation.py --scale paper --out out
+
+Uses the runs that experiments/comparison.py trained (OUT/runs/fdm, OUT/runs/kim); writes
+OUT/navigation/{metrics.json, report.md, PNGs}. Rows already in metrics.json are skipped, so an
+interrupted run continues.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from typing import Literal
+
+import tyro
+
+from fdm_jax.plan.navigate import NavigateArgs, navigate_main, read_metrics, report_table
+
+WORLDS = ("nav2d", "nav3d")
+PLANNERS = ("fdm", "kim", "heuristic")
+EPISODES = {"demo": 8, "paper": 80}
+
+
+@dataclasses.dataclass(frozen=True)
+class NavigationArgs:
+    out: pathlib.Path = pathlib.Path("out")
+    scale: Literal["demo", "paper"] = "demo"
+    backend: Literal["auto", "mjx", "mujoco"] = "auto"
+    seed: int = 0
+
+
+def run_navigation(args: NavigationArgs) -> dict:
+    out = args.out / "navigation"
+    episodes = EPISODES[args.scale]
+    for world in WORLDS:
+        for planner in PLANNERS:
+            done = read_metrics(out / "metrics.json").get("worlds", {}).get(world, {})
+            if planner in done:
+                continue
+            run = None if planner == "heuristic" else args.out / "runs" / planner
+            navigate_main(NavigateArgs(world=world, planner=planner, out=out, run=run, episodes=episodes,
+                                       batch_envs=episodes, backend=args.backend, seed=args.seed,
+                                       risk_ablation=planner == "fdm", progress=False))
+    metrics = read_metrics(out / "metrics.json")
+    print(report_table(metrics))
+    return metrics
+
+
+if __name__ == "__main__":
+    run_navigation(tyro.cli(NavigationArgs))
