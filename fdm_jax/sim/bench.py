@@ -78,7 +78,7 @@ def closed_loop_steps_per_s(sim: Simulator, qpos, qvel, seconds: float) -> float
     """Physics steps/s of the env's full closed loop under a constant walking command, after a warm-up."""
     n_ticks = max(1, int(round(seconds / CONTROL_DT)))
     command = np.tile(np.array([[0.6, 0.0, 0.2]], np.float32), (len(qpos), 1))
-    sim.run(qpos, qvel, lambda t: command, min(n_ticks, 5))  # compile
+    sim.run(qpos, qvel, lambda t: command, n_ticks)  # compile (same length: MJX scans compile per length)
     _, wall = _timed(lambda: sim.run(qpos, qvel, lambda t: command, n_ticks))
     return len(qpos) * n_ticks * PHYSICS_STEPS_PER_TICK / wall
 
