@@ -6,8 +6,9 @@ are position servos). Stability comes from roll and pitch feedback and an accele
 
 The perceptive variant reads the terrain as a robot reads its elevation map: each foothold is shifted along
 the heading off step edges and lands at the terrain height, each swing clears the highest terrain between
-lift-off and touchdown, and the body height and pitch follow the footholds. Its reach is capped (``max_step_up``, ``max_pitch``),
-so obstacles taller than that stay obstacles. The blind variant assumes flat ground at the height its stance
+lift-off and touchdown, a touchdown point is kept once the foot is low, and the body height and pitch follow
+a line fitted to the terrain under the body. Its reach is capped (``max_step_up``, ``max_pitch``), so
+obstacles taller than that stay obstacles. The blind variant assumes flat ground at the height its stance
 feet report (forward kinematics).
 
 Per-leg arrays are ordered LF, RF, LH, RH. ``feet_xy_heading`` is in the heading frame (origin at the base,
@@ -37,14 +38,17 @@ class TrotConfig:
     """Gait and feedback parameters (SI units, times in seconds, fractions of a cycle or of swing/stance).
 
     ``kp`` must equal the actuators' kp in the MJCF: it turns the feed-forward torque into a position offset.
+    ``feedforward_fraction`` of the weight is fed forward, the servos' stiffness carries the rest: the full
+    weight kicked the body at touchdown on stairs. ``touchdown_latch``
+    is the swing progress after which the touchdown point is no longer re-planned.
     """
 
     control_dt: float = 0.02
     period: float = 0.36
     swing_fraction: float = 0.4
-    nominal_height: float = 0.46
+    nominal_height: float = 0.50
     perceptive: bool = True
-    swing_clearance: float = 0.10
+    swing_clearance: float = 0.11
     touchdown_depth: float = 0.0
     raibert_gain: float = 0.15
     centrifugal_gain: float = 0.5 * math.sqrt(0.5 / 9.81)
@@ -58,14 +62,17 @@ class TrotConfig:
     attitude_feedback_limit: float = 0.2
     feedforward_ramp: float = 0.2
     mass: float = 50.0
+    feedforward_fraction: float = 0.9
     gravity: float = 9.81
     kp: float = 150.0
     body_filter_time: float = 0.1
     max_pitch: float = 0.5
+    terrain_fit_reach: float = 0.4
+    terrain_fit_samples: int = 9
     foothold_shifts: tuple[float, ...] = (0.0, 0.04, -0.04, 0.08, -0.08, 0.12, -0.12)
     edge_radius: float = 0.06
     edge_tolerance: float = 0.03
-    shank_reach: float = 0.16
+    shank_reach: float = 0.08
     shank_tolerance: float = 0.03
     apex_margin: float = 0.04
     apex_samples: int = 12
@@ -74,6 +81,7 @@ class TrotConfig:
     forward_start: float = 0.15
     forward_end: float = 0.85
     descend_start: float = 0.5
+    touchdown_latch: float = 0.7
 
 
 def perceptive_config() -> TrotConfig:
@@ -96,6 +104,7 @@ class TrotState:
     feet_xy_heading: [4, 2] foot targets, heading frame, metres.
     feet_z_world: [4] foot-centre targets, world z, metres.
     liftoff_world: [4, 3] where each foot last lifted off.
+    touchdown_world: [4, 3] each foot's planned touchdown point, foot centre, world.
     body_height: [] filtered base height target, world z.
     body_pitch: [] filtered base pitch target, rad.
     ground_z: [] blind ground estimate from the stance feet, world z.
@@ -107,6 +116,7 @@ class TrotState:
     feet_xy_heading: jnp.ndarray
     feet_z_world: jnp.ndarray
     liftoff_world: jnp.ndarray
+    touchdown_world: jnp.ndarray
     body_height: jnp.ndarray
     body_pitch: jnp.ndarray
     ground_z: jnp.ndarray
@@ -151,15 +161,17 @@ def _leg_phases(cfg: TrotConfig, phase):
     return local, local < cfg.swing_fraction
 
 
-def _body_targets(cfg: TrotConfig, geometry, footholds_heading: jnp.ndarray):
-    """Unfiltered (height world z, pitch rad) targets that follow the footholds [4, 3] (xy heading frame,
-    foot-centre z world): the base rides ``nominal_height`` over their mean and pitches with the line from
-    the hind to the front footholds, so every leg keeps its nominal length on stairs and slopes."""
-    height = jnp.mean(footholds_heading[:, 2]) - geometry.foot_radius + cfg.nominal_height
-    front, hind = footholds_heading[0:2].mean(axis=0), footholds_heading[2:4].mean(axis=0)
-    slope = (front[2] - hind[2]) / jnp.maximum(front[0] - hind[0], 0.1)
+def _body_targets(cfg: TrotConfig, terrain, base_xy: jnp.ndarray, yaw):
+    """Unfiltered (height world z, pitch rad) targets from the terrain under the body: the base rides
+    ``nominal_height`` over the mean terrain height along the heading and pitches with the line fitted to
+    it, so the legs keep their nominal length on stairs and slopes and the body pitches before the feet
+    get there."""
+    along = jnp.linspace(-cfg.terrain_fit_reach, cfg.terrain_fit_reach, cfg.terrain_fit_samples)
+    heading = jnp.array([jnp.cos(yaw), jnp.sin(yaw)])
+    heights = terrain(base_xy + along[:, None] * heading)
+    slope = jnp.sum(along * (heights - heights.mean())) / jnp.sum(along * along)
     pitch = jnp.clip(-jnp.arctan(slope), -cfg.max_pitch, cfg.max_pitch)
-    return height, pitch
+    return heights.mean() + cfg.nominal_height, pitch
 
 
 def _foothold(cfg: TrotConfig, terrain, target_xy: jnp.ndarray, heading: jnp.ndarray, knee) -> jnp.ndarray:
@@ -243,7 +255,7 @@ def _gravity_feedforward(cfg, geometry, joints, rot, feet_xy_base, weights):
     """
     lever = weights / (jnp.linalg.norm(feet_xy_base, axis=-1) + 0.05)
     share = lever / jnp.maximum(lever.sum(), 1e-6) * jnp.minimum(weights.sum(), 1.0)
-    force = cfg.mass * cfg.gravity * share
+    force = cfg.feedforward_fraction * cfg.mass * cfg.gravity * share
     push_base = -force[:, None] * rot[2][None, :]  # the foot pushes the ground down: world -z in base axes
     jac = legs_jacobian(geometry, joints)
     return jnp.einsum("lij,li->lj", jac, push_base).reshape(12)
@@ -282,6 +294,7 @@ def trot_init(cfg: TrotConfig, geometry: QuadrupedGeometry, qpos: jnp.ndarray) -
         feet_xy_heading=rotate_2d(feet[:, 0:2] - qpos[0:2], -yaw),
         feet_z_world=feet_z,
         liftoff_world=feet.at[:, 2].set(feet_z),
+        touchdown_world=feet.at[:, 2].set(feet_z),
         body_height=qpos[2],
         body_pitch=jnp.zeros(()),
         ground_z=jnp.mean(feet[:, 2]) - geometry.foot_radius,
@@ -326,11 +339,12 @@ def trot_step(cfg: TrotConfig, geometry: QuadrupedGeometry, state: TrotState, qp
     t_swing = cfg.swing_fraction * cfg.period
     progress = local / cfg.swing_fraction
     swing_left = jnp.clip(1.0 - progress, 0.0, 1.0) * t_swing
-    touchdown = _touchdown_targets(cfg, geometry, terrain, cmd, vel_heading, base_xy, yaw, state.body_pitch,
-                                   jnp.where(swinging, swing_left, 0.0))
-    footholds = jnp.where(swinging[:, None], touchdown, stance_world)
-    footholds_heading = jnp.concatenate([rotate_2d(footholds[:, 0:2] - base_xy, -yaw), footholds[:, 2:3]], -1)
-    height_raw, pitch_raw = _body_targets(cfg, geometry, footholds_heading)
+    planned = _touchdown_targets(cfg, geometry, terrain, cmd, vel_heading, base_xy, yaw, state.body_pitch,
+                                 jnp.where(swinging, swing_left, 0.0))
+    # Late in swing the foot is low: a re-planned foothold (a jump to another step) would drag it into a riser.
+    latched = (swinging & (progress >= cfg.touchdown_latch)) | landing
+    touchdown = jnp.where(latched[:, None], state.touchdown_world, planned)
+    height_raw, pitch_raw = _body_targets(cfg, terrain, base_xy, yaw)
     body_height = state.body_height + alpha * (height_raw - state.body_height)
     body_pitch = state.body_pitch + alpha * (pitch_raw - state.body_pitch)
     swing_world = jax.vmap(lambda a, b, s: _swing_point(cfg, geometry, terrain, a, b, s))(
@@ -351,6 +365,7 @@ def trot_step(cfg: TrotConfig, geometry: QuadrupedGeometry, state: TrotState, qp
 
     new_state = TrotState(
         phase=phase, command=cmd, velocity_integral=integral, feet_xy_heading=feet_xy_heading,
-        feet_z_world=feet_world[:, 2], liftoff_world=liftoff, body_height=body_height, body_pitch=body_pitch,
+        feet_z_world=feet_world[:, 2], liftoff_world=liftoff, touchdown_world=touchdown,
+        body_height=body_height, body_pitch=body_pitch,
         ground_z=ground_z)
     return new_state, ctrl
