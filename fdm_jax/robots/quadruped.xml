@@ -8,7 +8,8 @@
      other (conaffinity 0). -->
 <mujoco model="quadruped">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.005" solver="Newton" integrator="implicitfast"/>
+  <!-- Newton converges in a few iterations here; the cap bounds what vmapped MJX pays for its slowest env. -->
+  <option timestep="0.005" solver="Newton" integrator="implicitfast" iterations="10" ls_iterations="20"/>
 
   <default>
     <!-- The main default also reaches the terrain geom that scene.build_model adds: keep its contacts. -->
@@ -102,6 +103,13 @@
       </body>
     </body>
   </worldbody>
+
+  <!-- The base box is the failure volume (fdm_jax.sim.failure tests it against the height grid every tick)
+       but does not collide with the terrain: the env freezes at its first contact, so its contact forces would
+       never act, and box-hfield is by far MJX's most expensive pair (measured: 125 vs 8100 steps/s). -->
+  <contact>
+    <exclude body1="world" body2="base"/>
+  </contact>
 
   <actuator>
     <position name="LF_HAA" joint="LF_HAA"/>
