@@ -248,3 +248,27 @@ def test_augmentation_noise_stays_within_its_ranges():
     scan_noise = np.asarray(out["height_scan"]) - windows["height_scan"]
     assert np.all(np.asarray(out["height_scan"])[:, :5] == NO_HIT)  # no hit stays no hit
     assert np.abs(scan_noise).max() <= cfg.height_scan_noise + 1e-6
+
+
+def test_planner_driven_collection_uses_the_current_model(tmp_path):
+    """Later training rounds mix in envs driven by MPPI with the run's own model (the paper's 0 -> 40 %)."""
+    from fdm_jax.data import open_dataset
+    from fdm_jax.data.collect import CollectArgs, collect_main
+    from fdm_jax.data.storage import open_store
+    from fdm_jax.train.cli import TrainArgs, train_main
+
+    run = tmp_path / "run"
+    train_main(TrainArgs(out=run, data=(write_collection(tmp_path / "d", half_command_windows(64, seed=0)),),
+                         epochs=1, batch_size=64, progress=False))
+    out = tmp_path / "mixed"
+    meta = collect_main(CollectArgs(platform="quadruped", world="plane", out=out, envs=4, seconds=6.0,
+                                    batch_envs=4, backend="mujoco", planner_share=0.5, planner_run=run,
+                                    progress=False))
+    assert meta["planner_share"] == 0.5 and len(open_dataset(out)) >= 0
+    commands = np.asarray(open_store(out)["trajectories"]["command"])  # [envs, T, 3]
+    random_envs, planned_envs = commands[:2], commands[2:]
+    # The planner's commands stay in its own ranges and are held for one 0.5 s prediction step each.
+    assert np.all(planned_envs[..., 0] <= 1.0 + 1e-6) and np.all(np.abs(planned_envs[..., 2]) <= 0.66 + 1e-6)
+    steps = planned_envs[:, :-1].reshape(2, -1, 25, 3)
+    np.testing.assert_array_equal(steps, np.broadcast_to(steps[:, :, :1], steps.shape))
+    assert not np.allclose(random_envs, planned_envs)

@@ -85,6 +85,10 @@ class CollectArgs:
     """Delete an existing collection at --out first."""
     resume: bool = False
     """Continue the interrupted collection at --out (same arguments)."""
+    planner_share: float = 0.0
+    """Share of envs driven by the MPPI planner towards random goals instead of random commands."""
+    planner_run: pathlib.Path | None = None
+    """Training run whose model the planner uses (needed when --planner-share > 0)."""
     progress: bool = True
     """Show a progress bar (sim-seconds and windows)."""
 
@@ -111,6 +115,10 @@ def resolve_args(args: CollectArgs) -> CollectArgs:
     for name, value in (("envs", envs), ("seconds", seconds), ("batch_envs", batch_envs)):
         if not value > 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    if not 0.0 <= args.planner_share <= 1.0:
+        raise ValueError(f"--planner-share must be in [0, 1], got {args.planner_share}")
+    if args.planner_share > 0 and args.planner_run is None:
+        raise ValueError("--planner-share > 0 needs --planner-run RUN_DIR (the model the planner plans with)")
     if args.windows_per_env_s < 0:
         raise ValueError(f"--windows-per-env-s must be >= 0, got {args.windows_per_env_s}")
     cfg = window_config(args)
@@ -136,8 +144,9 @@ def n_records(seconds: float, cfg: windows_lib.WindowConfig) -> int:
 
 def run_identity(args: CollectArgs) -> dict:
     """The arguments that determine the data (a resumed run must match them)."""
-    return {k: v for k, v in dataclasses.asdict(args).items()
-            if k not in ("out", "overwrite", "resume", "progress")}
+    identity = {k: v for k, v in dataclasses.asdict(args).items()
+                if k not in ("out", "overwrite", "resume", "progress")}
+    return {**identity, "planner_run": None if args.planner_run is None else str(args.planner_run)}
 
 
 def _is_collection(path: pathlib.Path) -> bool:
@@ -174,10 +183,38 @@ def package_versions() -> dict[str, str]:
     return {name: importlib.metadata.version(name) for name in VERSIONED_PACKAGES}
 
 
-def default_simulate(platform: str, world: World, backend: str) -> SimulateFn:
-    """The real rollout, with one Simulator (compiled once) shared by all batches."""
+def default_simulate(platform: str, world: World, backend: str, planner_share: float = 0.0,
+                     planner_run: pathlib.Path | None = None) -> SimulateFn:
+    """The real rollout, with one Simulator (compiled once) shared by all batches.
+
+    With planner_share > 0, that share of each batch's envs is driven by MPPI with the model of
+    planner_run towards random goals (the paper's later rounds), the rest by random commands.
+    """
     simulator = rollout.Simulator(platform, world, backend)
-    return functools.partial(rollout.simulate, simulator=simulator)
+    random_commands = functools.partial(rollout.simulate, simulator=simulator)
+    if planner_share <= 0:
+        return random_commands
+    from fdm_jax.plan.api import planning_model
+    from fdm_jax.plan.mppi import MPPIConfig
+    from fdm_jax.plan.navigate import planner_commands_rollout
+    from fdm_jax.train.checkpoint import load_model
+
+    model = planning_model(load_model(planner_run, which="last", platform=platform))
+    mppi_cfg = MPPIConfig.for_platform(platform)
+
+    def mixed(platform, world, backend, key, n_envs, seconds, progress=None):
+        n_planned = int(round(planner_share * n_envs))
+        random_key, planner_key = jax.random.split(key)
+        parts = []
+        if n_envs - n_planned:
+            parts.append(random_commands(platform, world, backend, random_key, n_envs - n_planned, seconds,
+                                         progress=progress))
+        if n_planned:
+            parts.append(planner_commands_rollout(simulator, model, mppi_cfg, planner_key, n_planned, seconds,
+                                                  progress=progress))
+        return {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
+
+    return mixed
 
 
 def batch_windows(traj: dict[str, np.ndarray], world: World, env_start: int, rng: np.random.Generator,
@@ -227,7 +264,8 @@ def collect_main(args: CollectArgs, simulate: SimulateFn | None = None) -> dict:
         root = storage.open_store(out, mode="r+")
         world = storage.read_world(root)
         storage.truncate_windows(root, progress["windows"])
-    simulate = simulate or default_simulate(args.platform, world, args.backend)
+    simulate = simulate or default_simulate(args.platform, world, args.backend, args.planner_share,
+                                            args.planner_run)
 
     n_batches = -(-args.envs // args.batch_envs)
     started = time.perf_counter()

@@ -76,6 +76,9 @@ class TrainArgs:
     seconds: float | None = None
     """Simulated seconds per env per round (default: the collect preset's)."""
     backend: Literal["auto", "mjx", "mujoco"] = "auto"
+    planner_share: float = 0.4
+    """With --rounds: share of envs driven by MPPI with the current model in the last round (rising
+    linearly from 0 in the first round, as in the paper)."""
     seed: int = 0
     resume: bool = False
     """Continue the run in --out from its last checkpoint."""
@@ -135,10 +138,12 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict
     summary = None
     for round_index in range(rounds):
         data_dir = args.out / "rounds" / f"round_{round_index}"
+        share = args.planner_share * round_index / max(rounds - 1, 1)
         collect_main(CollectArgs(
             platform=args.platform, world=args.world, out=data_dir, envs=args.envs, seconds=args.seconds,
             backend=args.backend, seed=args.seed + round_index, preset=args.preset,
             resume=data_dir.exists(), progress=args.progress,
+            planner_share=share, planner_run=args.out if share > 0 else None,
         ))
         train_data = _open([data_dir])
         train_idx, val_data, val_idx = _splits(train_data, args.val, args.val_fraction, args.seed + round_index)
