@@ -36,12 +36,16 @@ class Scale:
     test_envs: int
     test_seconds: float
     epochs: int
+    batch_size: int
 
 
 SCALES = {
-    "demo": Scale(train_envs=128, train_seconds=30.0, rounds=0, test_envs=48, test_seconds=20.0, epochs=8),
+    # A few thousand windows: small batches give enough optimiser steps in a few minutes per model.
+    "demo": Scale(train_envs=128, train_seconds=30.0, rounds=0, test_envs=32, test_seconds=20.0, epochs=12,
+                  batch_size=64),
     # REFERENCE.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; 50k test windows per world.
-    "paper": Scale(train_envs=10_000, train_seconds=20.0, rounds=15, test_envs=6_000, test_seconds=20.0, epochs=8),
+    "paper": Scale(train_envs=10_000, train_seconds=20.0, rounds=15, test_envs=6_000, test_seconds=20.0, epochs=8,
+                   batch_size=2048),
 }
 
 
@@ -71,8 +75,9 @@ def train(args: ComparisonArgs, scale: Scale, out: pathlib.Path, train_data: tup
           model: str, ablation: str = "none") -> None:
     if _complete(out, "metrics.json"):
         return
+    batch_size = scale.batch_size if model == "fdm" else None  # Kim et al. keep their own batch size
     train_main(TrainArgs(out=out, data=train_data, model=model, ablation=ablation, preset=args.scale,
-                         epochs=scale.epochs, seed=args.seed, resume=out.exists()))
+                         epochs=scale.epochs, batch_size=batch_size, seed=args.seed, resume=out.exists()))
 
 
 def train_data(args: ComparisonArgs, scale: Scale) -> tuple[pathlib.Path, ...]:

@@ -21,7 +21,7 @@ from fdm_jax.plan.navigate import NavigateArgs, navigate_main, read_metrics, rep
 
 WORLDS = ("nav2d", "nav3d")
 PLANNERS = ("fdm", "kim", "heuristic")
-EPISODES = {"demo": 8, "paper": 80}
+EPISODES = {"demo": 6, "paper": 80}
 
 
 @dataclasses.dataclass(frozen=True)

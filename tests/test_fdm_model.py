@@ -51,7 +51,7 @@ def test_proprio_size_comes_from_the_platform():
 
 
 @pytest.mark.parametrize("ablation,ignored", [
-    ("no_height_scan", "height_scan"), ("no_proprio", "history_proprio"), ("no_past_state", "history_state"),
+    ("no_height_scan", "height_scan"), ("no_proprio", "history_proprio"), ("no_state", "history_state"),
 ])
 def test_ablations_ignore_their_input(ablation, ignored):
     model, variables = init(FDMConfig(ablation=ablation))

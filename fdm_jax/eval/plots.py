@@ -21,7 +21,7 @@ METHOD_LABELS = {
     "const_vel": "Constant Vel.",
     "kim": "Kim et al.",
     "fdm": "Ours",
-    "no_past_state": "Ours W/o State Obs.",
+    "no_state": "Ours W/o State Obs.",
     "no_proprio": "Ours W/o Proprio. Obs.",
     "no_height_scan": "Ours W/o Height Scan",
 }
@@ -29,7 +29,7 @@ METHOD_COLORS = {
     "const_vel": (0.588, 0.141, 0.569),
     "kim": (0.655, 0.800, 0.431),
     "fdm": (0.369, 0.506, 0.675),
-    "no_past_state": "tab:orange",
+    "no_state": "tab:orange",
     "no_proprio": "tab:brown",
     "no_height_scan": "tab:gray",
 }

@@ -32,7 +32,7 @@ from fdm_jax.io import write_bytes_atomic, write_json_atomic
 from fdm_jax.models.integrate import PREDICTION_DT_S
 
 METHODS_ENV = ("const_vel", "kim", "fdm")  # rows of the paper's table methods_env
-MODEL_ABLATIONS = ("fdm", "no_past_state", "no_proprio", "no_height_scan")  # rows of model_ablations
+MODEL_ABLATIONS = ("fdm", "no_state", "no_proprio", "no_height_scan")  # rows of model_ablations
 KNOWN_METHODS = tuple(plots.METHOD_LABELS)
 NO_FAILURE_PREDICTION = ("const_vel",)  # predicts no failures: its scores are shown as "-", as in the paper
 

@@ -22,7 +22,7 @@ from flax import struct
 
 from fdm_jax.models.integrate import PREDICTION_DT_S, residual_poses
 
-ABLATIONS = ("none", "no_past_state", "no_proprio", "no_height_scan")
+ABLATIONS = ("none", "no_state", "no_proprio", "no_height_scan")
 ENERGY_CHANNEL = 5  # history_state channels: x, y, sin, cos, collision flag, energy.
 
 
@@ -146,37 +146,40 @@ class FDMOutputs(NamedTuple):
     pose: jnp.ndarray
 
 
-def _gru_scan(input_gates: jnp.ndarray, kernel_h: jnp.ndarray, bias_h: jnp.ndarray) -> jnp.ndarray:
-    """Runs one GRU layer over time given its precomputed input projections.
+def _gru_cell(h: jnp.ndarray, gates_i: jnp.ndarray, gates_h: jnp.ndarray) -> jnp.ndarray:
+    """One GRU update (PyTorch gate order r, z, n): h [N, h], gates_i = x W_i + b_i and gates_h = h W_h + b_h
+    [N, 3h] -> new h [N, h]."""
+    hidden = h.shape[-1]
+    r = jax.nn.sigmoid(gates_i[:, :hidden] + gates_h[:, :hidden])
+    z = jax.nn.sigmoid(gates_i[:, hidden : 2 * hidden] + gates_h[:, hidden : 2 * hidden])
+    n = jnp.tanh(gates_i[:, 2 * hidden :] + r * gates_h[:, 2 * hidden :])
+    return (1.0 - z) * n + z * h
 
-    Args:
-      input_gates: [N, T, 3h] x_t W_i + b_i for gates (r, z, n).
-      kernel_h: [h, 3h]; bias_h: [3h].
 
-    Returns:
-      outputs [N, T, h], zero initial state.
-    """
-    hidden = kernel_h.shape[0]
+class DenseParams(nn.Module):
+    """The kernel [in, features] and bias [features] (or None) of an `nn.Dense` with the same name, shapes and
+    initialisers, as plain arrays for use inside `lax.scan`."""
 
-    def step(h, gates_i):
-        gates_h = h @ kernel_h + bias_h
-        r = jax.nn.sigmoid(gates_i[:, :hidden] + gates_h[:, :hidden])
-        z = jax.nn.sigmoid(gates_i[:, hidden : 2 * hidden] + gates_h[:, hidden : 2 * hidden])
-        n = jnp.tanh(gates_i[:, 2 * hidden :] + r * gates_h[:, 2 * hidden :])
-        h = (1.0 - z) * n + z * h
-        return h, h
+    features: int
+    use_bias: bool = True
 
-    h0 = jnp.zeros(input_gates.shape[:1] + (hidden,), input_gates.dtype)
-    _, outputs = jax.lax.scan(step, h0, jnp.swapaxes(input_gates, 0, 1))
-    return jnp.swapaxes(outputs, 0, 1)
+    @nn.compact
+    def __call__(self, in_features: int) -> tuple[jnp.ndarray, jnp.ndarray | None]:
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (in_features, self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,)) if self.use_bias else None
+        return kernel, bias
 
 
 class GRU(nn.Module):
-    """Stacked GRU with dropout between layers (PyTorch semantics), unrolled with lax.scan.
+    """Stacked GRU with dropout between layers (PyTorch semantics), unrolled with one lax.scan over time.
 
     The first layer's input may be split into a per-step part and a static part repeated at every step;
     the static part is projected once instead of T times (the same weights as one projection of the
     concatenation, so the parameter count is unchanged).
+
+    Every layer advances inside the same scan step and projects its input there: on XLA:CPU a scan over
+    precomputed [T, N, 3h] input gates fuses the per-step slice into the gate arithmetic, which measured
+    about 3x slower than these small in-loop matmuls (2048 x 10 steps, hidden 128).
     """
 
     hidden: int
@@ -186,19 +189,43 @@ class GRU(nn.Module):
     @nn.compact
     def __call__(self, inputs: jnp.ndarray, static: jnp.ndarray | None = None, *, train: bool = False):
         """inputs [N, T, in]; static [N, S] or [1, S] (shared by all N); returns outputs [N, T, hidden]."""
-        gates = nn.Dense(3 * self.hidden, name="layer0_input")(inputs)
+        n, steps, _ = inputs.shape
+        gates = 3 * self.hidden
+        kernel_in0, bias_in0 = DenseParams(gates, name="layer0_input")(inputs.shape[-1])
+        static_gates = bias_in0
         if static is not None:
-            static_gates = nn.Dense(3 * self.hidden, use_bias=False, name="layer0_static")(static)
-            gates = gates + static_gates[:, None, :]
-        outputs = None
-        for layer in range(self.layers):
-            if layer > 0:
-                dropped = nn.Dropout(self.dropout, deterministic=not train)(outputs)
-                gates = nn.Dense(3 * self.hidden, name=f"layer{layer}_input")(dropped)
-            kernel_h = self.param(f"layer{layer}_kernel_h", nn.initializers.orthogonal(), (self.hidden, 3 * self.hidden))
-            bias_h = self.param(f"layer{layer}_bias_h", nn.initializers.zeros, (3 * self.hidden,))
-            outputs = _gru_scan(gates, kernel_h, bias_h)
-        return outputs
+            kernel_static, _ = DenseParams(gates, use_bias=False, name="layer0_static")(static.shape[-1])
+            static_gates = static @ kernel_static + bias_in0
+        inputs_params = [DenseParams(gates, name=f"layer{layer}_input")(self.hidden) for layer in range(1, self.layers)]
+        hidden_params = [
+            (
+                self.param(f"layer{layer}_kernel_h", nn.initializers.orthogonal(), (self.hidden, gates)),
+                self.param(f"layer{layer}_bias_h", nn.initializers.zeros, (gates,)),
+            )
+            for layer in range(self.layers)
+        ]
+        # Dropout on every layer's input but the first, drawn for all steps at once: [layers - 1, T, N, h].
+        keep = None
+        if train and self.dropout > 0 and self.layers > 1:
+            ones = jnp.ones((self.layers - 1, steps, n, self.hidden), inputs.dtype)
+            keep = jnp.swapaxes(nn.Dropout(self.dropout, deterministic=False)(ones), 0, 1)
+
+        def step(hs, per_step):
+            x, keep_t = per_step
+            new = []
+            for layer, (h, (kernel_h, bias_h)) in enumerate(zip(hs, hidden_params)):
+                if layer == 0:
+                    gates_i = x @ kernel_in0 + static_gates
+                else:
+                    below = new[-1] if keep_t is None else new[-1] * keep_t[layer - 1]
+                    kernel_i, bias_i = inputs_params[layer - 1]
+                    gates_i = below @ kernel_i + bias_i
+                new.append(_gru_cell(h, gates_i, h @ kernel_h + bias_h))
+            return tuple(new), new[-1]
+
+        h0 = tuple(jnp.zeros((n, self.hidden), inputs.dtype) for _ in range(self.layers))
+        _, outputs = jax.lax.scan(step, h0, (jnp.swapaxes(inputs, 0, 1), keep))
+        return jnp.swapaxes(outputs, 0, 1)
 
 
 def _max_pool_axis(x: jnp.ndarray, axis: int, window: int, stride: int) -> jnp.ndarray:
@@ -221,6 +248,83 @@ def max_pool_same(x: jnp.ndarray, window: int = 3, stride: int = 2) -> jnp.ndarr
     return _max_pool_axis(_max_pool_axis(x, 1, window, stride), 2, window, stride)
 
 
+def _out_size(size: int, kernel: int, stride: int) -> int:
+    return (size - kernel) // stride + 1
+
+
+def _patches(x: jnp.ndarray, size: tuple[int, int], stride: int) -> jnp.ndarray:
+    """[N, H, W, C] -> [N * Ho * Wo, kh * kw * C], taps in the kernel's (row, col, channel) order."""
+    kh, kw = size
+    ho, wo = _out_size(x.shape[1], kh, stride), _out_size(x.shape[2], kw, stride)
+    taps = [
+        x[:, i : i + stride * (ho - 1) + 1 : stride, j : j + stride * (wo - 1) + 1 : stride, :]
+        for i in range(kh)
+        for j in range(kw)
+    ]
+    return jnp.concatenate(taps, axis=-1).reshape(-1, kh * kw * x.shape[-1])
+
+
+def _conv_valid_fwd(x, kernel, stride):
+    kh, kw, _, features = kernel.shape
+    patches = _patches(x, (kh, kw), stride)
+    out_shape = (x.shape[0], _out_size(x.shape[1], kh, stride), _out_size(x.shape[2], kw, stride), features)
+    return (patches @ kernel.reshape(-1, features)).reshape(out_shape), (patches, x, kernel)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def conv_valid(x: jnp.ndarray, kernel: jnp.ndarray, stride: int) -> jnp.ndarray:
+    """Unpadded strided convolution x [N, H, W, C] * kernel [kh, kw, C, O] -> [N, Ho, Wo, O], as matmuls.
+
+    Forward: patches [N Ho Wo, kh kw C] @ kernel [kh kw C, O]. Gradients: patches^T @ grad for the kernel,
+    grad @ kernel^T scattered back to the taps for the input. XLA:CPU's own convolution gradients (kernel
+    gradients as convolutions with batch and feature swapped, strided input gradients as convolutions of a
+    dilated gradient) measured 2-3x slower in total on the height-scan CNN at batch 2048; the patches are
+    built once and kept for the backward pass. Where the input gradient is unused (the first layer reads
+    data), XLA drops it.
+    """
+    return _conv_valid_fwd(x, kernel, stride)[0]
+
+
+def _conv_valid_bwd(stride, residuals, grad):
+    patches, x, kernel = residuals
+    kh, kw, channels, features = kernel.shape
+    _, height, width, _ = x.shape
+    out_hw = grad.shape[1:3]
+    grad_rows = grad.reshape(-1, features)
+    grad_kernel = (patches.T @ grad_rows).reshape(kernel.shape)
+    grad_patches = (grad_rows @ kernel.reshape(-1, features).T).reshape(grad.shape[:3] + (kh * kw, channels))
+    grad_x = jnp.zeros_like(x)
+    for tap in range(kh * kw):
+        i, j = divmod(tap, kw)
+        # Each tap's gradient lands on a strided sub-grid of the input: interior padding spreads it there.
+        widths = [
+            (0, 0, 0),
+            (i, height - i - stride * (out_hw[0] - 1) - 1, stride - 1),
+            (j, width - j - stride * (out_hw[1] - 1) - 1, stride - 1),
+            (0, 0, 0),
+        ]
+        grad_x = grad_x + jax.lax.pad(grad_patches[:, :, :, tap], jnp.zeros((), x.dtype), widths)
+    return grad_x, grad_kernel
+
+
+conv_valid.defvjp(_conv_valid_fwd, _conv_valid_bwd)
+
+
+class Conv(nn.Module):
+    """Unpadded square convolution with `nn.Conv`'s parameters (kernel [k, k, in, out], bias [out]), NHWC."""
+
+    features: int
+    kernel_size: int
+    stride: int = 1
+
+    @nn.compact
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        shape = (self.kernel_size, self.kernel_size, x.shape[-1], self.features)
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), shape)
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        return conv_valid(x, kernel, self.stride) + bias
+
+
 class HeightScanCNN(nn.Module):
     """4 unpadded convolutions with a max-pool after the first; [N, 60, 46] -> [N, 512]."""
 
@@ -231,11 +335,11 @@ class HeightScanCNN(nn.Module):
     @nn.compact
     def __call__(self, height_scan: jnp.ndarray) -> jnp.ndarray:
         x = height_scan[..., None]
-        x = nn.Conv(self.channels[0], (self.first_kernel, self.first_kernel), padding="VALID")(x)
+        x = Conv(self.channels[0], self.first_kernel)(x)
         x = nn.leaky_relu(x, self.leaky_slope)
         x = max_pool_same(x)
         for features in self.channels[1:]:
-            x = nn.Conv(features, (3, 3), strides=(2, 2), padding="VALID")(x)
+            x = Conv(features, 3, stride=2)(x)
             x = nn.leaky_relu(x, self.leaky_slope)
         return x.reshape(x.shape[0], -1)
 
@@ -294,7 +398,7 @@ class FDM(nn.Module):
         Returns:
           observation encoding [N, E] (E = 64 + 512 + 4 for the full model).
         """
-        parts = {"no_past_state": [history_proprio], "no_proprio": [history_state]}.get(
+        parts = {"no_state": [history_proprio], "no_proprio": [history_state]}.get(
             self.config.ablation, [history_state, history_proprio]
         )
         history = self.history_encoder(jnp.concatenate(parts, axis=-1), train=train)[:, -1]

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 
 from fdm_jax.plan.api import Planner, PlanningModel, make_planner, planning_model_from_fdm
 from fdm_jax.plan.mppi import MPPIConfig
+from fdm_jax.train.bench import matmul_gflops
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,7 +112,9 @@ def bench_plan(
 
     Returns:
       {"plan": [{"population", "iterations", "shared_encoding", "latency_ms_median", "compile_s"}, ...],
-       "model": name, "device": the accelerator's kind}. compile_s is the first call (compile plus one run).
+       "model": name, "device": the accelerator's kind, "matmul_gflops": this machine's float32 matmul rate
+       measured after the cases (the machine may be shared: compare latencies against it)}. compile_s is the
+       first call (compile plus one run).
     """
     model = model if model is not None else random_fdm_model(cfg.seed)
     observation = random_observation(model, jax.random.key(cfg.seed + 1))
@@ -129,7 +132,12 @@ def bench_plan(
                     "latency_ms_median": round(latency_ms, 3),
                     "compile_s": round(compile_s, 3),
                 })
-    result = {"plan": rows, "model": model.name, "device": jax.devices()[0].device_kind}
+    result = {
+        "plan": rows,
+        "model": model.name,
+        "device": jax.devices()[0].device_kind,
+        "matmul_gflops": round(matmul_gflops(), 1),
+    }
     if json_path is not None:
         from fdm_jax.io import write_json_atomic
 

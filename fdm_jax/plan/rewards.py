@@ -70,6 +70,30 @@ def risk_cost(failure_prob: jnp.ndarray, cfg: RewardConfig) -> jnp.ndarray:
     return jnp.where(risky, cfg.risk_weight, 0.0)
 
 
+NEAREST_BLOCK = 32  # columns per block of the two-stage nearest-neighbour search
+
+
+def smallest_per_row(values: jnp.ndarray, q: int) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The q smallest entries of every row: (-value [K, q] largest first, as `lax.top_k` of -values, and
+    column [K, q]).
+
+    Exact, in two stages: the q smallest lie in the q blocks of columns with the smallest block minima, so
+    top_k runs over the block minima and then over those q blocks only. XLA:CPU's top_k over a whole
+    [2048, 2048] row set measured 2-3x slower than a block-min reduction plus these two small top_ks.
+    """
+    rows, cols = values.shape
+    if cols % NEAREST_BLOCK or cols // NEAREST_BLOCK < q:
+        return jax.lax.top_k(-values, q)
+    blocks = values.reshape(rows, cols // NEAREST_BLOCK, NEAREST_BLOCK)
+    _, best_blocks = jax.lax.top_k(-jnp.min(blocks, axis=-1), q)
+    # Ascending block order keeps top_k's preference for the lower column among equal values.
+    best_blocks = jnp.sort(best_blocks, axis=-1)
+    candidates = jnp.take_along_axis(blocks, best_blocks[:, :, None], axis=1).reshape(rows, q * NEAREST_BLOCK)
+    neg_values, position = jax.lax.top_k(-candidates, q)
+    column = jnp.take_along_axis(best_blocks, position // NEAREST_BLOCK, axis=1) * NEAREST_BLOCK
+    return neg_values, column + position % NEAREST_BLOCK
+
+
 def neighbour_cost(path_xy: jnp.ndarray, own_risk_cost: jnp.ndarray, cfg: RewardConfig) -> jnp.ndarray:
     """Risk cost of each candidate's q nearest other candidates, each over its distance.
 
@@ -86,8 +110,8 @@ def neighbour_cost(path_xy: jnp.ndarray, own_risk_cost: jnp.ndarray, cfg: Reward
     # |a - b|^2 through one matmul: K^2 x 2T work instead of K^2 x 2T memory.
     sq_norm = jnp.sum(flat**2, axis=-1)
     sq_dist = jnp.maximum(sq_norm[:, None] + sq_norm[None, :] - 2.0 * flat @ flat.T, 0.0)
-    sq_dist = jnp.fill_diagonal(sq_dist, jnp.inf, inplace=False)
-    neg_sq_dist, nearest = jax.lax.top_k(-sq_dist, cfg.neighbours)
+    sq_dist = jnp.where(jnp.eye(flat.shape[0], dtype=bool), jnp.inf, sq_dist)
+    neg_sq_dist, nearest = smallest_per_row(sq_dist, cfg.neighbours)
     distance = jnp.maximum(jnp.sqrt(-neg_sq_dist), cfg.neighbour_distance_floor)
     return jnp.sum(own_risk_cost[nearest] / distance, axis=-1)
 
