@@ -205,3 +205,24 @@ def test_max_pool_equals_flax_max_pool():
     x = jax.random.normal(jax.random.key(0), (2, 54, 40, 3))
     expected = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
     np.testing.assert_array_equal(max_pool_same(x), expected)
+
+
+@pytest.mark.parametrize("stride,channels", [(1, 1), (2, 3)])
+def test_matmul_convolution_and_its_gradients_equal_xla_convolution(stride, channels):
+    """The CNN's hand-written convolution (matmul forward, custom gradients) against lax's own."""
+    from fdm_jax.models.fdm import conv_valid
+
+    kx, kk, kg = jax.random.split(jax.random.key(0), 3)
+    x = jax.random.normal(kx, (2, 13, 11, channels))
+    kernel = jax.random.normal(kk, (3, 3, channels, 4))
+
+    def reference(x, kernel):
+        return jax.lax.conv_general_dilated(x, kernel, (stride, stride), "VALID",
+                                            dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+    np.testing.assert_allclose(conv_valid(x, kernel, stride), reference(x, kernel), rtol=1e-5, atol=1e-5)
+    probe = jax.random.normal(kg, reference(x, kernel).shape)
+    ours = jax.grad(lambda a, b: jnp.sum(conv_valid(a, b, stride) * probe), argnums=(0, 1))(x, kernel)
+    theirs = jax.grad(lambda a, b: jnp.sum(reference(a, b) * probe), argnums=(0, 1))(x, kernel)
+    for got, want in zip(ours, theirs):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)

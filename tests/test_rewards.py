@@ -115,3 +115,16 @@ def test_too_few_candidates_for_the_neighbours_is_an_error():
 def test_bad_reward_config_is_rejected(field, value):
     with pytest.raises(ValueError, match=field):
         RewardConfig(**{field: value})
+
+
+def test_blockwise_smallest_per_row_equals_top_k_including_ties():
+    import jax
+    import jax.numpy as jnp
+
+    from fdm_jax.plan.rewards import smallest_per_row
+
+    values = jnp.round(jax.random.uniform(jax.random.key(3), (100, 100)) * 20)  # many ties
+    got_values, got_index = smallest_per_row(values, 4)
+    want_values, want_index = jax.lax.top_k(-values, 4)
+    np.testing.assert_array_equal(got_values, want_values)
+    np.testing.assert_array_equal(got_index, want_index)
