@@ -19,6 +19,7 @@ import mujoco.rollout
 import numpy as np
 from mujoco import mjx
 
+from fdm_jax.sim.backends import MjxBackend
 from fdm_jax.sim.env import CONTROL_DT, PHYSICS_STEPS_PER_TICK
 from fdm_jax.sim.rollout import Simulator
 from fdm_jax.terrain import build_world
@@ -63,14 +64,19 @@ def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_
     return len(qpos) * n_steps / seconds
 
 
-def mjx_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_steps: int) -> tuple[float, float]:
-    """(physics steps/s, compile s) of a jitted scan of vmapped mjx.step, open-loop."""
-    mx = mjx.put_model(model)
-    data = jax.vmap(lambda q, u: mjx.forward(mx, mjx.make_data(mx).replace(qpos=q, ctrl=u)))(
-        jnp.asarray(qpos, jnp.float32), jnp.asarray(ctrl, jnp.float32))
-    run = jax.jit(lambda d: jax.lax.fori_loop(0, n_steps, lambda _, x: jax.vmap(lambda y: mjx.step(mx, y))(x), d))
-    _, compile_s = _timed(run, data)
-    _, seconds = _timed(run, data)
+def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, ctrl: np.ndarray, n_steps: int) -> tuple[float, float]:
+    """(physics steps/s, compile s) of a jitted loop of vmapped mjx.step, open-loop, on the backend's model.
+
+    The model is an argument of the compiled function (as in the env's own scan), not a baked-in constant.
+    """
+    data = backend.init(qpos, np.zeros((len(qpos), backend.mj_model.nv))).replace(ctrl=jnp.asarray(ctrl))
+
+    @jax.jit
+    def run(model, data):
+        return jax.lax.fori_loop(0, n_steps, lambda _, x: jax.vmap(lambda y: mjx.step(model, y))(x), data)
+
+    _, compile_s = _timed(run, backend.model, data)
+    _, seconds = _timed(run, backend.model, data)
     return len(qpos) * n_steps / seconds, compile_s
 
 
@@ -110,7 +116,7 @@ def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig()) -> dict:
         if backend == "mujoco":
             entry["ceiling_steps_per_s"] = mujoco_ceiling(sim.model, qpos, standing, n_steps)
         else:
-            entry["ceiling_steps_per_s"], entry["ceiling_compile_s"] = mjx_ceiling(sim.model, qpos, standing, n_steps)
+            entry["ceiling_steps_per_s"], entry["ceiling_compile_s"] = mjx_ceiling(sim.backend, qpos, standing, n_steps)
         entry["steps_per_s"] = closed_loop_steps_per_s(sim, qpos, qvel, seconds)
         entry["ratio_to_ceiling"] = entry["steps_per_s"] / entry["ceiling_steps_per_s"]
         results[backend] = entry
