@@ -16,16 +16,6 @@ import jax
 import jax.numpy as jnp
 
 
-def quat_to_matrix(quat_wxyz: jnp.ndarray) -> jnp.ndarray:
-    """[4] unit quaternion (w, x, y, z) -> [3, 3] rotation, frame -> world."""
-    w, x, y, z = quat_wxyz
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def yaw_quat(yaw) -> jnp.ndarray:
     """[4] quaternion (w, x, y, z) of a rotation by ``yaw`` (rad) about world z."""
     return jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])

@@ -12,7 +12,8 @@ import dataclasses
 import jax.numpy as jnp
 from flax import struct
 
-from fdm_jax.robots.kinematics import quat_to_matrix, yaw_quat
+from fdm_jax.robots.kinematics import yaw_quat
+from fdm_jax.sim.sensors import rotation_from_quat
 
 # Wheels in actuator order LF, RF, LH, RH: +1 on the left side, -1 on the right.
 _WHEEL_SIDE = (1.0, -1.0, 1.0, -1.0)
@@ -54,7 +55,7 @@ def skid_steer_step(cfg: SkidSteerConfig, state: SkidSteerState, qpos: jnp.ndarr
     wanted = command[jnp.array([0, 2])]
     step = jnp.array(cfg.max_accel) * cfg.control_dt
     cmd = state.command + jnp.clip(wanted - state.command, -step, step)
-    yaw_rate = (quat_to_matrix(qpos[3:7]) @ qvel[3:6])[2]
+    yaw_rate = (rotation_from_quat(qpos[3:7]) @ qvel[3:6])[2]
     integral = jnp.clip(state.yaw_integral + cfg.yaw_integral_gain * (cmd[1] - yaw_rate) * cfg.control_dt,
                         -cfg.yaw_integral_limit, cfg.yaw_integral_limit)
     side_speed = cmd[0] - jnp.array(_WHEEL_SIDE) * (cmd[1] + integral) * cfg.track_width / 2

@@ -25,8 +25,9 @@ import jax.numpy as jnp
 from flax import struct
 
 from fdm_jax.robots.kinematics import (
-    QuadrupedGeometry, legs_forward, legs_inverse, legs_jacobian, matrix_to_rpy, quat_to_matrix, rotate_2d,
+    QuadrupedGeometry, legs_forward, legs_inverse, legs_jacobian, matrix_to_rpy, rotate_2d,
     rpy_to_matrix)
+from fdm_jax.sim.sensors import rotation_from_quat
 from fdm_jax.terrain.grid import HeightGrid, height_at
 
 # Diagonal pairs LF+RH and RF+LH, half a cycle apart.
@@ -130,7 +131,7 @@ def _cycloid(u):
 
 def _base_pose(qpos: jnp.ndarray, qvel: jnp.ndarray):
     """Base pose and twist: (pos_world [3], rot [3,3], rpy [3], vel_heading [2], yaw_rate [], ang_vel_base [3])."""
-    rot = quat_to_matrix(qpos[3:7])
+    rot = rotation_from_quat(qpos[3:7])
     rpy = matrix_to_rpy(rot)
     vel_heading = rotate_2d(qvel[0:2], -rpy[2])
     yaw_rate = (rot @ qvel[3:6])[2]
@@ -139,7 +140,7 @@ def _base_pose(qpos: jnp.ndarray, qvel: jnp.ndarray):
 
 def _feet_world(geometry: QuadrupedGeometry, qpos: jnp.ndarray) -> jnp.ndarray:
     """[4, 3] actual foot centres, world frame."""
-    return qpos[0:3] + legs_forward(geometry, qpos[7:19]) @ quat_to_matrix(qpos[3:7]).T
+    return qpos[0:3] + legs_forward(geometry, qpos[7:19]) @ rotation_from_quat(qpos[3:7]).T
 
 
 def _terrain_reader(cfg: TrotConfig, grid: HeightGrid, ground_z):
@@ -285,7 +286,7 @@ def _legs_in_base(cfg, geometry, feet_world, base, rot, rpy, ang_vel_base, heigh
 def trot_init(cfg: TrotConfig, geometry: QuadrupedGeometry, qpos: jnp.ndarray) -> TrotState:
     """Controller state for a robot standing at ``qpos`` [19] with its feet on the ground."""
     feet = _feet_world(geometry, qpos)
-    yaw = matrix_to_rpy(quat_to_matrix(qpos[3:7]))[2]
+    yaw = matrix_to_rpy(rotation_from_quat(qpos[3:7]))[2]
     feet_z = feet[:, 2] - cfg.touchdown_depth
     return TrotState(
         phase=jnp.zeros(()),
