@@ -65,19 +65,15 @@ def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_
 
 
 def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, ctrl: np.ndarray, n_steps: int) -> tuple[float, float]:
-    """(physics steps/s, compile s) of a jitted loop of vmapped mjx.step, open-loop, on the backend's model.
-
-    The model is an argument of the compiled function (as in the env's own scan), not a baked-in constant.
-    """
-    data = backend.init(qpos, np.zeros((len(qpos), backend.mj_model.nv))).replace(ctrl=jnp.asarray(ctrl))
-
-    @jax.jit
-    def run(model, data):
-        return jax.lax.fori_loop(0, n_steps, lambda _, x: jax.vmap(lambda y: mjx.step(model, y))(x), data)
-
-    _, compile_s = _timed(run, backend.model, data)
-    _, seconds = _timed(run, backend.model, data)
-    return len(qpos) * n_steps / seconds, compile_s
+    """(physics steps/s, compile s) of the backend's own vmapped mjx.step loop, open-loop (no controller,
+    sensors or labels): the same compiled physics the env's scan runs, and nothing else."""
+    data = backend.init(qpos, np.zeros((len(qpos), backend.mj_model.nv)))
+    n_ticks = max(1, n_steps // PHYSICS_STEPS_PER_TICK)
+    run = jax.jit(lambda d, u: jax.lax.fori_loop(0, n_ticks, lambda _, x: backend.advance(x, u), d))
+    ctrl = jnp.asarray(ctrl, jnp.float32)
+    _, compile_s = _timed(run, data, ctrl)
+    _, seconds = _timed(run, data, ctrl)
+    return len(qpos) * n_ticks * PHYSICS_STEPS_PER_TICK / seconds, compile_s
 
 
 def closed_loop_steps_per_s(sim: Simulator, qpos, qvel, seconds: float) -> float:
