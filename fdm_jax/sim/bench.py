@@ -69,7 +69,8 @@ def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, ctrl: np.ndarray, n_steps
     sensors or labels): the same compiled physics the env's scan runs, and nothing else."""
     data = backend.init(qpos, np.zeros((len(qpos), backend.mj_model.nv)))
     n_ticks = max(1, n_steps // PHYSICS_STEPS_PER_TICK)
-    run = jax.jit(lambda d, u: jax.lax.fori_loop(0, n_ticks, lambda _, x: backend.advance(x, u), d))
+    # A scan, as in the env: the same loop as a fori_loop ran over 100x slower here (not investigated).
+    run = jax.jit(lambda d, u: jax.lax.scan(lambda x, _: (backend.advance(x, u), None), d, None, length=n_ticks)[0])
     ctrl = jnp.asarray(ctrl, jnp.float32)
     _, compile_s = _timed(run, data, ctrl)
     _, seconds = _timed(run, data, ctrl)
