@@ -104,7 +104,8 @@ def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig()) -> dict:
     """Both backends and both ceilings, with ratios. Returns {"collect": {backend: {...}}}."""
     world = build_world(cfg.world, cfg.seed)
     results = {}
-    for backend, seconds in (("mujoco", cfg.mujoco_seconds), ("mjx", cfg.mjx_seconds)):
+    # MJX first: a live mujoco.rollout thread pool was seen to starve XLA's CPU threads afterwards.
+    for backend, seconds in (("mjx", cfg.mjx_seconds), ("mujoco", cfg.mujoco_seconds)):
         sim = Simulator(cfg.platform, world, backend)
         qpos, qvel = sim.spawn(cfg.seed, cfg.envs)
         standing = np.asarray(jax.vmap(sim.platform.joint_positions)(jnp.asarray(qpos)))
@@ -117,6 +118,8 @@ def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig()) -> dict:
         entry["steps_per_s"] = closed_loop_steps_per_s(sim, qpos, qvel, seconds)
         entry["ratio_to_ceiling"] = entry["steps_per_s"] / entry["ceiling_steps_per_s"]
         results[backend] = entry
+        if backend == "mujoco":
+            sim.backend.close()
     # Windows/s is measured end to end on MuJoCo C; MJX on a CPU would take an hour for the same data, so
     # its figure is its closed-loop step rate times the windows-per-physics-step yield of that run.
     wps, windows, wall = collect_windows_per_s(cfg, "mujoco")
