@@ -17,7 +17,6 @@ import jax.numpy as jnp
 import mujoco
 import mujoco.rollout
 import numpy as np
-from mujoco import mjx
 
 from fdm_jax.sim.backends import MjxBackend
 from fdm_jax.sim.env import CONTROL_DT, PHYSICS_STEPS_PER_TICK

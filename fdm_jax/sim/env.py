@@ -17,7 +17,6 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 from flax import struct
 
 from fdm_jax.robots import Platform
