@@ -2,7 +2,14 @@
 
 import os as _os
 
-import jax as _jax
+# XLA's concurrency-optimised CPU scheduler (jaxlib 0.10.2) deadlocks on MJX programs over >= 128 envs: the
+# run never finishes, every XLA worker parked idle. Set before jax creates its CPU client; a user's own
+# XLA_FLAGS setting of the option wins.
+_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
+if _FLAG not in _os.environ.get("XLA_FLAGS", ""):
+    _os.environ["XLA_FLAGS"] = f"{_os.environ.get('XLA_FLAGS', '')} {_FLAG}=false".strip()
+
+import jax as _jax  # noqa: E402
 
 # Compiling an MJX rollout takes tens of seconds on a CPU; a persistent cache makes every later run,
 # test and CLI call reuse it. A user's own setting wins.

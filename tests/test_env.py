@@ -71,6 +71,20 @@ def test_labels_and_state_stay_frozen_after_failure(wall_run):
                                           err_msg=name)
 
 
+def test_mujoco_backend_steps_only_live_envs(wall_sim):
+    """Frozen envs are skipped, not stepped and discarded; the live ones step exactly as in a full batch."""
+    backend = wall_sim.backend
+    qpos, qvel = wall_sim.standing(np.array([[0.0, -2.0], [0.0, 0.0], [0.0, 2.0]]), np.zeros(3))
+    qvel[:, 0] = 0.5  # moving, so a skipped step would show
+    state = backend.init(qpos, qvel)
+    ctrl = np.tile(qpos[:1, 7:], (3, 1))
+    full = backend.advance(state, ctrl)
+    masked = backend.advance(state, ctrl, active=np.array([True, False, True]))
+    np.testing.assert_array_equal(masked[[0, 2]], full[[0, 2]])
+    np.testing.assert_array_equal(masked[1], state[1])
+    assert not np.array_equal(full[1], state[1])
+
+
 def test_leaving_the_world_ends_an_env_without_failure():
     heights = np.zeros((int(6 / RES) + 1, int(6 / RES) + 1), np.float32)
     sim = Simulator("quadruped", World.from_heights(heights, RES), backend="mujoco")

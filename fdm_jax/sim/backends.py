@@ -97,19 +97,26 @@ class MujocoBackend:
             mujoco.mj_getState(self.mj_model, data, states[i], self._SPEC)
         return states
 
-    def advance(self, state: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
-        """ctrl [N, nu] held for PHYSICS_STEPS_PER_TICK steps; returns the new state [N, nstate]."""
-        control = np.asarray(ctrl, np.float64)[:, None, :]
-        out, _ = self._runner.rollout(
-            self.mj_model, self._datas, state, control, nstep=PHYSICS_STEPS_PER_TICK)
-        return out[:, -1]
+    def advance(self, state: np.ndarray, ctrl: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+        """ctrl [N, nu] held for PHYSICS_STEPS_PER_TICK steps; returns the new state [N, nstate].
+
+        active [N] bool: only these envs are stepped, the others keep their state. Collection freezes an
+        env at its first failure and most envs on the training world fail early, so this is most of the
+        physics a collection would otherwise spend on envs whose labels no longer change.
+        """
+        if active is None:
+            active = np.ones(len(state), bool)
+        new = state.copy()
+        if active.any():
+            control = np.asarray(ctrl, np.float64)[active, None, :]
+            out, _ = self._runner.rollout(
+                self.mj_model, self._datas, state[active], control, nstep=PHYSICS_STEPS_PER_TICK)
+            new[active] = out[:, -1]
+        return new
 
     def qpos_qvel(self, state: np.ndarray):
         return state[:, self._qpos], state[:, self._qvel]
 
-    @staticmethod
-    def select(keep: np.ndarray, old: np.ndarray, new: np.ndarray) -> np.ndarray:
-        return np.where(np.asarray(keep)[:, None], old, new)
 
 
 def make_backend(name: str, model: mujoco.MjModel):

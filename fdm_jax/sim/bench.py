@@ -68,7 +68,6 @@ def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, ctrl: np.ndarray, n_steps
     sensors or labels): the same compiled physics the env's scan runs, and nothing else."""
     data = backend.init(qpos, np.zeros((len(qpos), backend.mj_model.nv)))
     n_ticks = max(1, n_steps // PHYSICS_STEPS_PER_TICK)
-    # A scan, as in the env: the same loop as a fori_loop ran over 100x slower here (not investigated).
     run = jax.jit(lambda d, u: jax.lax.scan(lambda x, _: (backend.advance(x, u), None), d, None, length=n_ticks)[0])
     ctrl = jnp.asarray(ctrl, jnp.float32)
     _, compile_s = _timed(run, data, ctrl)
@@ -77,12 +76,20 @@ def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, ctrl: np.ndarray, n_steps
 
 
 def closed_loop_steps_per_s(sim: Simulator, qpos, qvel, seconds: float) -> float:
-    """Physics steps/s of the env's full closed loop under a constant walking command, after a warm-up."""
+    """Physics steps/s of the env's full closed loop under a constant walking command, after a warm-up.
+
+    Counts the env-steps the engine actually ran: MJX steps every env of the batch each tick (frozen
+    ones are masked afterwards), MuJoCo C only the envs still live at that tick.
+    """
     n_ticks = max(1, int(round(seconds / CONTROL_DT)))
     command = np.tile(np.array([[0.6, 0.0, 0.2]], np.float32), (len(qpos), 1))
     sim.run(qpos, qvel, lambda t: command, n_ticks)  # compile (same length: MJX scans compile per length)
-    _, wall = _timed(lambda: sim.run(qpos, qvel, lambda t: command, n_ticks))
-    return len(qpos) * n_ticks * PHYSICS_STEPS_PER_TICK / wall
+    records, wall = _timed(lambda: sim.run(qpos, qvel, lambda t: command, n_ticks))
+    if isinstance(sim.backend, MjxBackend):
+        env_ticks = len(qpos) * n_ticks
+    else:
+        env_ticks = int((records["valid"][:, :-1] & ~records["failed"][:, :-1]).sum())
+    return env_ticks * PHYSICS_STEPS_PER_TICK / wall
 
 
 def collect_windows_per_s(cfg: CollectBenchConfig, backend: str) -> tuple[float, int, float]:

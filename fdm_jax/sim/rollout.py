@@ -95,10 +95,9 @@ class Simulator:
         backend, command = self.backend, jnp.asarray(command, jnp.float32)
         q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(phys))
         after, ctrl = self._control_jit(self.terrain, state, q, v, command)
-        new_phys = backend.advance(phys, np.asarray(ctrl))
+        new_phys = backend.advance(phys, np.asarray(ctrl), active=~np.asarray(state.frozen))
         q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(new_phys))
-        new_state = self._observe_jit(self.terrain, state, after, q, v, ctrl, command)
-        return backend.select(np.asarray(state.frozen), phys, new_phys), new_state
+        return new_phys, self._observe_jit(self.terrain, state, after, q, v, ctrl, command)
 
     def run(self, qpos: np.ndarray, qvel: np.ndarray, command_fn: Callable[[int], np.ndarray],
             n_ticks: int, progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
