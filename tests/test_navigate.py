@@ -97,8 +97,6 @@ def test_replaying_a_planning_event_gives_the_executed_command(loop, around_the_
         assert info.pose.shape == (MPPI.population, MPPI.horizon, 4)
 
 
-@pytest.mark.skipif(jax.default_backend() == "cpu",
-                    reason="MJX compiles the closed-loop scan for minutes on a CPU (checked by hand there)")
 def test_mjx_closed_loop_scan_matches_the_mujoco_loop(loop, around_the_wall):
     _, host_run = around_the_wall
     mjx_loop = N.ClosedLoop(Simulator("quadruped", _wall_world(), backend="mjx"), loop.policy,

@@ -272,3 +272,18 @@ def test_planner_driven_collection_uses_the_current_model(tmp_path):
     steps = planned_envs[:, :-1].reshape(2, -1, 25, 3)
     np.testing.assert_array_equal(steps, np.broadcast_to(steps[:, :, :1], steps.shape))
     assert not np.allclose(random_envs, planned_envs)
+
+
+def test_matmul_flops_counts_every_scan_step_and_the_backward_pass():
+    from fdm_jax.train.bench import matmul_flops
+
+    x = jax.numpy.ones((32, 32))
+    one_step = 2 * 32**3
+
+    def run(x, length):
+        return jax.lax.scan(lambda c, _: (jax.numpy.tanh(c @ x), None), x, None, length=length)[0]
+
+    assert matmul_flops(jax.make_jaxpr(lambda x: run(x, 10))(x)) == 10 * one_step
+    # Backward of c @ x: one matmul for each operand's gradient.
+    grad = jax.grad(lambda x: jax.numpy.sum(run(x, 10)))
+    assert matmul_flops(jax.make_jaxpr(grad)(x)) == 30 * one_step

@@ -51,7 +51,7 @@ class CollectPreset:
 
 PRESETS = {
     # Minutes on a 2-core CPU.
-    "demo": CollectPreset(envs=64, seconds=20.0, batch_envs=32),
+    "demo": CollectPreset(envs=128, seconds=20.0, batch_envs=128),
     # REFERENCE.md: 80k samples per round from 10k parallel envs (about 8 random windows per env here).
     "paper": CollectPreset(envs=10_000, seconds=20.0, batch_envs=2048),
 }

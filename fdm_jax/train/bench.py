@@ -1,14 +1,17 @@
 """`python -m fdm_jax bench train`: FDM training throughput at batch 2048 against this machine's own matmul rate.
 
-The model's FLOPs per step come from XLA's cost analysis of the compiled forward + backward pass (the
-augmentation and optimiser update are excluded: they are not model FLOPs); the achieved rate is those
-FLOPs times the measured steps per second of the full train step (augmentation, loss, grads, Adam).
+The model's FLOPs per step are the matrix-multiply FLOPs of the forward + backward pass, counted on its
+jaxpr (`matmul_flops`; the augmentation and optimiser update are excluded: they are not model FLOPs); the
+achieved rate is those FLOPs times the measured steps per second of the full train step (augmentation,
+loss, grads, Adam). XLA's own cost analysis is no use here: it counts a while loop's body once, so the
+two GRUs' ten steps each would count as one.
 """
 
 import resource
 import time
 
 import jax
+from jax.extend import core as jax_core
 import jax.numpy as jnp
 import numpy as np
 
@@ -42,18 +45,51 @@ def matmul_gflops(size: int = MATMUL_SIZE, repeats: int = 5) -> float:
     return 2.0 * size**3 / seconds / 1e9
 
 
+def _dot_flops(eqn) -> float:
+    (lhs_contract, _), (lhs_batch, _) = eqn.params["dimension_numbers"]
+    lhs, rhs = (v.aval.shape for v in eqn.invars)
+    out = eqn.outvars[0].aval.shape
+    return 2.0 * np.prod(out, dtype=float) * np.prod([lhs[d] for d in lhs_contract], dtype=float)
+
+
+def _conv_flops(eqn) -> float:
+    rhs = eqn.invars[1].aval.shape  # kernel; its input-feature dim is already divided by the group count
+    out = eqn.outvars[0].aval.shape
+    spec = eqn.params["dimension_numbers"].rhs_spec  # (out feature, in feature, spatial...)
+    per_output = np.prod([rhs[d] for d in spec[1:]], dtype=float)
+    return 2.0 * np.prod(out, dtype=float) * per_output
+
+
+def matmul_flops(jaxpr) -> float:
+    """Multiply-add FLOPs (2 per MAC) of every dot_general and convolution in a (closed) jaxpr, with scan
+    bodies counted once per step and other sub-jaxprs (pjit, custom_vjp/jvp, remat, cond branches at
+    their largest) once."""
+    jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
+    total = 0.0
+    for eqn in jaxpr.eqns:
+        name = eqn.primitive.name
+        if name == "dot_general":
+            total += _dot_flops(eqn)
+        elif name == "conv_general_dilated":
+            total += _conv_flops(eqn)
+        elif name == "scan":
+            total += eqn.params["length"] * matmul_flops(eqn.params["jaxpr"])
+        elif name == "cond":
+            total += max(matmul_flops(branch) for branch in eqn.params["branches"])
+        else:
+            total += sum(matmul_flops(sub) for sub in jax_core.jaxprs_in_params(eqn.params))
+    return total
+
+
 def _model_flops_per_step(family, module, variables, normalizer, windows) -> float:
-    """FLOPs of forward + backward of the loss for one batch (XLA cost analysis)."""
+    """Matmul FLOPs of forward + backward of the loss for one batch."""
 
     def loss(params, key):
         inputs = family.normalize(windows, normalizer)
         outputs, _ = family.apply_train(module, {**variables, "params": params}, inputs, key)
         return family.loss(outputs, windows["future_pose"], windows["future_failure"], FDMLossConfig())[0]
 
-    compiled = jax.jit(jax.grad(loss)).lower(variables["params"], jax.random.key(0)).compile()
-    analysis = compiled.cost_analysis()
-    analysis = analysis[0] if isinstance(analysis, (list, tuple)) else analysis
-    return float(analysis["flops"])
+    return matmul_flops(jax.make_jaxpr(jax.grad(loss))(variables["params"], jax.random.key(0)))
 
 
 def bench_train(json_path=None, steps: int = 5, augment: bool = True) -> dict:
