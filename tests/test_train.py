@@ -287,3 +287,9 @@ def test_matmul_flops_counts_every_scan_step_and_the_backward_pass():
     # Backward of c @ x: one matmul for each operand's gradient.
     grad = jax.grad(lambda x: jax.numpy.sum(run(x, 10)))
     assert matmul_flops(jax.make_jaxpr(grad)(x)) == 30 * one_step
+
+    # A 3x3 convolution of 2 to 4 channels on 5x5 outputs: 2 FLOPs per MAC, 3*3*2 MACs per output value.
+    image, kernel = jax.numpy.ones((1, 7, 7, 2)), jax.numpy.ones((3, 3, 2, 4))
+    conv = jax.make_jaxpr(lambda a, k: jax.lax.conv_general_dilated(
+        a, k, (1, 1), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")))(image, kernel)
+    assert matmul_flops(conv) == 2 * (5 * 5 * 4) * (3 * 3 * 2)

@@ -373,7 +373,7 @@ def episode_results(records: dict[str, np.ndarray], goal_world: np.ndarray, cfg:
     """
     xy = records["pos_world"][..., :2]
     arrived = _first_true(np.linalg.norm(xy - goal_world[:, None], axis=-1) < cfg.success_radius_m)
-    failed = _first_true(records["failed"] | ~records["valid"])
+    failed = _first_true(env_lib.frozen(records["failed"], records["valid"]))
     end = np.minimum(np.minimum(arrived, failed), min(cfg.timeout_ticks, xy.shape[1] - 1))
     steps = np.linalg.norm(np.diff(xy, axis=1), axis=-1)
     before_end = np.arange(steps.shape[1])[None, :] < end[:, None]
@@ -408,7 +408,7 @@ def run_episodes(loop: ClosedLoop, model: PlanningModel, mppi_cfg: mppi.MPPIConf
 
     def all_over(record) -> bool:
         arrived = np.linalg.norm(record.pos_world[:, :2] - goal_world, axis=-1) < cfg.success_radius_m
-        return bool(np.all(arrived | record.failed | ~record.valid))
+        return bool(np.all(arrived | env_lib.frozen(record.failed, record.valid)))
 
     result = loop.run(qpos, qvel, model.params, initial_policy_state(mppi_cfg, goal_world), keys,
                       cfg.timeout_ticks, stop=all_over, progress=progress)

@@ -118,7 +118,6 @@ class MujocoBackend:
         return state[:, self._qpos], state[:, self._qvel]
 
 
-
 def make_backend(name: str, model: mujoco.MjModel):
     name = resolve_backend(name)
     return MjxBackend(model) if name == "mjx" else MujocoBackend(model)

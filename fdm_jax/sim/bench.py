@@ -19,7 +19,7 @@ import mujoco.rollout
 import numpy as np
 
 from fdm_jax.sim.backends import MjxBackend
-from fdm_jax.sim.env import CONTROL_DT, PHYSICS_STEPS_PER_TICK
+from fdm_jax.sim.env import CONTROL_DT, PHYSICS_STEPS_PER_TICK, frozen
 from fdm_jax.sim.rollout import Simulator
 from fdm_jax.terrain import build_world
 
@@ -88,7 +88,7 @@ def closed_loop_steps_per_s(sim: Simulator, qpos, qvel, seconds: float) -> float
     if isinstance(sim.backend, MjxBackend):
         env_ticks = len(qpos) * n_ticks
     else:
-        env_ticks = int((records["valid"][:, :-1] & ~records["failed"][:, :-1]).sum())
+        env_ticks = int((~frozen(records["failed"], records["valid"])[:, :-1]).sum())
     return env_ticks * PHYSICS_STEPS_PER_TICK / wall
 
 

@@ -99,7 +99,13 @@ class EnvState:
 
     @property
     def frozen(self) -> jnp.ndarray:
-        return self.record.failed | ~self.record.valid
+        return frozen(self.record.failed, self.record.valid)
+
+
+def frozen(failed, valid):
+    """Envs (or ticks) whose state no longer changes: failed, or ended by leaving the world. Works on
+    numpy and jax bool arrays alike (records on the host, state in a jitted tick)."""
+    return failed | ~valid
 
 
 def _inside_world(grid: HeightGrid, xy: jnp.ndarray, margin: float) -> jnp.ndarray:

@@ -46,8 +46,8 @@ def matmul_gflops(size: int = MATMUL_SIZE, repeats: int = 5) -> float:
 
 
 def _dot_flops(eqn) -> float:
-    (lhs_contract, _), (lhs_batch, _) = eqn.params["dimension_numbers"]
-    lhs, rhs = (v.aval.shape for v in eqn.invars)
+    (lhs_contract, _), _ = eqn.params["dimension_numbers"]
+    lhs = eqn.invars[0].aval.shape
     out = eqn.outvars[0].aval.shape
     return 2.0 * np.prod(out, dtype=float) * np.prod([lhs[d] for d in lhs_contract], dtype=float)
 
