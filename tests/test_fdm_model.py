@@ -226,3 +226,33 @@ def test_matmul_convolution_and_its_gradients_equal_xla_convolution(stride, chan
     theirs = jax.grad(lambda a, b: jnp.sum(reference(a, b) * probe), argnums=(0, 1))(x, kernel)
     for got, want in zip(ours, theirs):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+def test_cnn_equals_the_plain_layer_order_at_any_block_size():
+    """Blocked, pool-before-activation CNN against conv -> leaky ReLU -> max-pool over the whole batch
+    (the paper's order, XLA's convolution), values and parameter gradients, with a padded last block."""
+    import flax.linen as nn
+
+    from fdm_jax.models.fdm import HeightScanCNN
+
+    scans = jax.random.normal(jax.random.key(0), (37, 60, 46))
+    cnn = HeightScanCNN((32, 64, 128, 256), 7, 0.01, chunk=8)
+    variables = cnn.init(jax.random.key(1), scans)
+
+    def reference(variables, scans):
+        x = scans[..., None]
+        for i in range(4):
+            layer = variables["params"][f"Conv_{i}"]
+            x = jax.lax.conv_general_dilated(x, layer["kernel"], (1, 1) if i == 0 else (2, 2), "VALID",
+                                             dimension_numbers=("NHWC", "HWIO", "NHWC"))
+            x = nn.leaky_relu(x + layer["bias"], 0.01)
+            if i == 0:
+                x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
+        return x.reshape(x.shape[0], -1)
+
+    np.testing.assert_allclose(cnn.apply(variables, scans), reference(variables, scans), rtol=1e-4, atol=1e-5)
+    probe = jax.random.normal(jax.random.key(2), (37, 512))
+    ours = jax.grad(lambda v: jnp.sum(cnn.apply(v, scans) * probe))(variables)
+    theirs = jax.grad(lambda v: jnp.sum(reference(v, scans) * probe))(variables)
+    for got, want in zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(theirs)):
+        np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-4)

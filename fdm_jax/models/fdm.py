@@ -310,38 +310,65 @@ def _conv_valid_bwd(stride, residuals, grad):
 conv_valid.defvjp(_conv_valid_fwd, _conv_valid_bwd)
 
 
-class Conv(nn.Module):
-    """Unpadded square convolution with `nn.Conv`'s parameters (kernel [k, k, in, out], bias [out]), NHWC."""
+class ConvParams(nn.Module):
+    """The kernel [k, k, in, features] and bias [features] of an unpadded square convolution, with
+    `nn.Conv`'s initialisers, as plain arrays for use inside `lax.map`."""
 
     features: int
     kernel_size: int
-    stride: int = 1
 
     @nn.compact
-    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
-        shape = (self.kernel_size, self.kernel_size, x.shape[-1], self.features)
+    def __call__(self, in_features: int) -> tuple[jnp.ndarray, jnp.ndarray]:
+        shape = (self.kernel_size, self.kernel_size, in_features, self.features)
         kernel = self.param("kernel", nn.initializers.lecun_normal(), shape)
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        return conv_valid(x, kernel, self.stride) + bias
+        return kernel, bias
+
+
+def map_in_chunks(fn, x: jnp.ndarray, chunk: int) -> jnp.ndarray:
+    """fn over blocks of `chunk` rows of x [N, ...] (the last block zero-padded), rematerialised in the
+    backward pass; returns the rows of fn's outputs [N, ...]."""
+    n = x.shape[0]
+    chunk = min(chunk, n)
+    blocks = -(-n // chunk)
+    padded = jnp.pad(x, [(0, blocks * chunk - n)] + [(0, 0)] * (x.ndim - 1))
+    out = jax.lax.map(jax.checkpoint(fn), padded.reshape((blocks, chunk) + x.shape[1:]))
+    return out.reshape((blocks * chunk,) + out.shape[2:])[:n]
+
+
+# Rows of height scans per CNN block. The first layer's [rows, 54, 40, 32] activations and their 49-tap patch
+# matrix then stay in the core's cache through the bias, leaky ReLU, pool and their gradients instead of
+# streaming 0.5-0.9 GB each through memory at batch 2048: 2x faster forward and backward (32 measured
+# best of 16-256), the forward recomputed in the backward pass costing less than storing it.
+CNN_CHUNK = 32
 
 
 class HeightScanCNN(nn.Module):
-    """4 unpadded convolutions with a max-pool after the first; [N, 60, 46] -> [N, 512]."""
+    """4 unpadded convolutions with leaky ReLUs and a max-pool after the first; [N, 60, 46] -> [N, 512],
+    computed in blocks of `chunk` scans (the result does not depend on it)."""
 
     channels: tuple[int, ...]
     first_kernel: int
     leaky_slope: float
+    chunk: int = CNN_CHUNK
 
     @nn.compact
     def __call__(self, height_scan: jnp.ndarray) -> jnp.ndarray:
-        x = height_scan[..., None]
-        x = Conv(self.channels[0], self.first_kernel)(x)
-        x = nn.leaky_relu(x, self.leaky_slope)
-        x = max_pool_same(x)
-        for features in self.channels[1:]:
-            x = Conv(features, 3, stride=2)(x)
-            x = nn.leaky_relu(x, self.leaky_slope)
-        return x.reshape(x.shape[0], -1)
+        sizes = zip(self.channels, (1,) + self.channels[:-1], (self.first_kernel,) + (3,) * (len(self.channels) - 1))
+        layers = [ConvParams(out, kernel, name=f"Conv_{i}")(inp) for i, (out, inp, kernel) in enumerate(sizes)]
+
+        def encode(scans):
+            x = scans[..., None]
+            for i, (kernel, bias) in enumerate(layers):
+                x = conv_valid(x, kernel, 1 if i == 0 else 2)
+                if i == 0:
+                    # Pooling first is exact (bias and leaky ReLU are increasing, so they commute with max)
+                    # and leaves them a quarter of the activations: 17 % off the CNN's forward + backward.
+                    x = max_pool_same(x)
+                x = nn.leaky_relu(x + bias, self.leaky_slope)
+            return x.reshape(x.shape[0], -1)
+
+        return map_in_chunks(encode, height_scan, self.chunk)
 
 
 class MLP(nn.Module):
