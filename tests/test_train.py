@@ -15,7 +15,7 @@ from fdm_jax.train.families import get_family
 from fdm_jax.train.losses import FDMLossConfig
 from fdm_jax.train.optim import OptimConfig, make_optimizer, make_plateau
 from fdm_jax.train.synthetic import InMemoryDataset, half_command_windows, wall_windows
-from fdm_jax.train.trainer import NonFiniteLossError, TrainConfig, initial_state, fit, make_train_step
+from fdm_jax.train.trainer import LABEL_FIELDS, NonFiniteLossError, TrainConfig, initial_state, fit, make_train_step
 
 # Same architecture, narrow layers: for the mechanics tests, where learning quality does not matter.
 SMALL = FDMConfig(
@@ -293,3 +293,28 @@ def test_matmul_flops_counts_every_scan_step_and_the_backward_pass():
     conv = jax.make_jaxpr(lambda a, k: jax.lax.conv_general_dilated(
         a, k, (1, 1), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")))(image, kernel)
     assert matmul_flops(conv) == 2 * (5 * 5 * 4) * (3 * 3 * 2)
+
+
+def test_bench_counts_model_flops_without_the_blocked_cnn_recompute():
+    """The blocked CNN recomputes its forward in the backward pass; the bench's model FLOPs leave that out."""
+    from fdm_jax.train.bench import _model_flops_per_step, matmul_flops
+
+    family = get_family("fdm")
+    n = 8
+    data = half_command_windows(n, seed=0)
+    raw = data[np.arange(n)]
+    windows = {name: jax.numpy.asarray(raw[name]) for name in family.input_fields + LABEL_FIELDS}
+    module = family.build(FDMConfig(), {name: raw[name].shape[1:] for name in family.input_fields}).clone(cnn_chunk=4)
+    variables = family.init(module, jax.random.key(0), windows)
+    normalizer = family.fit_normalizer(data, np.arange(n))
+
+    def loss(params):
+        inputs = family.normalize(windows, normalizer)
+        outputs, _ = family.apply_train(module, {**variables, "params": params}, inputs, jax.random.key(1))
+        return family.loss(outputs, windows["future_pose"], windows["future_failure"], FDMLossConfig())[0]
+
+    blocked = matmul_flops(jax.make_jaxpr(jax.grad(loss))(variables["params"]))
+    model = _model_flops_per_step(family, module, variables, normalizer, windows)
+    # Per scan: 54 x 40 outputs of a 7x7 conv to 32 channels, then 3x3 stride-2 convs 32->64, 64->128, 128->256.
+    cnn_forward = 2 * (54 * 40 * 32 * 49 + 13 * 9 * 64 * 288 + 6 * 4 * 128 * 576 + 2 * 1 * 256 * 1152)
+    assert blocked - model == n * cnn_forward

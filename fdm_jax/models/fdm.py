@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from fdm_jax.blocks import map_in_chunks
 from fdm_jax.models.integrate import PREDICTION_DT_S, residual_poses
 
 ABLATIONS = ("none", "no_state", "no_proprio", "no_height_scan")
@@ -325,17 +326,6 @@ class ConvParams(nn.Module):
         return kernel, bias
 
 
-def map_in_chunks(fn, x: jnp.ndarray, chunk: int) -> jnp.ndarray:
-    """fn over blocks of `chunk` rows of x [N, ...] (the last block zero-padded), rematerialised in the
-    backward pass; returns the rows of fn's outputs [N, ...]."""
-    n = x.shape[0]
-    chunk = min(chunk, n)
-    blocks = -(-n // chunk)
-    padded = jnp.pad(x, [(0, blocks * chunk - n)] + [(0, 0)] * (x.ndim - 1))
-    out = jax.lax.map(jax.checkpoint(fn), padded.reshape((blocks, chunk) + x.shape[1:]))
-    return out.reshape((blocks * chunk,) + out.shape[2:])[:n]
-
-
 # Rows of height scans per CNN block. The first layer's [rows, 54, 40, 32] activations and their 49-tap patch
 # matrix then stay in the core's cache through the bias, leaky ReLU, pool and their gradients instead of
 # streaming 0.5-0.9 GB each through memory at batch 2048: 2x faster forward and backward (32 measured
@@ -388,17 +378,21 @@ class MLP(nn.Module):
 
 
 class FDM(nn.Module):
-    """Perceptive forward dynamics model. Inputs are normalised with `normalize_history` first."""
+    """Perceptive forward dynamics model. Inputs are normalised with `normalize_history` first.
+
+    cnn_chunk: height scans per CNN block (`CNN_CHUNK`); an execution setting, not part of the model.
+    """
 
     config: FDMConfig
     spec: InputSpec
+    cnn_chunk: int = CNN_CHUNK
 
     def setup(self):
         cfg = self.config
         self.history_encoder = GRU(cfg.history_hidden, cfg.history_layers, cfg.dropout)
         self.bottleneck = MLP(cfg.bottleneck_features, cfg.leaky_slope)
         if cfg.ablation != "no_height_scan":
-            self.scan_encoder = HeightScanCNN(cfg.cnn_channels, cfg.cnn_first_kernel, cfg.leaky_slope)
+            self.scan_encoder = HeightScanCNN(cfg.cnn_channels, cfg.cnn_first_kernel, cfg.leaky_slope, self.cnn_chunk)
         self.action_encoder = nn.Dense(cfg.action_features)
         self.action_dropout = nn.Dropout(cfg.dropout)
         self.forecaster = GRU(cfg.forecast_hidden, cfg.forecast_layers, cfg.dropout)

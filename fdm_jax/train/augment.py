@@ -6,13 +6,19 @@ windows. Everything is pure JAX on a batch, driven by an explicit key, so it run
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fdm_jax.blocks import map_in_chunks
+
 NO_HIT = 1.5  # height-scan value where nothing was measured
 SCAN_BASE_OFFSET_M = 0.5  # scan value = terrain z + 0.5 - base z
+# Windows per line-of-sight block: their [8, cells, samples] ray heights stay in cache (batch 1024 at once:
+# 0.20 s, in blocks of 8: 0.14 s).
+OCCLUSION_CHUNK = 8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,7 +172,8 @@ def augment_batch(key: jax.Array, batch: dict, cfg: AugmentConfig) -> dict:
     n_occluded = int(round(cfg.occluded_fraction * n))
     occluded = jnp.zeros(scan.shape, bool)
     if n_occluded:
-        occluded = occluded.at[:n_occluded].set(occlusion_mask(scan[:n_occluded], cfg))
+        hidden = map_in_chunks(functools.partial(occlusion_mask, cfg=cfg), scan[:n_occluded], OCCLUSION_CHUNK)
+        occluded = occluded.at[:n_occluded].set(hidden)
     missing = missing_patch_mask(keys[2], n, cfg)
     scan = jnp.where(occluded | missing, NO_HIT, noisy)
     return {**batch, "history_proprio": proprio, "height_scan": scan}

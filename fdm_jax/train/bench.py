@@ -28,20 +28,24 @@ BATCH = 2048
 MATMUL_SIZE = 2048
 
 
-def _seconds_per_call(fn, *args, repeats: int) -> float:
-    jax.block_until_ready(fn(*args))  # compile and warm up
-    start = time.perf_counter()
+def _median_seconds(call, repeats: int) -> float:
+    """Median wall time of call() (no arguments; returns arrays to wait for) after a compiling warm-up call:
+    the median, because this shared machine's speed drifts by +-10 % between calls."""
+    jax.block_until_ready(call())
+    times = []
     for _ in range(repeats):
-        out = fn(*args)
-    jax.block_until_ready(out)
-    return (time.perf_counter() - start) / repeats
+        start = time.perf_counter()
+        jax.block_until_ready(call())
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
 
 
-def matmul_gflops(size: int = MATMUL_SIZE, repeats: int = 5) -> float:
+def matmul_gflops(size: int = MATMUL_SIZE, repeats: int = 7) -> float:
     """float32 [size, size] @ [size, size] GFLOP/s of this machine (through XLA, like the model)."""
     a = jax.random.normal(jax.random.key(0), (size, size), jnp.float32)
     b = jax.random.normal(jax.random.key(1), (size, size), jnp.float32)
-    seconds = _seconds_per_call(jax.jit(jnp.matmul), a, b, repeats=repeats)
+    matmul = jax.jit(jnp.matmul)
+    seconds = _median_seconds(lambda: matmul(a, b), repeats)
     return 2.0 * size**3 / seconds / 1e9
 
 
@@ -82,7 +86,10 @@ def matmul_flops(jaxpr) -> float:
 
 
 def _model_flops_per_step(family, module, variables, normalizer, windows) -> float:
-    """Matmul FLOPs of forward + backward of the loss for one batch."""
+    """Matmul FLOPs of forward + backward of the loss for one batch, counted on the model with its CNN in
+    one block: the blocked CNN's forward recomputed in the backward pass is work of the implementation,
+    not FLOPs of the model."""
+    module = module.clone(cnn_chunk=windows["height_scan"].shape[0])
 
     def loss(params, key):
         inputs = family.normalize(windows, normalizer)
@@ -92,8 +99,8 @@ def _model_flops_per_step(family, module, variables, normalizer, windows) -> flo
     return matmul_flops(jax.make_jaxpr(jax.grad(loss))(variables["params"], jax.random.key(0)))
 
 
-def bench_train(json_path=None, steps: int = 5, augment: bool = True) -> dict:
-    """Measures FDM training at batch 2048 on synthetic windows.
+def bench_train(json_path=None, steps: int = 8, augment: bool = True) -> dict:
+    """Measures FDM training at batch 2048 on synthetic windows (median of `steps` timed steps).
 
     Returns:
       {"train": {"samples_per_s", "peak_rss_mb", "model_gflops" (achieved GFLOP/s of the model's forward and
@@ -114,14 +121,13 @@ def bench_train(json_path=None, steps: int = 5, augment: bool = True) -> dict:
     flops = _model_flops_per_step(family, module, state.variables, normalizer, windows)
 
     key = jax.random.key(1)
-    state, _ = step(state, normalizer, windows, key)  # compile
-    jax.block_until_ready(state)
-    start = time.perf_counter()
-    for _ in range(steps):
-        state, metrics = step(state, normalizer, windows, key)
-    jax.block_until_ready(state)
-    seconds = (time.perf_counter() - start) / steps
+    current = {"state": state}  # the step donates its input state, so each call feeds the last one's
 
+    def train_step():
+        current["state"], _ = step(current["state"], normalizer, windows, key)
+        return current["state"]
+
+    seconds = _median_seconds(train_step, steps)
     model_gflops = flops / seconds / 1e9
     machine = matmul_gflops()
     result = {
