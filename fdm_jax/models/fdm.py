@@ -344,8 +344,12 @@ class HeightScanCNN(nn.Module):
 
     @nn.compact
     def __call__(self, height_scan: jnp.ndarray) -> jnp.ndarray:
-        sizes = zip(self.channels, (1,) + self.channels[:-1], (self.first_kernel,) + (3,) * (len(self.channels) - 1))
-        layers = [ConvParams(out, kernel, name=f"Conv_{i}")(inp) for i, (out, inp, kernel) in enumerate(sizes)]
+        in_channels = (1,) + self.channels[:-1]
+        kernels = (self.first_kernel,) + (3,) * (len(self.channels) - 1)
+        layers = [
+            ConvParams(out, kernel, name=f"Conv_{i}")(inp)
+            for i, (out, inp, kernel) in enumerate(zip(self.channels, in_channels, kernels))
+        ]
 
         def encode(scans):
             x = scans[..., None]
