@@ -318,3 +318,18 @@ def test_bench_counts_model_flops_without_the_blocked_cnn_recompute():
     # Per scan: 54 x 40 outputs of a 7x7 conv to 32 channels, then 3x3 stride-2 convs 32->64, 64->128, 128->256.
     cnn_forward = 2 * (54 * 40 * 32 * 49 + 13 * 9 * 64 * 288 + 6 * 4 * 128 * 576 + 2 * 1 * 256 * 1152)
     assert blocked - model == n * cnn_forward
+
+
+def test_bench_train_reports_rates_and_where_the_step_spends_its_time(tmp_path):
+    from fdm_jax.train.bench import bench_train
+
+    result = bench_train(tmp_path / "bench.json", steps=2, batch=64)["train"]
+    assert json.loads((tmp_path / "bench.json").read_text())["train"]["batch"] == 64
+    # FLOPs per sample do not depend on the batch: the quadruped FDM's forward + backward.
+    assert result["flops_per_sample"] == 62_241_408
+    assert result["ratio"] == pytest.approx(result["model_gflops"] / result["matmul_gflops"])
+    assert result["samples_per_s"] == pytest.approx(64 / result["seconds"]["step"])
+    parts = result["seconds"]
+    assert set(parts) == {"step", "augment", "forward", "forward_backward", "cnn_forward_backward"}
+    assert all(np.isfinite(v) and v > 0 for v in parts.values())
+    assert parts["forward"] < parts["forward_backward"]

@@ -4,7 +4,8 @@ The model's FLOPs per step are the matrix-multiply FLOPs of the forward + backwa
 jaxpr (`matmul_flops`; the augmentation and optimiser update are excluded: they are not model FLOPs); the
 achieved rate is those FLOPs times the measured steps per second of the full train step (augmentation,
 loss, grads, Adam). XLA's own cost analysis is no use here: it counts a while loop's body once, so the
-two GRUs' ten steps each would count as one.
+two GRUs' ten steps each would count as one. The step's parts (augmentation, forward, forward + backward,
+the height-scan CNN's forward + backward) are timed on their own as well, to show where the time goes.
 """
 
 import resource
@@ -85,39 +86,71 @@ def matmul_flops(jaxpr) -> float:
     return total
 
 
-def _model_flops_per_step(family, module, variables, normalizer, windows) -> float:
-    """Matmul FLOPs of forward + backward of the loss for one batch, counted on the model with its CNN in
-    one block: the blocked CNN's forward recomputed in the backward pass is work of the implementation,
-    not FLOPs of the model."""
-    module = module.clone(cnn_chunk=windows["height_scan"].shape[0])
+def _loss_fn(family, module, variables, normalizer, windows):
+    """loss(params, key) of one batch of raw windows (no augmentation), as the train step computes it."""
 
     def loss(params, key):
         inputs = family.normalize(windows, normalizer)
         outputs, _ = family.apply_train(module, {**variables, "params": params}, inputs, key)
         return family.loss(outputs, windows["future_pose"], windows["future_failure"], FDMLossConfig())[0]
 
+    return loss
+
+
+def _model_flops_per_step(family, module, variables, normalizer, windows) -> float:
+    """Matmul FLOPs of forward + backward of the loss for one batch, counted on the model with its CNN in
+    one block: the blocked CNN's forward recomputed in the backward pass is work of the implementation,
+    not FLOPs of the model."""
+    unblocked = module.clone(cnn_chunk=windows["height_scan"].shape[0])
+    loss = _loss_fn(family, unblocked, variables, normalizer, windows)
     return matmul_flops(jax.make_jaxpr(jax.grad(loss))(variables["params"], jax.random.key(0)))
 
 
-def bench_train(json_path=None, steps: int = 8, augment: bool = True) -> dict:
-    """Measures FDM training at batch 2048 on synthetic windows (median of `steps` timed steps).
+def _seconds_by_part(family, module, variables, normalizer, windows, augment: AugmentConfig | None) -> dict:
+    """Median seconds of the train step's parts at this batch, each jitted on its own: where the time goes."""
+    key = jax.random.key(2)
+    params = variables["params"]
+    loss = _loss_fn(family, module, variables, normalizer, windows)
+    probe = jax.random.normal(key, (windows["height_scan"].shape[0], 512))
+
+    def cnn_loss(params):
+        scans = windows["height_scan"]
+        encoding = module.apply({**variables, "params": params}, scans, method=lambda fdm, s: fdm.scan_encoder(s))
+        return jnp.sum(encoding * probe)
+
+    forward, forward_backward, cnn = jax.jit(loss), jax.jit(jax.grad(loss)), jax.jit(jax.grad(cnn_loss))
+    parts = {
+        "forward": _median_seconds(lambda: forward(params, key), 3),
+        "forward_backward": _median_seconds(lambda: forward_backward(params, key), 3),
+        "cnn_forward_backward": _median_seconds(lambda: cnn(params), 3),
+    }
+    if augment is not None:
+        augment_batch = jax.jit(lambda k: family.augment(k, windows, augment))
+        parts["augment"] = _median_seconds(lambda: augment_batch(key), 3)
+    return parts
+
+
+def bench_train(json_path=None, steps: int = 8, augment: bool = True, batch: int = BATCH) -> dict:
+    """Measures FDM training at `batch` (2048, the paper's) on synthetic windows (median of `steps` steps).
 
     Returns:
       {"train": {"samples_per_s", "peak_rss_mb", "model_gflops" (achieved GFLOP/s of the model's forward and
       backward), "matmul_gflops" (this machine, same run), "ratio", "flops_per_sample", "batch",
-      "augmentation", "device"}}.
+      "augmentation", "device", "seconds": {"step", "augment", "forward", "forward_backward",
+      "cnn_forward_backward" (the height-scan CNN's share of it)}}}.
     """
     family = get_family("fdm")
-    data = half_command_windows(BATCH, seed=0)
-    raw = data[np.arange(BATCH)]
+    data = half_command_windows(batch, seed=0)
+    raw = data[np.arange(batch)]
     windows = {name: jnp.asarray(raw[name]) for name in family.input_fields + LABEL_FIELDS}
     shapes = {name: raw[name].shape[1:] for name in family.input_fields}
     module = family.build(FDMConfig(), shapes)
     optim = OptimConfig()
     optimizer, plateau = make_optimizer(optim), make_plateau(optim)
     state = initial_state(family, module, windows, optimizer, plateau, jax.random.key(0))
-    normalizer = family.fit_normalizer(data, np.arange(BATCH))
-    step = make_train_step(family, module, FDMLossConfig(), optimizer, AugmentConfig() if augment else None)
+    normalizer = family.fit_normalizer(data, np.arange(batch))
+    augment_config = AugmentConfig() if augment else None
+    step = make_train_step(family, module, FDMLossConfig(), optimizer, augment_config)
     flops = _model_flops_per_step(family, module, state.variables, normalizer, windows)
 
     key = jax.random.key(1)
@@ -129,18 +162,21 @@ def bench_train(json_path=None, steps: int = 8, augment: bool = True) -> dict:
 
     seconds = _median_seconds(train_step, steps)
     model_gflops = flops / seconds / 1e9
+    peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # before the parts' own programs
+    parts = _seconds_by_part(family, module, current["state"].variables, normalizer, windows, augment_config)
     machine = matmul_gflops()
     result = {
         "train": {
-            "samples_per_s": BATCH / seconds,
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "samples_per_s": batch / seconds,
+            "peak_rss_mb": peak_rss_mb,
             "model_gflops": model_gflops,
             "matmul_gflops": machine,
             "ratio": model_gflops / machine,
-            "flops_per_sample": flops / BATCH,
-            "batch": BATCH,
+            "flops_per_sample": flops / batch,
+            "batch": batch,
             "augmentation": augment,
             "device": jax.devices()[0].device_kind,
+            "seconds": {"step": seconds, **parts},
         }
     }
     if json_path is not None:
