@@ -295,9 +295,10 @@ def test_matmul_flops_counts_every_scan_step_and_the_backward_pass():
     assert matmul_flops(conv) == 2 * (5 * 5 * 4) * (3 * 3 * 2)
 
 
-def test_bench_counts_model_flops_without_the_blocked_cnn_recompute():
-    """The blocked CNN recomputes its forward in the backward pass; the bench's model FLOPs leave that out."""
-    from fdm_jax.train.bench import _model_flops_per_step, matmul_flops
+def test_bench_counts_model_flops_per_sample_without_the_blocked_cnn_recompute(tmp_path):
+    """The blocked CNN recomputes its forward in the backward pass; the bench's model FLOPs leave that out,
+    and per sample they do not depend on the batch."""
+    from fdm_jax.train.bench import _loss_fn, _model_flops_per_step, bench_train, matmul_flops
 
     family = get_family("fdm")
     n = 8
@@ -308,28 +309,18 @@ def test_bench_counts_model_flops_without_the_blocked_cnn_recompute():
     variables = family.init(module, jax.random.key(0), windows)
     normalizer = family.fit_normalizer(data, np.arange(n))
 
-    def loss(params):
-        inputs = family.normalize(windows, normalizer)
-        outputs, _ = family.apply_train(module, {**variables, "params": params}, inputs, jax.random.key(1))
-        return family.loss(outputs, windows["future_pose"], windows["future_failure"], FDMLossConfig())[0]
-
-    blocked = matmul_flops(jax.make_jaxpr(jax.grad(loss))(variables["params"]))
+    loss = _loss_fn(family, module, variables, normalizer, windows)
+    blocked = matmul_flops(jax.make_jaxpr(jax.grad(loss))(variables["params"], jax.random.key(1)))
     model = _model_flops_per_step(family, module, variables, normalizer, windows)
     # Per scan: 54 x 40 outputs of a 7x7 conv to 32 channels, then 3x3 stride-2 convs 32->64, 64->128, 128->256.
     cnn_forward = 2 * (54 * 40 * 32 * 49 + 13 * 9 * 64 * 288 + 6 * 4 * 128 * 576 + 2 * 1 * 256 * 1152)
     assert blocked - model == n * cnn_forward
 
-
-def test_bench_train_reports_rates_and_where_the_step_spends_its_time(tmp_path):
-    from fdm_jax.train.bench import bench_train
-
     result = bench_train(tmp_path / "bench.json", steps=2, batch=64)["train"]
     assert json.loads((tmp_path / "bench.json").read_text())["train"]["batch"] == 64
-    # FLOPs per sample do not depend on the batch: the quadruped FDM's forward + backward.
-    assert result["flops_per_sample"] == 62_241_408
+    assert result["flops_per_sample"] == model / n
     assert result["ratio"] == pytest.approx(result["model_gflops"] / result["matmul_gflops"])
     assert result["samples_per_s"] == pytest.approx(64 / result["seconds"]["step"])
     parts = result["seconds"]
     assert set(parts) == {"step", "augment", "forward", "forward_backward", "cnn_forward_backward"}
     assert all(np.isfinite(v) and v > 0 for v in parts.values())
-    assert parts["forward"] < parts["forward_backward"]

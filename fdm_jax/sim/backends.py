@@ -36,6 +36,7 @@ class MjxBackend:
     """Batched mjx.Data; `advance` is a pure function, safe inside jit and scan."""
 
     name = "mjx"
+    steps_frozen_envs = True  # a jitted batch steps every env; the env masks frozen ones afterwards
 
     def __init__(self, model: mujoco.MjModel):
         self.mj_model = model
@@ -71,6 +72,7 @@ class MujocoBackend:
     """Batched MuJoCo C state vectors [N, nstate] (mjSTATE_FULLPHYSICS), advanced on the host."""
 
     name = "mujoco"
+    steps_frozen_envs = False  # `advance(..., active=)` skips them
     _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
     def __init__(self, model: mujoco.MjModel, nthread: int | None = None):

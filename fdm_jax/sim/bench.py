@@ -78,14 +78,14 @@ def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, ctrl: np.ndarray, n_steps
 def closed_loop_steps_per_s(sim: Simulator, qpos, qvel, seconds: float) -> float:
     """Physics steps/s of the env's full closed loop under a constant walking command, after a warm-up.
 
-    Counts the env-steps the engine actually ran: MJX steps every env of the batch each tick (frozen
-    ones are masked afterwards), MuJoCo C only the envs still live at that tick.
+    Counts the env-steps the engine actually ran (`steps_frozen_envs`): MJX steps every env of the batch
+    each tick, MuJoCo C only the envs still live at that tick.
     """
     n_ticks = max(1, int(round(seconds / CONTROL_DT)))
     command = np.tile(np.array([[0.6, 0.0, 0.2]], np.float32), (len(qpos), 1))
     sim.run(qpos, qvel, lambda t: command, n_ticks)  # compile (same length: MJX scans compile per length)
     records, wall = _timed(lambda: sim.run(qpos, qvel, lambda t: command, n_ticks))
-    if isinstance(sim.backend, MjxBackend):
+    if sim.backend.steps_frozen_envs:
         env_ticks = len(qpos) * n_ticks
     else:
         env_ticks = int((~frozen(records["failed"], records["valid"])[:, :-1]).sum())

@@ -111,12 +111,11 @@ def _seconds_by_part(family, module, variables, normalizer, windows, augment: Au
     key = jax.random.key(2)
     params = variables["params"]
     loss = _loss_fn(family, module, variables, normalizer, windows)
-    probe = jax.random.normal(key, (windows["height_scan"].shape[0], 512))
 
     def cnn_loss(params):
         scans = windows["height_scan"]
         encoding = module.apply({**variables, "params": params}, scans, method=lambda fdm, s: fdm.scan_encoder(s))
-        return jnp.sum(encoding * probe)
+        return jnp.sum(jnp.square(encoding))
 
     forward, forward_backward, cnn = jax.jit(loss), jax.jit(jax.grad(loss)), jax.jit(jax.grad(cnn_loss))
     parts = {
