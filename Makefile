@@ -4,8 +4,6 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out
-# Two CPU devices let the sharding code run on this machine's cores.
-export XLA_FLAGS ?= --xla_force_host_platform_device_count=2
 FDM := $(PY) -m fdm_jax
 
 .PHONY: setup test run collect train eval navigate bench clean

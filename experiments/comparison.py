@@ -43,7 +43,7 @@ SCALES = {
     # A few thousand windows: small batches give enough optimiser steps in a few minutes per model.
     "demo": Scale(train_envs=256, train_seconds=30.0, rounds=0, test_envs=64, test_seconds=20.0, epochs=12,
                   batch_size=128),
-    # REFERENCE.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; 50k test windows per world.
+    # docs/reference.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; 50k test windows per world.
     "paper": Scale(train_envs=10_000, train_seconds=20.0, rounds=15, test_envs=6_000, test_seconds=20.0, epochs=8,
                    batch_size=2048),
 }

@@ -1,13 +1,21 @@
-"""Command line: python -m fdm_jax {collect,train,eval,navigate,bench} ... (each command's --help lists its fields)."""
+"""Command line: python -m fdm_jax {collect,train,eval,navigate,bench} ... (each command's --help lists its fields).
+
+Each command imports only the layers it needs (`docs/architecture.md`): `navigate`, `eval` and `collect`
+run without the training package.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
+import sys
 from pathlib import Path
 from typing import Literal
 
 import tyro
+
+PROG = "python -m fdm_jax"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -15,13 +23,15 @@ class BenchArgs:
     """Throughput benchmarks, each reported against a baseline measured in the same run."""
 
     what: tyro.conf.Positional[Literal["collect", "train", "plan"]]
+    """collect (simulation and collection), train (the FDM's train step) or plan (one MPPI call)."""
     json: Path | None = None
     """Write the results to this JSON file as well."""
 
 
 def _collect(args):
     from fdm_jax.data.collect import collect_main
-    return collect_main(args)
+    from fdm_jax.plan.driven import collection_rollout
+    return collect_main(args, rollout_for=collection_rollout)
 
 
 def _train(args):
@@ -39,14 +49,12 @@ def _navigate(args):
     return navigate_main(args)
 
 
+_BENCHES = {"collect": "fdm_jax.data.bench:bench_collect", "train": "fdm_jax.train.bench:bench_train",
+            "plan": "fdm_jax.plan.bench:bench_plan"}
+
+
 def _bench(args: BenchArgs):
-    if args.what == "collect":
-        from fdm_jax.sim.bench import bench_collect as run
-    elif args.what == "train":
-        from fdm_jax.train.bench import bench_train as run
-    else:
-        from fdm_jax.plan.bench import bench_plan as run
-    result = run()
+    result = _load(_BENCHES[args.what])()
     print(json.dumps(result, indent=2))
     if args.json:
         from fdm_jax.io import write_json_atomic
@@ -54,28 +62,42 @@ def _bench(args: BenchArgs):
     return result
 
 
-def main() -> None:
+# name: (its arguments' dataclass as "module:attribute", runner, one line of help)
+COMMANDS = {
+    "collect": ("fdm_jax.data.collect:CollectArgs", _collect, "simulate robots on a world and store training windows"),
+    "train": ("fdm_jax.train.cli:TrainArgs", _train, "train a forward dynamics model (fdm, kim, ablations)"),
+    "eval": ("fdm_jax.eval.report:EvalArgs", _eval, "compare trained models and baselines on test sets"),
+    "navigate": ("fdm_jax.plan.navigate:NavigateArgs", _navigate, "closed-loop navigation benchmark of a planner"),
+    "bench": (f"{__name__}:BenchArgs", _bench, "throughput benchmarks against same-run baselines"),
+}
+
+
+def _load(target: str):
+    module, attribute = target.split(":")
+    return getattr(importlib.import_module(module), attribute)
+
+
+def usage() -> str:
+    lines = [f"usage: {PROG} COMMAND [--help | ARGS]", "", "commands:"]
+    lines += [f"  {name:<10}{text}" for name, (_, _, text) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] not in COMMANDS:
+        if argv and argv[0] in ("-h", "--help"):
+            print(usage())
+            return
+        print(usage() + ("" if not argv else f"\n\n{PROG}: unknown command {argv[0]!r}"), file=sys.stderr)
+        raise SystemExit(2)
     from absl import logging as absl_logging
 
     # orbax reports every read-only checkpoint open as a warning; the CLI's own summary says what matters.
     absl_logging.set_verbosity(absl_logging.ERROR)
-    from fdm_jax.data.collect import CollectArgs
-    from fdm_jax.eval.report import EvalArgs
-    from fdm_jax.plan.navigate import NavigateArgs
-    from fdm_jax.train.cli import TrainArgs
-
-    commands = {
-        "collect": (CollectArgs, _collect),
-        "train": (TrainArgs, _train),
-        "eval": (EvalArgs, _eval),
-        "navigate": (NavigateArgs, _navigate),
-        "bench": (BenchArgs, _bench),
-    }
-    parsed = tyro.extras.subcommand_cli_from_dict({name: cls for name, (cls, _) in commands.items()})
-    for cls, run in commands.values():
-        if isinstance(parsed, cls):
-            run(parsed)
-            return
+    target, run, text = COMMANDS[argv[0]]
+    args = tyro.cli(_load(target), args=argv[1:], prog=f"{PROG} {argv[0]}", description=text)
+    run(args)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ import pytest
 from fdm_jax.data import collect as C
 from fdm_jax.data import open_dataset, storage
 from fdm_jax.robots import PLATFORM_NAMES
+from fdm_jax.sim.rollout import Simulator
 from fdm_jax.terrain import WORLD_NAMES, build_world
 
 PLATFORM = "quadruped"
@@ -75,7 +76,7 @@ class Interrupt(Exception):
 @pytest.fixture(scope="module")
 def simulate():
     """The real rollout, compiled once for the whole module; counts its calls."""
-    real = C.default_simulate(PLATFORM, build_world(WORLD, 3), "mujoco")
+    real = C.random_rollout(Simulator(PLATFORM, build_world(WORLD, 3), "mujoco"))
 
     def counted(*args, **kwargs):
         counted.calls += 1
@@ -89,7 +90,7 @@ def simulate():
 
 def run(args, simulate, interrupt_at=None):
     simulate.calls, simulate.interrupt_at = 0, interrupt_at
-    return C.collect_main(args, simulate=simulate)
+    return C.collect_main(args, rollout_for=lambda args, world: simulate)
 
 
 @pytest.fixture(scope="module")
@@ -177,6 +178,7 @@ def test_overwrite_clears_an_old_collection_first(tmp_path, complete):
         raise Interrupt
 
     with pytest.raises(Interrupt):
-        C.collect_main(dataclasses.replace(tiny_args(out), overwrite=True), simulate=simulate_nothing)
+        C.collect_main(dataclasses.replace(tiny_args(out), overwrite=True),
+                       rollout_for=lambda args, world: simulate_nothing)
     assert not (out / storage.METADATA_NAME).exists()
     assert storage.read_json(out / storage.PROGRESS_NAME)["batches_done"] == 0

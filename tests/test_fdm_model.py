@@ -8,10 +8,15 @@ import pytest
 
 from fdm_jax.models.const_vel import ConstantVelocityModel
 from fdm_jax.models.fdm import FDM, FDMConfig, FDMOutputs, InputSpec, count_params
-from fdm_jax.models.integrate import integrate_velocities, residual_poses
-from fdm_jax.train.checkpoint import example_windows
+from fdm_jax.geometry import integrate_velocities as _integrate
+from fdm_jax.models.integrate import PREDICTION_DT_S, residual_poses
+from fdm_jax.models.runs import example_windows
 from fdm_jax.train.losses import FDMLossConfig, fdm_loss
 from fdm_jax.train.synthetic import half_command_windows, wall_windows
+
+
+def integrate_velocities(vel_base, dt=PREDICTION_DT_S):
+    return _integrate(vel_base, dt)
 
 QUADRUPED = InputSpec(proprio_dim=60)
 QUADRUPED_SHAPES = {"history_state": (10, 6), "history_proprio": (10, 60), "height_scan": (60, 46), "commands": (10, 3)}

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fdm_jax.models.integrate import integrate_velocities
+from fdm_jax.geometry import integrate_velocities as _integrate
+from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.plan import MPPIConfig, make_planner
 from fdm_jax.plan.heuristic import (
     TraversabilityConfig,
@@ -16,7 +17,12 @@ from fdm_jax.plan.heuristic import (
     step_height,
     untraversable_cells,
 )
-from fdm_jax.sim.sensors import pose_in_frame, scan_points_base
+from fdm_jax.geometry import pose_in_frame
+from fdm_jax.sim.sensors import scan_points_base
+
+
+def integrate_velocities(vel_base, dt=PREDICTION_DT_S):
+    return _integrate(vel_base, dt)
 
 CFG = TraversabilityConfig()
 POINTS = scan_points_base(CFG.scan)  # [60, 46, 2] (x, y) of each cell, robot frame

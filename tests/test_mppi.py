@@ -7,11 +7,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fdm_jax.models.integrate import integrate_velocities
+from fdm_jax.geometry import integrate_velocities as _integrate
+from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.plan import MPPIConfig, PlanningModel, constant_velocity_model, make_planner
 from fdm_jax.plan.bench import random_fdm_model, random_observation
 from fdm_jax.plan.mppi import correlation_matrix, exponential_weights, optimize, rollout, sample_candidates
-from fdm_jax.sim.sensors import pose_in_frame
+from fdm_jax.geometry import pose_in_frame
+
+
+def integrate_velocities(vel_base, dt=PREDICTION_DT_S):
+    return _integrate(vel_base, dt)
 
 SMALL = MPPIConfig(population=128, iterations=2)
 PULL_DISTANCE = SMALL.rewards.pull_distance

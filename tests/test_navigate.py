@@ -11,16 +11,21 @@ import numpy as np
 import pytest
 
 from fdm_jax.data import windows
-from fdm_jax.plan import mppi, navigate as N, observe
-from fdm_jax.plan.api import planning_model_from_kim
+from fdm_jax.plan import closed_loop as L
+from fdm_jax.plan import driven as D
+from fdm_jax.plan import episodes as E
+from fdm_jax.plan import mppi, observe
+from fdm_jax.plan import navigate as N
+from fdm_jax.plan import planners as P
 from fdm_jax.plan.heuristic import heuristic_mppi_config, heuristic_model
+from fdm_jax.plan.model import planning_model_from_kim
 from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS, Simulator
 from fdm_jax.terrain.grid import World
 
 RES = 0.05
 WALL_HALF_LENGTH = 1.0
 MPPI = heuristic_mppi_config(mppi.MPPIConfig(population=128))
-BENCH = N.BenchmarkConfig()
+BENCH = E.BenchmarkConfig()
 
 
 def _wall_world() -> World:
@@ -47,13 +52,13 @@ def sim():
 
 @pytest.fixture(scope="module")
 def loop(sim):
-    return N.ClosedLoop(sim, N.planning_policy(heuristic_model(), MPPI), BENCH.replan_ticks)
+    return L.ClosedLoop(sim, L.planning_policy(heuristic_model(), MPPI), BENCH.replan_ticks)
 
 
 @pytest.fixture(scope="module")
 def around_the_wall(loop):
     """Two episodes with the wall between start and goal, run as one batch."""
-    return N.run_episodes(loop, heuristic_model(), MPPI, START, np.zeros(2), GOAL, _keys(2), BENCH)
+    return E.run_episodes(loop, heuristic_model(), MPPI, START, np.zeros(2), GOAL, _keys(2), BENCH)
 
 
 def test_planner_steers_around_the_wall_to_the_goal(around_the_wall):
@@ -69,9 +74,9 @@ def test_planner_steers_around_the_wall_to_the_goal(around_the_wall):
 
 
 def test_without_the_risk_term_the_planner_walks_into_the_wall(loop):
-    blind = N.without_risk(MPPI)
-    blind_loop = N.ClosedLoop(loop.sim, N.planning_policy(heuristic_model(), blind), BENCH.replan_ticks)
-    results, _ = N.run_episodes(blind_loop, heuristic_model(), blind, START, np.zeros(2), GOAL, _keys(2), BENCH)
+    blind = P.without_risk(MPPI)
+    blind_loop = L.ClosedLoop(loop.sim, L.planning_policy(heuristic_model(), blind), BENCH.replan_ticks)
+    results, _ = E.run_episodes(blind_loop, heuristic_model(), blind, START, np.zeros(2), GOAL, _keys(2), BENCH)
     assert results.failed.all() and not results.success.any()
 
 
@@ -81,7 +86,7 @@ def test_an_episode_alone_runs_as_in_the_batch(loop, around_the_wall):
     closed loop grows to about 1e-6 m in 4 s."""
     _, batch_run = around_the_wall
     short = dataclasses.replace(BENCH, timeout_s=4.0)
-    _, alone_run = N.run_episodes(loop, heuristic_model(), MPPI, START[1:], np.zeros(1), GOAL[1:],
+    _, alone_run = E.run_episodes(loop, heuristic_model(), MPPI, START[1:], np.zeros(1), GOAL[1:],
                                   _keys(2)[1:], short)
     ticks = short.timeout_ticks  # the last record's command is only a repeat (no planning event after it)
     for name in ("pos_world", "yaw", "command", "failed"):
@@ -99,10 +104,10 @@ def test_replaying_a_planning_event_gives_the_executed_command(loop, around_the_
 
 def test_mjx_closed_loop_scan_matches_the_mujoco_loop(loop, around_the_wall):
     _, host_run = around_the_wall
-    mjx_loop = N.ClosedLoop(Simulator("quadruped", _wall_world(), backend="mjx"), loop.policy,
+    mjx_loop = L.ClosedLoop(Simulator("quadruped", _wall_world(), backend="mjx"), loop.policy,
                             BENCH.replan_ticks, chunk_events=2)
     short = dataclasses.replace(BENCH, timeout_s=0.2)  # two planning events, one compiled chunk
-    _, run = N.run_episodes(mjx_loop, heuristic_model(), MPPI, START, np.zeros(2), GOAL, _keys(2), short)
+    _, run = E.run_episodes(mjx_loop, heuristic_model(), MPPI, START, np.zeros(2), GOAL, _keys(2), short)
     ticks = short.timeout_ticks
     np.testing.assert_allclose(run.records["command"][:, 0], host_run.records["command"][:, 0], atol=1e-5)
     np.testing.assert_allclose(run.records["pos_world"], host_run.records["pos_world"][:, :ticks + 1], atol=0.01)
@@ -114,7 +119,7 @@ def test_online_observation_equals_the_training_window(sim, around_the_wall):
     """The planner sees at tick t exactly what a dataset window starting at t holds."""
     _, run = around_the_wall
     env, t0 = 1, 50
-    history = N.history_at(run.records, env, t0)
+    history = L.history_at(run.records, env, t0)
     online = jax.jit(observe.observation_from_history)(history, sim.grid)
     cfg = windows.WindowConfig()
     window = windows.cut_windows(run.records, np.array([env]), np.array([t0]), cfg)
@@ -150,12 +155,12 @@ def test_episode_results_and_metrics_on_constructed_episodes():
     walk = np.stack([0.02 * ticks, np.zeros(t)], axis=-1)
     xy = np.stack([walk, walk, np.zeros_like(walk), walk])
     goal = np.tile([2.0, 0.0], (4, 1))
-    results = N.episode_results(_records(xy, failed_from=[t, 40, t, 76]), goal, BENCH)
+    results = E.episode_results(_records(xy, failed_from=[t, 40, t, 76]), goal, BENCH)
     np.testing.assert_array_equal(results.success, [True, False, False, False])
     np.testing.assert_array_equal(results.failed, [False, True, False, True])
     np.testing.assert_allclose(results.path_time, [76 * 0.02, 40 * 0.02, BENCH.timeout_s, 76 * 0.02])
     np.testing.assert_allclose(results.path_length, [76 * 0.02, 40 * 0.02, 0.0, 76 * 0.02], atol=1e-6)
-    metrics = N.benchmark_metrics(results)
+    metrics = E.benchmark_metrics(results)
     assert metrics["episodes"] == 4 and metrics["success_rate"] == 0.25
     assert metrics["mpl_success"] == pytest.approx(1.52) and metrics["mpt_success"] == pytest.approx(1.52)
     assert metrics["mpl_all"] == pytest.approx((1.52 + 0.8 + 0.0 + 1.52) / 4)
@@ -164,21 +169,21 @@ def test_episode_results_and_metrics_on_constructed_episodes():
 
 
 def test_metrics_without_success_report_none():
-    results = N.EpisodeResults(np.zeros(2, bool), np.ones(2, bool), np.ones(2), np.full(2, 3.0))
-    metrics = N.benchmark_metrics(results)
+    results = E.EpisodeResults(np.zeros(2, bool), np.ones(2, bool), np.ones(2), np.full(2, 3.0))
+    metrics = E.benchmark_metrics(results)
     assert metrics["success_rate"] == 0.0 and metrics["mpl_success"] is None and metrics["mpt_success"] is None
     assert metrics["mpl_all"] == 1.0 and metrics["mpt_all"] == 3.0
 
 
 def test_goal_jitter_stays_in_the_paper_box_and_is_seeded():
     goals = np.zeros((500, 2))
-    a = N.jittered_goals(goals, np.random.default_rng(3), BENCH)
+    a = E.jittered_goals(goals, np.random.default_rng(3), BENCH)
     assert np.all(np.abs(a) <= [0.4, 0.1]) and np.abs(a).max(axis=0) == pytest.approx([0.4, 0.1], abs=0.01)
-    np.testing.assert_array_equal(a, N.jittered_goals(goals, np.random.default_rng(3), BENCH))
+    np.testing.assert_array_equal(a, E.jittered_goals(goals, np.random.default_rng(3), BENCH))
 
 
 def test_planner_commands_rollout_gives_collection_records(sim):
-    records = N.planner_commands_rollout(sim, heuristic_model(), MPPI, jax.random.key(1), n_envs=2, seconds=1.0)
+    records = D.planner_commands_rollout(sim, heuristic_model(), MPPI, jax.random.key(1), n_envs=2, seconds=1.0)
     expected = {"pos_world", "yaw", "proprio", "collision", "failed", "valid", "energy", "base_vel", "command"}
     assert set(records) == expected
     assert all(v.shape[:2] == (2, 51) for v in records.values())
@@ -205,7 +210,7 @@ def test_kim_adapter_predicts_as_the_model():
                                                     batch["lidar"], commands))
     np.testing.assert_allclose(pose, want_pose, atol=1e-5)
     np.testing.assert_allclose(prob, want_prob, atol=1e-6)
-    assert N.kim_mppi_config(mppi.MPPIConfig()).population == 256
+    assert P.kim_mppi_config(mppi.MPPIConfig()).population == 256
 
 
 def _args(tmp_path, **overrides):

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from fdm_jax import geometry
 from fdm_jax.sim import sensors
 from fdm_jax.terrain.grid import World
 
@@ -129,12 +130,8 @@ def test_lidar_batches_under_vmap(lidar_fn):
     np.testing.assert_allclose(out[:, 0] * 10.0, [x_hit, x_hit - 1.0], atol=0.01)
 
 
-def _yaw_quat(yaw):
-    return jnp.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
-
-
 def test_base_kinematics_level_and_turned():
-    qpos = jnp.concatenate([jnp.array([1.0, 2.0, 0.5]), _yaw_quat(math.pi / 2), jnp.zeros(12)])
+    qpos = jnp.concatenate([jnp.array([1.0, 2.0, 0.5]), geometry.yaw_quat(math.pi / 2), jnp.zeros(12)])
     qvel = jnp.concatenate([jnp.array([1.0, 0.0, 0.2, 0.1, -0.2, 0.3]), jnp.zeros(12)])
     base = sensors.base_kinematics(qpos, qvel)
     assert float(base.yaw) == pytest.approx(math.pi / 2, abs=1e-6)
@@ -168,9 +165,9 @@ def test_pose_in_frame():
     ref_xy, ref_yaw = jnp.array([1.0, 2.0]), math.pi / 2
     xy = jnp.array([[1.0, 3.0], [0.0, 2.0]])  # 1 m ahead of the reference, 1 m to its left
     yaw = jnp.array([math.pi / 2, math.pi])
-    out = sensors.pose_in_frame(xy, yaw, ref_xy, ref_yaw)
+    out = geometry.pose_in_frame(xy, yaw, ref_xy, ref_yaw)
     np.testing.assert_allclose(out, [[1.0, 0.0, 0.0, 1.0], [0.0, 1.0, 1.0, 0.0]], atol=1e-6)
-    batched = sensors.pose_in_frame(jnp.zeros((5, 7, 2)), jnp.zeros((5, 7)), ref_xy, ref_yaw)
+    batched = geometry.pose_in_frame(jnp.zeros((5, 7, 2)), jnp.zeros((5, 7)), ref_xy, ref_yaw)
     assert batched.shape == (5, 7, 4)
 
 

@@ -10,18 +10,15 @@ import pytest
 from fdm_jax.eval.metrics import failure_scores, predicted_failing, truly_failing
 from fdm_jax.models.const_vel import ConstantVelocityModel
 from fdm_jax.models.fdm import FDMConfig
+from fdm_jax.models import runs
 from fdm_jax.train import checkpoint as ckpt
-from fdm_jax.train.families import get_family
+from fdm_jax.train.families import get_training_family
 from fdm_jax.train.losses import FDMLossConfig
 from fdm_jax.train.optim import OptimConfig, make_optimizer, make_plateau
-from fdm_jax.train.synthetic import InMemoryDataset, half_command_windows, wall_windows
+from fdm_jax.train.synthetic import SMALL_FDM_CONFIG, InMemoryDataset, half_command_windows, wall_windows
 from fdm_jax.train.trainer import LABEL_FIELDS, NonFiniteLossError, TrainConfig, initial_state, fit, make_train_step
 
-# Same architecture, narrow layers: for the mechanics tests, where learning quality does not matter.
-SMALL = FDMConfig(
-    history_hidden=16, cnn_channels=(4, 8, 8, 16), action_features=8, bottleneck_features=(8, 4),
-    forecast_hidden=16, state_head_features=(32, 16), collision_head_features=(16,),
-)
+SMALL = SMALL_FDM_CONFIG
 
 
 def run_fit(config, train, val, run_dir, epochs, batch_size, resume=False):
@@ -49,7 +46,7 @@ def small_run(tmp_path_factory):
 
 
 def test_learns_that_the_robot_achieves_half_its_command(half_run):
-    model = ckpt.load_model(half_run)
+    model = runs.load_model(half_run)
     test = half_command_windows(512, seed=2)
     windows = test[np.arange(len(test))]
     pose, _ = model.predict(windows)
@@ -62,7 +59,7 @@ def test_failure_head_learns_a_visible_wall(tmp_path):
     run_fit(FDMConfig(), wall_windows(1024, seed=0), wall_windows(256, seed=1), run_dir, 4, 128)
     test = wall_windows(512, seed=2)
     windows = test[np.arange(len(test))]
-    _, prob = ckpt.load_model(run_dir).predict(windows)
+    _, prob = runs.load_model(run_dir).predict(windows)
     scores = failure_scores(predicted_failing(prob), truly_failing(windows["future_failure"]))
     assert scores["f1"] > 0.9, scores
 
@@ -73,13 +70,13 @@ def test_run_directory_records_every_epoch(small_run):
     assert [line["epoch"] for line in lines] == [1, 2]
     assert {"train_loss", "val_loss", "val_final_error_m", "val_f1", "learning_rate"} <= set(lines[0])
     assert summary["best_val_loss"] == min(line["val_loss"] for line in lines)
-    meta = ckpt.read_run_meta(run_dir)
+    meta = runs.read_run_meta(run_dir)
     assert meta["platform"] == "quadruped" and meta["input_shapes"]["history_proprio"] == [10, 60]
 
 
 def test_loaded_best_model_reproduces_its_validation_metrics(small_run):
     run_dir, summary = small_run
-    model = ckpt.load_model(run_dir, "best")
+    model = runs.load_model(run_dir, "best")
     val = half_command_windows(64, seed=1)
     windows = val[np.arange(len(val))]
     pose, prob = model.predict(windows)
@@ -102,8 +99,8 @@ def test_resume_continues_as_if_uninterrupted(small_run, tmp_path):
     run_fit(SMALL, train, val, resumed, 3, 64, resume=True)
     straight = tmp_path / "straight"
     run_fit(SMALL, train, val, straight, 3, 64)
-    a = ckpt.load_model(resumed, "last").variables
-    b = ckpt.load_model(straight, "last").variables
+    a = runs.load_model(resumed, "last").variables
+    b = runs.load_model(straight, "last").variables
     jax.tree_util.tree_map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), a, b)
     epochs = [json.loads(l)["epoch"] for l in (resumed / "metrics.jsonl").read_text().splitlines()]
     assert epochs == [1, 2, 3]
@@ -111,23 +108,23 @@ def test_resume_continues_as_if_uninterrupted(small_run, tmp_path):
 
 def test_an_existing_run_is_not_overwritten(small_run):
     run_dir, _ = small_run
-    with pytest.raises(ckpt.CheckpointError, match="--resume"):
+    with pytest.raises(runs.CheckpointError, match="--resume"):
         run_fit(SMALL, half_command_windows(64, seed=0), half_command_windows(16, seed=1), run_dir, 1, 32)
 
 
 def test_refuses_another_platform(small_run):
     run_dir, _ = small_run
-    with pytest.raises(ckpt.CheckpointError, match="quadruped"):
-        ckpt.load_model(run_dir, platform="wheeled")
+    with pytest.raises(runs.CheckpointError, match="quadruped"):
+        runs.load_model(run_dir, platform="wheeled")
 
 
 def test_refuses_windows_of_another_input_size(small_run):
     run_dir, _ = small_run
-    model = ckpt.load_model(run_dir)
+    model = runs.load_model(run_dir)
     other = half_command_windows(4, seed=3, proprio_dim=12 + 4 * 4)
     with pytest.raises(ValueError, match="history_proprio"):
         model.predict(other[np.arange(4)])
-    with pytest.raises(ckpt.CheckpointError, match="input_shapes"):
+    with pytest.raises(runs.CheckpointError, match="input_shapes"):
         run_fit(SMALL, other, other, run_dir, 3, 4, resume=True)
 
 
@@ -135,11 +132,11 @@ def test_refuses_a_checkpoint_that_does_not_fit_its_configuration(small_run, tmp
     run_dir, _ = small_run
     edited = tmp_path / "edited"
     shutil.copytree(run_dir, edited)
-    meta = ckpt.read_run_meta(edited)
+    meta = runs.read_run_meta(edited)
     meta["model_config"]["forecast_hidden"] = 32
     ckpt.write_run_meta(edited, meta)
-    with pytest.raises(ckpt.CheckpointError, match="checkpoint"):
-        ckpt.load_model(edited)
+    with pytest.raises(runs.CheckpointError, match="checkpoint"):
+        runs.load_model(edited)
 
 
 def test_refuses_corrupt_files(small_run, tmp_path):
@@ -151,13 +148,13 @@ def test_refuses_corrupt_files(small_run, tmp_path):
     assert data_files
     for path in data_files:
         path.write_bytes(b"\0garbage" * 16)
-    with pytest.raises(ckpt.CheckpointError, match="cannot be read"):
-        ckpt.load_model(broken)
-    (broken / ckpt.RUN_FILE).write_text("{not json")
-    with pytest.raises(ckpt.CheckpointError, match="corrupt"):
-        ckpt.load_model(broken)
-    with pytest.raises(ckpt.CheckpointError, match="not a training run"):
-        ckpt.load_model(tmp_path / "nothing")
+    with pytest.raises(runs.CheckpointError, match="cannot be read"):
+        runs.load_model(broken)
+    (broken / runs.RUN_FILE).write_text("{not json")
+    with pytest.raises(runs.CheckpointError, match="corrupt"):
+        runs.load_model(broken)
+    with pytest.raises(runs.CheckpointError, match="not a training run"):
+        runs.load_model(tmp_path / "nothing")
 
 
 def with_nan_commands(ds: InMemoryDataset, row: int) -> InMemoryDataset:
@@ -173,17 +170,17 @@ def test_a_nan_batch_stops_training_with_a_clear_error(tmp_path):
 
 
 def test_a_nan_batch_leaves_the_weights_untouched():
-    family = get_family("fdm")
+    family = get_training_family("fdm")
     windows = with_nan_commands(half_command_windows(8, seed=0), row=1)[np.arange(8)]
-    shapes = {k: windows[k].shape[1:] for k in family.input_fields}
-    module = family.build(SMALL, shapes)
+    shapes = {k: windows[k].shape[1:] for k in family.model.input_fields}
+    module = family.model.build(SMALL, shapes)
     optim = OptimConfig()
     optimizer, plateau = make_optimizer(optim), make_plateau(optim)
     state = initial_state(family, module, windows, optimizer, plateau, jax.random.key(0))
     before = jax.tree_util.tree_map(np.asarray, state.variables)
     normalizer = family.fit_normalizer(half_command_windows(8, seed=0), np.arange(8))
     step = make_train_step(family, module, FDMLossConfig(), optimizer, None)
-    fields = {k: windows[k] for k in family.input_fields + ("future_pose", "future_failure")}
+    fields = {k: windows[k] for k in family.model.input_fields + ("future_pose", "future_failure")}
     state, metrics = step(state, normalizer, fields, jax.random.key(1))
     assert not bool(metrics["finite"])
     jax.tree_util.tree_map(np.testing.assert_array_equal, jax.tree_util.tree_map(np.asarray, state.variables), before)
@@ -210,7 +207,7 @@ def test_train_cli_on_collected_windows(tmp_path):
     summary = train_main(TrainArgs(out=out, data=(data,), epochs=1, batch_size=64, progress=False))
     assert summary["epochs"] == 1 and summary["num_params"] == 1_076_364
     assert json.loads((out / "metrics.json").read_text())["best_epoch"] == 1
-    model = ckpt.load_model(out)
+    model = runs.load_model(out)
     pose, _ = model.predict(half_command_windows(3, seed=5)[np.arange(3)])
     assert pose.shape == (3, 10, 4) and np.all(np.isfinite(pose))
 
@@ -255,6 +252,7 @@ def test_planner_driven_collection_uses_the_current_model(tmp_path):
     from fdm_jax.data import open_dataset
     from fdm_jax.data.collect import CollectArgs, collect_main
     from fdm_jax.data.storage import open_store
+    from fdm_jax.plan.driven import collection_rollout
     from fdm_jax.train.cli import TrainArgs, train_main
 
     run = tmp_path / "run"
@@ -263,7 +261,7 @@ def test_planner_driven_collection_uses_the_current_model(tmp_path):
     out = tmp_path / "mixed"
     meta = collect_main(CollectArgs(platform="quadruped", world="plane", out=out, envs=4, seconds=6.0,
                                     batch_envs=4, backend="mujoco", planner_share=0.5, planner_run=run,
-                                    progress=False))
+                                    progress=False), rollout_for=collection_rollout)
     assert meta["planner_share"] == 0.5 and len(open_dataset(out)) >= 0
     commands = np.asarray(open_store(out)["trajectories"]["command"])  # [envs, T, 3]
     random_envs, planned_envs = commands[:2], commands[2:]
@@ -275,7 +273,7 @@ def test_planner_driven_collection_uses_the_current_model(tmp_path):
 
 
 def test_matmul_flops_counts_every_scan_step_and_the_backward_pass():
-    from fdm_jax.train.bench import matmul_flops
+    from fdm_jax.perf import matmul_flops
 
     x = jax.numpy.ones((32, 32))
     one_step = 2 * 32**3
@@ -298,15 +296,16 @@ def test_matmul_flops_counts_every_scan_step_and_the_backward_pass():
 def test_bench_counts_model_flops_per_sample_without_the_blocked_cnn_recompute(tmp_path):
     """The blocked CNN recomputes its forward in the backward pass; the bench's model FLOPs leave that out,
     and per sample they do not depend on the batch."""
-    from fdm_jax.train.bench import _loss_fn, _model_flops_per_step, bench_train, matmul_flops
+    from fdm_jax.perf import matmul_flops
+    from fdm_jax.train.bench import _loss_fn, _model_flops_per_step, bench_train
 
-    family = get_family("fdm")
+    family = get_training_family("fdm")
     n = 8
     data = half_command_windows(n, seed=0)
     raw = data[np.arange(n)]
-    windows = {name: jax.numpy.asarray(raw[name]) for name in family.input_fields + LABEL_FIELDS}
-    module = family.build(FDMConfig(), {name: raw[name].shape[1:] for name in family.input_fields}).clone(cnn_chunk=4)
-    variables = family.init(module, jax.random.key(0), windows)
+    windows = {name: jax.numpy.asarray(raw[name]) for name in family.model.input_fields + LABEL_FIELDS}
+    module = family.model.build(FDMConfig(), {name: raw[name].shape[1:] for name in family.model.input_fields}).clone(cnn_chunk=4)
+    variables = family.model.init(module, jax.random.key(0), windows)
     normalizer = family.fit_normalizer(data, np.arange(n))
 
     loss = _loss_fn(family, module, variables, normalizer, windows)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from fdm_jax.data import windows as W
+from fdm_jax.geometry import pose_in_frame
 from fdm_jax.sim import sensors
 from fdm_jax.terrain.grid import World
 
@@ -95,7 +96,7 @@ def test_future_pose_uses_the_shared_frame_change():
     traj["yaw"] = (0.01 * t)[None].astype(np.float32)
     w = W.cut_windows(traj, np.array([0]), np.array([50]), CFG)
     steps = 50 + 25 * np.arange(1, 11)
-    expected = sensors.pose_in_frame(traj["pos_world"][0, steps, :2], traj["yaw"][0, steps],
+    expected = pose_in_frame(traj["pos_world"][0, steps, :2], traj["yaw"][0, steps],
                                      traj["pos_world"][0, 50, :2], traj["yaw"][0, 50])
     np.testing.assert_allclose(w["future_pose"][0], np.asarray(expected), atol=1e-6)
     np.testing.assert_allclose(np.arctan2(w["future_pose"][0, :, 2], w["future_pose"][0, :, 3]),

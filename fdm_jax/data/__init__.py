@@ -1,4 +1,7 @@
-"""Data: command sampling, collection, storage, windowing and the training-window dataset."""
+"""Data: command sampling, collection, storage, windowing and the training-window dataset.
+
+May import: core, terrain, robots, sim. Planner-driven collection is composed above (fdm_jax.plan.driven).
+"""
 
 from fdm_jax.data.dataset import WindowDataset, open_dataset
 

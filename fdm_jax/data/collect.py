@@ -21,6 +21,7 @@ import jax
 import numpy as np
 import tqdm
 
+from fdm_jax.data import commands as commands_lib
 from fdm_jax.data import storage
 from fdm_jax.data import windows as windows_lib
 from fdm_jax.io import write_json_atomic
@@ -36,7 +37,8 @@ from fdm_jax.terrain.grid import World
 MAX_CHUNK_ENVS = 64
 VERSIONED_PACKAGES = ("fdm_jax", "jax", "mujoco", "mujoco-mjx", "numpy", "zarr")
 
-# simulate(platform, world, backend, key, n_envs, seconds, progress=callback(ticks_done)) -> records
+# simulate(platform, world, backend, key, n_envs, seconds, progress=callback(ticks_done)) -> records,
+# the dict of [N, T, ...] arrays of `Simulator.run`
 SimulateFn = Callable[..., dict]
 
 
@@ -52,7 +54,7 @@ class CollectPreset:
 PRESETS = {
     # Minutes on a 2-core CPU.
     "demo": CollectPreset(envs=128, seconds=20.0, batch_envs=128),
-    # REFERENCE.md: 80k samples per round from 10k parallel envs (about 8 random windows per env here).
+    # docs/reference.md: 80k samples per round from 10k parallel envs (about 8 random windows per env here).
     "paper": CollectPreset(envs=10_000, seconds=20.0, batch_envs=2048),
 }
 
@@ -183,38 +185,18 @@ def package_versions() -> dict[str, str]:
     return {name: importlib.metadata.version(name) for name in VERSIONED_PACKAGES}
 
 
-def default_simulate(platform: str, world: World, backend: str, planner_share: float = 0.0,
-                     planner_run: pathlib.Path | None = None) -> SimulateFn:
-    """The real rollout, with one Simulator (compiled once) shared by all batches.
+def random_rollout(simulator: rollout.Simulator) -> SimulateFn:
+    """Random time-correlated commands on one Simulator (compiled once, shared by all batches)."""
+    return functools.partial(commands_lib.random_command_rollout, simulator=simulator)
 
-    With planner_share > 0, that share of each batch's envs is driven by MPPI with the model of
-    planner_run towards random goals (the paper's later rounds), the rest by random commands.
-    """
-    simulator = rollout.Simulator(platform, world, backend)
-    random_commands = functools.partial(rollout.simulate, simulator=simulator)
-    if planner_share <= 0:
-        return random_commands
-    from fdm_jax.plan.api import planning_model
-    from fdm_jax.plan.mppi import MPPIConfig
-    from fdm_jax.plan.navigate import planner_commands_rollout
-    from fdm_jax.train.checkpoint import load_model
 
-    model = planning_model(load_model(planner_run, which="last", platform=platform))
-    mppi_cfg = MPPIConfig.for_platform(platform)
-
-    def mixed(platform, world, backend, key, n_envs, seconds, progress=None):
-        n_planned = int(round(planner_share * n_envs))
-        random_key, planner_key = jax.random.split(key)
-        parts = []
-        if n_envs - n_planned:
-            parts.append(random_commands(platform, world, backend, random_key, n_envs - n_planned, seconds,
-                                         progress=progress))
-        if n_planned:
-            parts.append(planner_commands_rollout(simulator, model, mppi_cfg, planner_key, n_planned, seconds,
-                                                  progress=progress))
-        return {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
-
-    return mixed
+def random_rollout_for(args: CollectArgs, world: World) -> SimulateFn:
+    """collect_main's default rollout: random commands only. Planner-driven collection (--planner-share > 0)
+    is composed above this layer, which knows no planner: `fdm_jax.plan.driven.collection_rollout`."""
+    if args.planner_share > 0:
+        raise ValueError("--planner-share > 0 needs a planner-driven rollout: run `python -m fdm_jax collect` "
+                         "or pass rollout_for=fdm_jax.plan.driven.collection_rollout")
+    return random_rollout(rollout.Simulator(args.platform, world, args.backend))
 
 
 def batch_windows(traj: dict[str, np.ndarray], world: World, env_start: int, rng: np.random.Generator,
@@ -238,10 +220,11 @@ def _advance_by_ticks(bar: tqdm.tqdm, n_envs: int, dt: float) -> Callable[[int],
     return on_ticks
 
 
-def collect_main(args: CollectArgs, simulate: SimulateFn | None = None) -> dict:
+def collect_main(args: CollectArgs,
+                 rollout_for: Callable[[CollectArgs, World], SimulateFn] = random_rollout_for) -> dict:
     """Runs a collection (see the module docstring); returns and prints its summary.
 
-    simulate: the rollout function (default: `fdm_jax.sim.rollout.simulate` on one shared Simulator).
+    rollout_for(args, world): the rollout of every batch (default: random commands on one shared Simulator).
     """
     args = resolve_args(args)
     progress = check_out_dir(args)
@@ -264,8 +247,7 @@ def collect_main(args: CollectArgs, simulate: SimulateFn | None = None) -> dict:
         root = storage.open_store(out, mode="r+")
         world = storage.read_world(root)
         storage.truncate_windows(root, progress["windows"])
-    simulate = simulate or default_simulate(args.platform, world, args.backend, args.planner_share,
-                                            args.planner_run)
+    simulate = rollout_for(args, world)
 
     n_batches = -(-args.envs // args.batch_envs)
     started = time.perf_counter()

@@ -1,4 +1,4 @@
-"""Time-correlated velocity commands for data collection (paper appendix, REFERENCE.md "Command sampling").
+"""Time-correlated velocity commands for data collection (paper appendix, docs/reference.md "Command sampling").
 
 A command is (vx m/s, vy m/s, yaw rate rad/s) in the base frame, held for ``hold_s``. Commands come in
 segments of ``redraw_every`` commands; each segment picks a sampler and its parameters afresh, and the
@@ -7,20 +7,27 @@ command carries on from where the previous segment left it:
   a_{t+1} = beta a_t + (1 - beta) a_rand with a fresh a_rand ~ U(range), so beta sets the smoothness.
 - normal (the rest): sigma ~ U(0, sigma_max) per dim and segment; a_{t+1} ~ N(a_t, sigma), a random walk.
 Both are clipped to the ranges. Everything is a pure function of explicit keys: ``jax.vmap`` over envs.
+`random_command_rollout` drives a `fdm_jax.sim.rollout.Simulator` with them (collection's default).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
+
+from fdm_jax.sim import rollout
+from fdm_jax.sim.env import CONTROL_DT
+from fdm_jax.terrain.grid import World
 
 
 @dataclasses.dataclass(frozen=True)
 class CommandConfig:
-    """Command sampling (REFERENCE.md defaults: the training ranges).
+    """Command sampling (docs/reference.md defaults: the training ranges).
 
     vx_range, vy_range, yaw_rate_range: (min, max) per command dim; override them for other uses (the
     planner's ranges are vx (-0.1, 1.0), vy (-0.1, 0.1), yaw (-0.66, 0.66)) and set vy_range = (0, 0)
@@ -128,3 +135,30 @@ def sample_command_sequence(key: jax.Array, n_commands: int, cfg: CommandConfig 
     state = command_init(k_init, cfg)
     _, rest = jax.lax.scan(lambda s, k: command_next(s, k, cfg), state, jax.random.split(k_steps, n_commands - 1))
     return jnp.concatenate([state.command[None], rest], axis=0)
+
+
+# --- driving a simulator with them -------------------------------------------------------------------
+
+
+def command_schedule(key: jax.Array, n_envs: int, n_ticks: int, cfg: CommandConfig) -> np.ndarray:
+    """Time-correlated commands for every env, one per 0.5 s hold: [N, n_commands, 3]."""
+    n_commands = -(-n_ticks // rollout.COMMAND_HOLD_TICKS)
+    keys = jax.random.split(key, n_envs)
+    return np.asarray(jax.vmap(lambda k: sample_command_sequence(k, n_commands, cfg))(keys))
+
+
+def random_command_rollout(platform, world: World, backend: str, key: jax.Array, n_envs: int, seconds: float,
+                           command_cfg: CommandConfig = CommandConfig(),
+                           simulator: rollout.Simulator | None = None,
+                           progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+    """Spawn n_envs robots on `world` and drive them with random time-correlated commands.
+
+    Returns the records as numpy arrays [N, T, ...] with T = seconds / 0.02 + 1 (see `TickRecord`).
+    Pass a `simulator` to reuse its compiled functions across calls.
+    """
+    sim = simulator or rollout.Simulator(platform, world, backend)
+    n_ticks = int(round(seconds / CONTROL_DT))
+    spawn_key, command_key = jax.random.split(key)
+    qpos, qvel = sim.spawn(int(jax.random.randint(spawn_key, (), 0, 2**31 - 1)), n_envs)
+    schedule = command_schedule(command_key, n_envs, n_ticks, command_cfg)
+    return sim.run(qpos, qvel, lambda t: schedule[:, t // rollout.COMMAND_HOLD_TICKS], n_ticks, progress)

@@ -11,7 +11,7 @@ A window starts at a control tick t0 on a command boundary (t0 % 25 == 0) and ho
 Selection (the paper's data sampling): random eligible starts, plus every window starting 2..9
 prediction steps before a failure, then windows that move less than 1 m capped at 10 % of the total.
 
-Trajectories are dicts of numpy arrays [envs, T, ...] as `fdm_jax.sim.rollout.simulate` returns them;
+Trajectories are dicts of numpy arrays [envs, T, ...] as `fdm_jax.sim.rollout.Simulator.run` returns them;
 record t is the state at time t * dt.
 """
 
@@ -25,13 +25,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fdm_jax.geometry import pose_in_frame
 from fdm_jax.sim import sensors
 from fdm_jax.terrain.grid import HeightGrid
 
 
 @dataclasses.dataclass(frozen=True)
 class WindowConfig:
-    """How windows are cut and selected (REFERENCE.md, Timing and Loss and training: samples).
+    """How windows are cut and selected (docs/reference.md, Timing and Loss and training: samples).
 
     dt: control tick, s. history_stride: ticks between history steps (0.04 s, the nearest the 50 Hz
     tick allows to the paper's 0.05 s). future_stride: ticks per prediction step, which is also the
@@ -178,7 +179,7 @@ def history_features(records: Mapping[str, jnp.ndarray], cfg: WindowConfig) -> d
     picked = {name: jnp.asarray(records[name])[::cfg.history_stride] for name in HISTORY_FIELDS}
     xy, yaw = picked["pos_world"][:, :2], picked["yaw"]
     history_state = jnp.concatenate([
-        sensors.pose_in_frame(xy, yaw, xy[-1], yaw[-1]),
+        pose_in_frame(xy, yaw, xy[-1], yaw[-1]),
         picked["collision"][:, None].astype(jnp.float32),
         picked["energy"][:, None].astype(jnp.float32),
     ], axis=-1).astype(jnp.float32)
@@ -212,7 +213,7 @@ def cut_windows(traj: dict[str, np.ndarray], env: np.ndarray, t0: np.ndarray,
     e = env[:, None]
     history = jax.vmap(functools.partial(history_features, cfg=cfg))(
         {name: traj[name][e, span] for name in HISTORY_FIELDS})
-    future_pose = sensors.pose_in_frame(pos[e, future, :2], yaw[e, future], pos[env, t0, None, :2],
+    future_pose = pose_in_frame(pos[e, future, :2], yaw[e, future], pos[env, t0, None, :2],
                                         yaw[env, t0, None])
     command_ticks = steps - cfg.future_stride
     return {

@@ -1,1 +1,4 @@
-"""Evaluation of trained models: metrics, plots and the report."""
+"""Evaluation of trained models: metrics, plots and the report.
+
+May import: core, terrain, robots, sim, data, models. Never plan or train.
+"""

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-FAILURE_THRESHOLD = 0.5  # REFERENCE.md, Model: "in collision" if any step's probability exceeds 0.5
+FAILURE_THRESHOLD = 0.5  # docs/reference.md, Model: "in collision" if any step's probability exceeds 0.5
 FINAL_QUANTILE = 0.95  # the paper's final-error figures stop at the 95 % quantile
 
 

@@ -353,7 +353,7 @@ def method_of(model) -> str:
 
 def load_run(run_dir: pathlib.Path) -> tuple[str, Model]:
     """(method name, model) of a training run's best checkpoint."""
-    from fdm_jax.train.checkpoint import load_model
+    from fdm_jax.models.runs import load_model
 
     model = load_model(run_dir)
     return method_of(model), model

@@ -1,4 +1,5 @@
-"""Forward dynamics models: `fdm` (ours), `kim` (baseline), `const_vel`, and the shared SE(2) `integrate`.
+"""Forward dynamics models: `fdm` (ours), `kim` (baseline), `const_vel`, their inference families and runs.
 
-Trained models are loaded with `fdm_jax.train.checkpoint.load_model(RUN_DIR)`.
+Trained models are loaded with `fdm_jax.models.runs.load_model(RUN_DIR)`, without any training code.
+May import: core, terrain, robots, sim, data (it needs only core today).
 """

@@ -5,7 +5,8 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from fdm_jax.models.integrate import PREDICTION_DT_S, integrate_velocities
+from fdm_jax.geometry import integrate_velocities
+from fdm_jax.models.integrate import PREDICTION_DT_S
 
 
 @dataclasses.dataclass(frozen=True)

@@ -69,7 +69,7 @@ def example_inputs(spec: InputSpec) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class FDMConfig:
-    """Architecture of the FDM; defaults are the paper's listing (REFERENCE.md, Model)."""
+    """Architecture of the FDM; defaults are the paper's listing (docs/reference.md, Model)."""
 
     history_hidden: int = 64
     history_layers: int = 2
@@ -115,7 +115,7 @@ class FDMNormalizer:
         )
 
 
-PROPRIO_STD_GUARD = 0.01  # REFERENCE.md: y = (x - mu) / (sigma + 0.01)
+PROPRIO_STD_GUARD = 0.01  # docs/reference.md: y = (x - mu) / (sigma + 0.01)
 ENERGY_RANGE_GUARD = 1e-6  # a constant-energy training set must not divide by zero
 
 

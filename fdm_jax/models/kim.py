@@ -5,7 +5,7 @@ An observation MLP reads 10 history steps of (x, y, yaw, base linear and angular
 zero); the LSTM reads one command encoding per prediction step; two MLP heads read each LSTM output: a
 collision logit and an xy displacement, summed over the steps into positions. No yaw is predicted.
 
-Every MLP follows the authors' layout (REFERENCE.md, Baselines): the first Dense is followed by a leaky
+Every MLP follows the authors' layout (docs/reference.md, Baselines): the first Dense is followed by a leaky
 ReLU only; later hidden Dense layers by BatchNorm, leaky ReLU and dropout. BatchNorm keeps running
 statistics in the `batch_stats` collection: training applies the model with `mutable=["batch_stats"]`
 (`apply_train`), evaluation reads the running averages (`apply_eval`), so predictions never depend on
@@ -14,7 +14,7 @@ the rest of the batch.
 The LSTM follows PyTorch's layout (gates i, f, g, o; separate input and hidden biases), so the
 parameter count (412,407) equals that of the authors' architecture.
 
-The functions after the module fill the trainer's `ModelFamily` slots (`fdm_jax.train.families`): `build`,
+The functions after the module fill the `ModelFamily` slots (`fdm_jax.models.families`, and the trainer's in `fdm_jax.train.families`): `build`,
 `init_variables`, `apply_train`, `apply_eval`, `kim_loss`, `predictions`, the empty input normaliser, and
 `KimTrainDefaults`; a trained baseline then predicts through `load_model` like the FDM.
 """
@@ -36,7 +36,7 @@ HIDDEN_INIT_GAIN = float(np.sqrt(2.0))  # orthogonal init with the gain of the a
 
 @dataclasses.dataclass(frozen=True)
 class KimConfig:
-    """Architecture (REFERENCE.md, Baselines: Kim et al. 2022).
+    """Architecture (docs/reference.md, Baselines: Kim et al. 2022).
 
     state_features: hidden widths of the observation MLP; its output width is `lstm_hidden` (the cell
     state). command_features: hidden widths of the command MLP, whose output is `command_encoding`.
@@ -57,7 +57,7 @@ class KimConfig:
 
 @dataclasses.dataclass(frozen=True)
 class KimLossConfig:
-    """Term weights of `kim_loss` (REFERENCE.md, Baselines)."""
+    """Term weights of `kim_loss` (docs/reference.md, Baselines)."""
 
     collision_weight: float = 2.0
     position_weight: float = 1.7
@@ -65,7 +65,7 @@ class KimLossConfig:
 
 @dataclasses.dataclass(frozen=True)
 class KimTrainDefaults:
-    """The baseline's own training hyperparameters (REFERENCE.md, Baselines: Adam 3e-4, batch 512)."""
+    """The baseline's own training hyperparameters (docs/reference.md, Baselines: Adam 3e-4, batch 512)."""
 
     learning_rate: float = 3e-4
     batch_size: int = 512

@@ -1,10 +1,13 @@
-"""Planning: a jit-compiled MPPI planner over any planning model (learned FDM, constant velocity, heuristic)."""
+"""Planning: a jit-compiled MPPI planner over any planning model (learned FDM, constant velocity, heuristic),
+the closed loop with simulated robots, the navigation benchmark and planner-driven collection.
 
-from fdm_jax.plan.api import (
-    Planner,
+May import: core, terrain, robots, sim, data, models, eval. Never train.
+"""
+
+from fdm_jax.plan.api import Planner, make_planner
+from fdm_jax.plan.model import (
     PlanningModel,
     constant_velocity_model,
-    make_planner,
     planning_model,
     planning_model_from_fdm,
     planning_model_from_kim,

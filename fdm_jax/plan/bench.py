@@ -18,9 +18,10 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from fdm_jax.plan.api import Planner, PlanningModel, make_planner, planning_model_from_fdm
+from fdm_jax.perf import matmul_gflops
+from fdm_jax.plan.api import Planner, make_planner
 from fdm_jax.plan.mppi import MPPIConfig
-from fdm_jax.train.bench import matmul_gflops
+from fdm_jax.plan.model import PlanningModel, planning_model_from_fdm
 
 
 @dataclasses.dataclass(frozen=True)

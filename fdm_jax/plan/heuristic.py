@@ -1,6 +1,6 @@
 """The heuristic baseline planner's model: constant velocity on a geometric traversability map.
 
-The map comes from the robot's own height scan (REFERENCE.md, Baselines: slope and step filters, after
+The map comes from the robot's own height scan (docs/reference.md, Baselines: slope and step filters, after
 Wellhausen and Hutter): a cell is untraversable where the terrain's slope (a plane fitted over a window)
 or its step height (max - min over a window) is too large, or where the scan has no hit. A predicted step
 "fails" (failure_prob 1) when any sample of the robot's footprint at that pose lies on an untraversable
@@ -16,8 +16,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fdm_jax.models.integrate import PREDICTION_DT_S, integrate_velocities
-from fdm_jax.plan.api import PlanningModel
+from fdm_jax.geometry import integrate_velocities
+from fdm_jax.models.integrate import PREDICTION_DT_S
+from fdm_jax.plan.model import PlanningModel
 from fdm_jax.plan.mppi import MPPIConfig
 from fdm_jax.sim.sensors import HeightScanConfig
 

@@ -1,4 +1,4 @@
-"""Model Predictive Path Integral planning over a forward dynamics model (paper, MPPI; REFERENCE.md).
+"""Model Predictive Path Integral planning over a forward dynamics model (paper, MPPI; docs/reference.md).
 
 One planner call, for one robot (vmap it for many):
 1. encode the observation once (`model.encode`); the encoding is shared by every candidate;
@@ -15,7 +15,7 @@ step can be jitted, vmapped over robots and run inside `lax.scan`.
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -23,17 +23,15 @@ import numpy as np
 from flax import struct
 
 from fdm_jax.models.integrate import PREDICTION_DT_S
+from fdm_jax.plan.model import PlanningModel
 from fdm_jax.plan.rewards import RewardConfig, Rewards, candidate_rewards
-
-if TYPE_CHECKING:
-    from fdm_jax.plan.api import PlanningModel
 
 EXECUTE_CHOICES = ("best", "mean")
 
 
 @dataclasses.dataclass(frozen=True)
 class MPPIConfig:
-    """The sampling planner (REFERENCE.md, Planner (MPPI); defaults for the quadruped in simulation).
+    """The sampling planner (docs/reference.md, Planner (MPPI); defaults for the quadruped in simulation).
 
     population: candidates per iteration (512 in simulation, 2048 on the robot).
     iterations: k, refinements per call (1-3).

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from fdm_jax.data import windows
+from fdm_jax.geometry import pose_in_frame
 from fdm_jax.sim import sensors
 from fdm_jax.sim.env import TickRecord
 from fdm_jax.terrain.grid import HeightGrid
@@ -69,4 +70,4 @@ def observation_from_history(history: TickRecord, grid: HeightGrid,
 
 def goal_in_robot_frame(goal_xy_world: jnp.ndarray, record: TickRecord) -> jnp.ndarray:
     """goal_xy_world [2] m -> [2] m in the base frame of `record`'s pose (the planner's goal frame)."""
-    return sensors.pose_in_frame(goal_xy_world, jnp.zeros(()), record.pos_world[:2], record.yaw)[:2]
+    return pose_in_frame(goal_xy_world, jnp.zeros(()), record.pos_world[:2], record.yaw)[:2]

@@ -18,7 +18,7 @@ from flax import struct
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
-    """Weights and thresholds of the reward (REFERENCE.md, Planner (MPPI): the authors' code values).
+    """Weights and thresholds of the reward (docs/reference.md, Planner (MPPI): the authors' code values).
 
     pose_weight: lambda_pose, cost per metre of terminal distance to the goal.
     pull_distance: delta_pose, m; pull_factor: lambda_pull, the pose cost's multiplier inside it.

@@ -1,4 +1,4 @@
-"""Rigid-body helpers and the quadruped leg's kinematics, in jax.numpy.
+"""The quadruped leg's kinematics, in jax.numpy (rotations: `fdm_jax.geometry`).
 
 Frames: ``world`` (z up), ``heading`` (origin at the base, yawed with it, z up), ``base`` (the base body).
 A leg is HAA (about base x), then HFE and KFE (about the thigh's y); at zero angles the leg points straight
@@ -14,36 +14,6 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-
-
-def yaw_quat(yaw) -> jnp.ndarray:
-    """[4] quaternion (w, x, y, z) of a rotation by ``yaw`` (rad) about world z."""
-    return jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])
-
-
-def matrix_to_rpy(rot: jnp.ndarray) -> jnp.ndarray:
-    """[3, 3] rotation -> [3] (roll, pitch, yaw), with rot = Rz(yaw) Ry(pitch) Rx(roll)."""
-    roll = jnp.arctan2(rot[2, 1], rot[2, 2])
-    pitch = jnp.arcsin(jnp.clip(-rot[2, 0], -1.0, 1.0))
-    yaw = jnp.arctan2(rot[1, 0], rot[0, 0])
-    return jnp.array([roll, pitch, yaw])
-
-
-def rpy_to_matrix(roll, pitch, yaw) -> jnp.ndarray:
-    """(roll, pitch, yaw) rad -> [3, 3] Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = jnp.cos(roll), jnp.sin(roll)
-    cp, sp = jnp.cos(pitch), jnp.sin(pitch)
-    cy, sy = jnp.cos(yaw), jnp.sin(yaw)
-    rz = jnp.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = jnp.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rx = jnp.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return rz @ ry @ rx
-
-
-def rotate_2d(xy: jnp.ndarray, angle) -> jnp.ndarray:
-    """Rotate [..., 2] vectors by ``angle`` (rad, counter-clockwise)."""
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    return jnp.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,7 +12,8 @@ import pathlib
 import jax.numpy as jnp
 
 from fdm_jax.robots import skid_steer, trot
-from fdm_jax.robots.kinematics import QuadrupedGeometry, legs_inverse, yaw_quat
+from fdm_jax.geometry import yaw_quat
+from fdm_jax.robots.kinematics import QuadrupedGeometry, legs_inverse
 from fdm_jax.terrain.grid import HeightGrid
 
 _HERE = pathlib.Path(__file__).parent

@@ -12,8 +12,7 @@ import dataclasses
 import jax.numpy as jnp
 from flax import struct
 
-from fdm_jax.robots.kinematics import yaw_quat
-from fdm_jax.sim.sensors import rotation_from_quat
+from fdm_jax.geometry import rotation_from_quat, yaw_quat
 
 # Wheels in actuator order LF, RF, LH, RH: +1 on the left side, -1 on the right.
 _WHEEL_SIDE = (1.0, -1.0, 1.0, -1.0)

@@ -24,10 +24,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from fdm_jax.robots.kinematics import (
-    QuadrupedGeometry, legs_forward, legs_inverse, legs_jacobian, matrix_to_rpy, rotate_2d,
-    rpy_to_matrix)
-from fdm_jax.sim.sensors import rotation_from_quat
+from fdm_jax.geometry import matrix_to_rpy, rotate_2d, rotation_from_quat, rpy_to_matrix
+from fdm_jax.robots.kinematics import QuadrupedGeometry, legs_forward, legs_inverse, legs_jacobian
 from fdm_jax.terrain.grid import HeightGrid, height_at
 
 # Diagonal pairs LF+RH and RF+LH, half a cycle apart.

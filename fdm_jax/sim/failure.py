@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from fdm_jax.geometry import rotate_2d
 from fdm_jax.sim.sensors import BaseState
 from fdm_jax.terrain.grid import HeightGrid, height_at
 
@@ -142,8 +143,7 @@ def obstacle_ahead(grid: HeightGrid, pos_world: jnp.ndarray, yaw: jnp.ndarray,
     along = np.linspace(0.0, cfg.reach, cfg.n_ahead)
     across = np.linspace(-cfg.half_width, cfg.half_width, cfg.n_across)
     a, b = (jnp.asarray(v, jnp.float32) for v in np.meshgrid(along, across))
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    xy = pos_world[:2] + jnp.stack([c * a - s * b, s * a + c * b], axis=-1)
+    xy = pos_world[:2] + rotate_2d(jnp.stack([a, b], axis=-1), yaw)
     rise = height_at(grid, xy) - height_at(grid, pos_world[:2])
     return jnp.any(rise > cfg.obstacle_height)
 

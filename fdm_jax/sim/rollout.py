@@ -1,7 +1,8 @@
 """Batched closed-loop rollouts: envs x control ticks, on either physics backend.
 
-`Simulator` binds a platform, a world and a backend, and compiles the shared tick halves once;
-`simulate` is the one-call form used by collection and tests.
+`Simulator` binds a platform, a world and a backend, and compiles the shared tick halves once. What
+drives the envs is an argument: `Simulator.run` takes the command of each tick from a function
+(random commands: `fdm_jax.data.commands.random_command_rollout`; a planner: `fdm_jax.plan.closed_loop`).
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fdm_jax.data import commands as commands_lib
 from fdm_jax.robots import Platform, get_platform
 from fdm_jax.sim import env as env_lib
 from fdm_jax.sim.backends import MjxBackend, make_backend
@@ -129,28 +129,3 @@ class Simulator:
             return jax.lax.scan(tick, (phys, state), commands)
 
         return jax.jit(rollout)
-
-
-def command_schedule(key: jax.Array, n_envs: int, n_ticks: int,
-                     cfg: commands_lib.CommandConfig) -> np.ndarray:
-    """Time-correlated commands for every env, one per 0.5 s hold: [N, n_commands, 3]."""
-    n_commands = -(-n_ticks // COMMAND_HOLD_TICKS)
-    keys = jax.random.split(key, n_envs)
-    return np.asarray(jax.vmap(lambda k: commands_lib.sample_command_sequence(k, n_commands, cfg))(keys))
-
-
-def simulate(platform: Platform | str, world: World, backend: str, key: jax.Array, n_envs: int,
-             seconds: float, command_cfg: commands_lib.CommandConfig = commands_lib.CommandConfig(),
-             simulator: Simulator | None = None,
-             progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
-    """Spawn n_envs robots on `world` and drive them with random time-correlated commands.
-
-    Returns the records as numpy arrays [N, T, ...] with T = seconds / 0.02 + 1 (see `TickRecord`).
-    Pass a `simulator` to reuse its compiled functions across calls.
-    """
-    sim = simulator or Simulator(platform, world, backend)
-    n_ticks = int(round(seconds / env_lib.CONTROL_DT))
-    spawn_key, command_key = jax.random.split(key)
-    qpos, qvel = sim.spawn(int(jax.random.randint(spawn_key, (), 0, 2**31 - 1)), n_envs)
-    schedule = command_schedule(command_key, n_envs, n_ticks, command_cfg)
-    return sim.run(qpos, qvel, lambda t: schedule[:, t // COMMAND_HOLD_TICKS], n_ticks, progress)

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from fdm_jax.geometry import rotate_2d, rotation_from_quat
 from fdm_jax.terrain.grid import HeightGrid, height_at
 
 _GRAVITY_WORLD = (0.0, 0.0, -1.0)
@@ -46,16 +47,6 @@ class BaseState:
     projected_gravity: jnp.ndarray
 
 
-def rotation_from_quat(quat_wxyz: jnp.ndarray) -> jnp.ndarray:
-    """[4] quaternion (w, x, y, z; normalised here) -> [3, 3] rotation matrix."""
-    w, x, y, z = quat_wxyz / jnp.linalg.norm(quat_wxyz)
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def base_kinematics(qpos: jnp.ndarray, qvel: jnp.ndarray) -> BaseState:
     """Base state from a MuJoCo free joint at the start of qpos/qvel.
 
@@ -82,7 +73,7 @@ def proprio_dim(n_joints: int) -> int:
 
 def proprioception(base: BaseState, joint_pos: jnp.ndarray, joint_vel: jnp.ndarray, command: jnp.ndarray,
                    last_action: jnp.ndarray, prev_action: jnp.ndarray) -> jnp.ndarray:
-    """The proprioceptive measurement vector, in REFERENCE.md order.
+    """The proprioceptive measurement vector, in docs/reference.md order.
 
     joint_pos, joint_vel, last_action (applied at this tick), prev_action (the one before): [J].
     command: [3] (vx m/s, vy m/s, yaw rate rad/s), base frame.
@@ -95,7 +86,7 @@ def proprioception(base: BaseState, joint_pos: jnp.ndarray, joint_vel: jnp.ndarr
 
 @dataclasses.dataclass(frozen=True)
 class EnergyConfig:
-    """Energy term of the state: scale * sum(torque^2) (REFERENCE.md: 1e-3)."""
+    """Energy term of the state: scale * sum(torque^2) (docs/reference.md: 1e-3)."""
 
     scale: float = 1e-3
 
@@ -105,30 +96,9 @@ def energy(joint_torque: jnp.ndarray, cfg: EnergyConfig = EnergyConfig()) -> jnp
     return cfg.scale * jnp.sum(jnp.square(joint_torque), axis=-1)
 
 
-def pose_in_frame(xy_world: jnp.ndarray, yaw: jnp.ndarray, ref_xy: jnp.ndarray, ref_yaw: jnp.ndarray) -> jnp.ndarray:
-    """SE(2) poses expressed in a reference frame: the one relative-pose function of the project.
-
-    xy_world: [..., 2] m and yaw: [...] rad, poses in the world frame.
-    ref_xy: [2] m and ref_yaw: [] rad, the reference pose in the world frame (anything that broadcasts
-    against the leading dims also works).
-    Returns [..., 4]: (x, y, sin(yaw), cos(yaw)) of each pose in the reference frame.
-    """
-    c, s = jnp.cos(ref_yaw), jnp.sin(ref_yaw)
-    dx = xy_world[..., 0] - ref_xy[..., 0]
-    dy = xy_world[..., 1] - ref_xy[..., 1]
-    rel_yaw = yaw - ref_yaw
-    return jnp.stack([c * dx + s * dy, -s * dx + c * dy, jnp.sin(rel_yaw), jnp.cos(rel_yaw)], axis=-1)
-
-
 def _inside(grid: HeightGrid, xy_world: jnp.ndarray) -> jnp.ndarray:
     """[..., 2] -> [...] bool, true where the point lies within the grid's extent (where terrain is known)."""
     return jnp.all((xy_world >= grid.origin) & (xy_world <= grid.extent), axis=-1)
-
-
-def _rotate_yaw(xy: jnp.ndarray, yaw: jnp.ndarray) -> jnp.ndarray:
-    """[..., 2] vectors rotated counter-clockwise by ``yaw`` rad about z."""
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    return jnp.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], axis=-1)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -138,7 +108,7 @@ def _rotate_yaw(xy: jnp.ndarray, yaw: jnp.ndarray) -> jnp.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class HeightScanConfig:
-    """Yaw-aligned grid of terrain samples around the base (REFERENCE.md: 60 x 46 at 0.1 m).
+    """Yaw-aligned grid of terrain samples around the base (docs/reference.md: 60 x 46 at 0.1 m).
 
     x_range, y_range: (min, max) m in the yaw-aligned base frame, both ends sampled.
     offset: m added to the terrain height before subtracting the base height.
@@ -192,7 +162,7 @@ def height_scan(grid: HeightGrid, pos_world: jnp.ndarray, yaw: jnp.ndarray,
     (a level scan, as from a gravity-aligned elevation map), not with roll or pitch.
     Value = terrain z + offset - base z, clipped to ``cfg.clip``; points outside the grid read ``no_hit``.
     """
-    xy = pos_world[:2] + _rotate_yaw(jnp.asarray(scan_points_base(cfg)), yaw)
+    xy = pos_world[:2] + rotate_2d(jnp.asarray(scan_points_base(cfg)), yaw)
     value = jnp.clip(height_at(grid, xy) + cfg.offset - pos_world[2], *cfg.clip)
     return jnp.where(_inside(grid, xy), value, cfg.no_hit)
 
@@ -204,7 +174,7 @@ def height_scan(grid: HeightGrid, pos_world: jnp.ndarray, yaw: jnp.ndarray,
 
 @dataclasses.dataclass(frozen=True)
 class LidarConfig:
-    """A planar lidar at base height (REFERENCE.md: 360 rays at 1 deg, 10 m).
+    """A planar lidar at base height (docs/reference.md: 360 rays at 1 deg, 10 m).
 
     Ray k points at base yaw + k * 360 / n_rays deg (ray 0 along base +x, counter-clockwise).
     height_offset: m above the base origin of the ray plane. tolerance: m, bound on the hit-distance error

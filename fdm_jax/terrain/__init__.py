@@ -1,4 +1,7 @@
-"""Seeded height-grid terrain: training and test worlds, planning worlds, spawn sampling."""
+"""Seeded height-grid terrain: training and test worlds, planning worlds, spawn sampling.
+
+May import: the core modules (fdm_jax.io, blocks, geometry, perf). Plain numpy; the first layer above them.
+"""
 
 from fdm_jax.terrain.grid import HeightGrid, World, height_at
 from fdm_jax.terrain.spawn import SpawnConfig, sample_spawns, traversable_mask

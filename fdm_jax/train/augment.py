@@ -1,4 +1,4 @@
-"""Train-time augmentation of raw inputs (REFERENCE.md, Loss and training: augmentation).
+"""Train-time augmentation of raw inputs (docs/reference.md, Loss and training: augmentation).
 
 Uniform noise on proprioception and the height scan, missing patches (rotated rectangles at the scan's edges
 set to no-hit) and occlusion (cells not in line of sight from any camera set to no-hit) on a share of the
@@ -23,7 +23,7 @@ OCCLUSION_CHUNK = 8
 
 @dataclasses.dataclass(frozen=True)
 class ScanGeometry:
-    """Robot-centred height-scan grid: rows = y, cols = x (REFERENCE.md, Observations)."""
+    """Robot-centred height-scan grid: rows = y, cols = x (docs/reference.md, Observations)."""
 
     x_min_m: float = -0.5
     y_min_m: float = -2.95

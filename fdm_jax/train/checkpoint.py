@@ -1,82 +1,19 @@
-"""Run directories: configuration, orbax checkpoints (best and last), and `load_model`.
+"""Writing training runs in the format `fdm_jax.models.runs` reads: run.json and orbax checkpoints.
 
-```
-RUN_DIR/run.json            family, platform, per-window input shapes, model / loss / train configs
-RUN_DIR/metrics.jsonl       one line per epoch
-RUN_DIR/checkpoints/last/E  after every epoch E      (orbax; items: model, train, progress)
-RUN_DIR/checkpoints/best/E  at the best validation loss so far
-```
-"model" holds the variables and the input normalisation (all a predictor needs), "train" the optimiser
-and schedule state (what `--resume` also needs), "progress" the epoch counters as JSON. Orbax writes each
-step to a temporary directory and renames it, and keeps one step per kind, so a crash leaves the previous
-checkpoint intact.
+Orbax writes each step to a temporary directory and renames it, and keeps one step per kind, so a crash
+leaves the previous checkpoint intact.
 """
 
-import dataclasses
-import json
 import pathlib
-import typing
 
-import jax
-import jax.numpy as jnp
-import numpy as np
 import orbax.checkpoint as ocp
 
 from fdm_jax.io import write_json_atomic
-from fdm_jax.models.fdm import count_params
-from fdm_jax.train.families import ModelFamily, check_window_shapes, get_family
-
-RUN_FILE = "run.json"
-CHECKPOINT_KINDS = ("best", "last")
-PREDICT_CHUNK = 2048
-
-
-class CheckpointError(ValueError):
-    """A run directory or checkpoint that cannot be used: missing, corrupt, or made for other inputs."""
-
-
-def config_to_dict(config) -> dict:
-    return dataclasses.asdict(config)
-
-
-def config_from_dict(cls: type, values: dict):
-    """Rebuilds a (nested) frozen config dataclass from `config_to_dict` output read back from JSON
-    (lists become tuples again; nested dataclass fields are rebuilt by their declared type)."""
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(values) - names
-    if unknown:
-        raise CheckpointError(f"{cls.__name__} has no fields {sorted(unknown)}; the run was written by another version")
-
-    def convert(hint, value):
-        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
-            return config_from_dict(hint, value)
-        if isinstance(value, list):
-            return tuple(convert(None, v) for v in value)
-        return value
-
-    return cls(**{name: convert(hints.get(name), value) for name, value in values.items()})
+from fdm_jax.models.runs import RUN_FILE, checkpoint_manager
 
 
 def write_run_meta(run_dir: pathlib.Path, meta: dict) -> None:
     write_json_atomic(pathlib.Path(run_dir) / RUN_FILE, meta)
-
-
-def read_run_meta(run_dir: pathlib.Path) -> dict:
-    path = pathlib.Path(run_dir) / RUN_FILE
-    if not path.is_file():
-        raise CheckpointError(f"{run_dir} is not a training run: {RUN_FILE} is missing (train with --out {run_dir})")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise CheckpointError(f"{path} is corrupt ({err}); retrain or restore the run directory") from err
-
-
-def _manager(run_dir: pathlib.Path, kind: str, read_only: bool = False) -> ocp.CheckpointManager:
-    options = ocp.CheckpointManagerOptions(
-        max_to_keep=1, enable_async_checkpointing=False, create=not read_only, read_only=read_only
-    )
-    return ocp.CheckpointManager(pathlib.Path(run_dir).absolute() / "checkpoints" / kind, options=options)
 
 
 def save_checkpoint(run_dir: pathlib.Path, kind: str, epoch: int, model: dict, train: dict, progress: dict) -> None:
@@ -84,7 +21,7 @@ def save_checkpoint(run_dir: pathlib.Path, kind: str, epoch: int, model: dict, t
 
     model: {"variables", "normalizer"}; train: {"opt_state", "plateau_state", "step"}; progress: JSON dict.
     """
-    with _manager(run_dir, kind) as manager:
+    with checkpoint_manager(run_dir, kind) as manager:
         manager.save(
             epoch,
             args=ocp.args.Composite(
@@ -95,145 +32,3 @@ def save_checkpoint(run_dir: pathlib.Path, kind: str, epoch: int, model: dict, t
             force=True,
         )
         manager.wait_until_finished()
-
-
-def _check_shapes(restored, template, what: str, path: pathlib.Path) -> None:
-    restored_leaves = jax.tree_util.tree_flatten_with_path(restored)[0]
-    template_shapes = {jax.tree_util.keystr(k): np.shape(v) for k, v in jax.tree_util.tree_flatten_with_path(template)[0]}
-    for key, value in restored_leaves:
-        name = jax.tree_util.keystr(key)
-        if np.shape(value) != template_shapes.get(name):
-            raise CheckpointError(
-                f"checkpoint {path}: {what} {name} has shape {np.shape(value)}, the run's configuration expects "
-                f"{template_shapes.get(name)}; the checkpoint belongs to another model or input size"
-            )
-
-
-def restore_checkpoint(run_dir: pathlib.Path, kind: str, templates: dict) -> dict:
-    """Restores the items named in `templates` ({"model": tree, "train": tree, "progress": None}) from the
-    newest checkpoint of `kind`; raises CheckpointError saying what is missing, corrupt or mismatched."""
-    if kind not in CHECKPOINT_KINDS:
-        raise ValueError(f"checkpoint kind must be one of {CHECKPOINT_KINDS}, got {kind!r}")
-    directory = pathlib.Path(run_dir) / "checkpoints" / kind
-    if not directory.is_dir():
-        raise CheckpointError(f"{run_dir} has no {kind!r} checkpoint ({directory} is missing)")
-    with _manager(run_dir, kind, read_only=True) as manager:
-        step = manager.latest_step()
-        if step is None:
-            raise CheckpointError(f"{directory} holds no finished checkpoint")
-        args = {
-            name: ocp.args.JsonRestore() if template is None else ocp.args.StandardRestore(template)
-            for name, template in templates.items()
-        }
-        try:
-            restored = manager.restore(step, args=ocp.args.Composite(**args))
-        except Exception as err:  # orbax raises many types for unreadable or mismatched files
-            raise CheckpointError(
-                f"checkpoint {directory / str(step)} cannot be read: it is corrupt, incomplete or of another "
-                f"model ({type(err).__name__}: {str(err)[:300]})"
-            ) from err
-    result = {name: restored[name] for name in templates}
-    for name, template in templates.items():
-        if template is not None:
-            _check_shapes(result[name], template, name, directory / str(step))
-    return result
-
-
-def example_windows(input_shapes: dict) -> dict:
-    """One all-zero window per field, [1, *shape], for initialising a module of these input sizes."""
-    return {name: np.zeros((1,) + tuple(shape), np.float32) for name, shape in input_shapes.items()}
-
-
-def abstract_variables(family: ModelFamily, module, input_shapes: dict):
-    """Shapes and dtypes of the module's variables, without computing them."""
-    windows = example_windows(input_shapes)
-    return jax.eval_shape(lambda: family.init(module, jax.random.key(0), windows))
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainedModel:
-    """A trained model behind the common interface: `predict(windows)`, `num_params`.
-
-    For planners: `module` (flax module with `encode_observation` / `forecast`), `variables`, and
-    `normalize(windows)` for the inputs they feed it.
-    """
-
-    family: ModelFamily
-    config: typing.Any
-    module: typing.Any
-    variables: dict
-    normalizer: typing.Any
-    platform: str
-    input_shapes: dict
-    run_dir: str
-
-    @property
-    def num_params(self) -> int:
-        return count_params(self.variables["params"])
-
-    def normalize(self, windows: dict) -> dict:
-        return self.family.normalize(windows, self.normalizer)
-
-    def predict(self, windows: dict) -> tuple[np.ndarray, np.ndarray]:
-        """windows: dict of [N, ...] arrays as `open_dataset` yields them (raw, not normalised).
-
-        Returns:
-          (future_pose [N, T, 4] (x m, y m, sin yaw, cos yaw), base frame at t0; failure_prob [N, T]).
-        """
-        check_window_shapes(windows, self.input_shapes, f"the {self.family.name} model of {self.run_dir}")
-        inputs = {name: np.asarray(windows[name], np.float32) for name in self.input_shapes}
-        n = len(inputs[self.family.input_fields[0]])
-        chunk = min(PREDICT_CHUNK, 1 << max(n - 1, 0).bit_length())  # one compiled size per power of two
-        poses, probs = [], []
-        for start in range(0, n, chunk):
-            part = {k: v[start : start + chunk] for k, v in inputs.items()}
-            rows = len(part[self.family.input_fields[0]])
-            padded = {k: np.concatenate([v, np.repeat(v[:1], chunk - rows, axis=0)]) for k, v in part.items()}
-            pose, prob = _predict_jit(self.family, self.module, self.variables, self.normalizer, padded)
-            poses.append(np.asarray(pose)[:rows])
-            probs.append(np.asarray(prob)[:rows])
-        return np.concatenate(poses), np.concatenate(probs)
-
-
-def _predict(family, module, variables, normalizer, windows):
-    outputs = family.apply_eval(module, variables, family.normalize(windows, normalizer))
-    return family.predict(outputs)
-
-
-_predict_jit = jax.jit(_predict, static_argnums=(0, 1))
-
-
-def load_model(run_dir, which: str = "best", platform: str | None = None) -> TrainedModel:
-    """Loads a trained model from a run directory.
-
-    Args:
-      run_dir: directory written by `python -m fdm_jax train --out RUN_DIR`.
-      which: "best" (lowest validation loss) or "last".
-      platform: if given, refuse a model trained for another platform.
-
-    Raises:
-      CheckpointError naming what is missing, corrupt or mismatched.
-    """
-    run_dir = pathlib.Path(run_dir)
-    meta = read_run_meta(run_dir)
-    if platform is not None and meta["platform"] != platform:
-        raise CheckpointError(f"{run_dir} holds a model of platform {meta['platform']!r}, not {platform!r}")
-    family = get_family(meta["family"])
-    config = config_from_dict(family.config_type, meta["model_config"])
-    input_shapes = {name: tuple(shape) for name, shape in meta["input_shapes"].items()}
-    module = family.build(config, input_shapes)
-    template = {
-        "variables": abstract_variables(family, module, input_shapes),
-        "normalizer": family.normalizer_template(input_shapes),
-    }
-    restored = restore_checkpoint(run_dir, which, {"model": template})["model"]
-    return TrainedModel(
-        family=family,
-        config=config,
-        module=module,
-        variables=jax.tree_util.tree_map(jnp.asarray, restored["variables"]),
-        normalizer=jax.tree_util.tree_map(jnp.asarray, restored["normalizer"]),
-        platform=meta["platform"],
-        input_shapes=input_shapes,
-        run_dir=str(run_dir),
-    )

@@ -16,7 +16,7 @@ import tyro
 from fdm_jax.io import write_json_atomic
 from fdm_jax.models.fdm import ABLATIONS
 from fdm_jax.train.augment import AugmentConfig
-from fdm_jax.train.families import get_family
+from fdm_jax.train.families import get_training_family
 from fdm_jax.train.loader import ConcatDataset, holdout_split
 from fdm_jax.train.optim import OptimConfig
 from fdm_jax.train.trainer import TrainConfig, fit
@@ -35,7 +35,7 @@ class TrainPreset:
 
 PRESETS = {
     "demo": TrainPreset(epochs=6, batch_size=256, rounds=2),  # minutes on a 2-core CPU
-    "paper": TrainPreset(epochs=8, batch_size=None, rounds=15),  # REFERENCE.md: 8 epochs per round, 15 rounds
+    "paper": TrainPreset(epochs=8, batch_size=None, rounds=15),  # docs/reference.md: 8 epochs per round, 15 rounds
 }
 
 
@@ -50,7 +50,7 @@ class TrainArgs:
     val: Paths = ()
     """Validation collections; without them a share (--val-fraction) of the training windows is held out."""
     model: str = "fdm"
-    """Model family (fdm_jax.train.families)."""
+    """Model family: fdm or kim (fdm_jax.train.families)."""
     ablation: Literal[ABLATIONS] = "none"
     """FDM input ablation."""
     preset: Literal["demo", "paper"] = "demo"
@@ -87,10 +87,10 @@ class TrainArgs:
 
 def _model_config(family, ablation: str):
     if ablation == "none":
-        return family.config_type()
-    if "ablation" not in {f.name for f in dataclasses.fields(family.config_type)}:
+        return family.model.config_type()
+    if "ablation" not in {f.name for f in dataclasses.fields(family.model.config_type)}:
         raise ValueError(f"--ablation {ablation} applies to the fdm model only, not to {family.name!r}")
-    return family.config_type(ablation=ablation)
+    return family.model.config_type(ablation=ablation)
 
 
 def _train_config(args: TrainArgs, family, epochs: int) -> TrainConfig:
@@ -133,6 +133,7 @@ def _train_on_data(args: TrainArgs, family, model_config) -> dict:
 
 def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict:
     from fdm_jax.data.collect import CollectArgs, collect_main
+    from fdm_jax.plan.driven import collection_rollout
 
     per_round = args.epochs or PRESETS[args.preset].epochs
     summary = None
@@ -144,7 +145,7 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict
             backend=args.backend, seed=args.seed + round_index, preset=args.preset,
             resume=data_dir.exists(), progress=args.progress,
             planner_share=share, planner_run=args.out if share > 0 else None,
-        ))
+        ), rollout_for=collection_rollout)
         train_data = _open([data_dir])
         train_idx, val_data, val_idx = _splits(train_data, args.val, args.val_fraction, args.seed + round_index)
         cfg = _train_config(args, family, per_round * (round_index + 1))
@@ -156,7 +157,7 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict
 
 def train_main(args: TrainArgs) -> dict:
     """Runs the training described by `args`; writes RUN_DIR/metrics.json and returns the same summary."""
-    family = get_family(args.model)
+    family = get_training_family(args.model)
     model_config = _model_config(family, args.ablation)
     rounds = args.rounds or 0
     if rounds < 0:

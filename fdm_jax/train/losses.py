@@ -1,4 +1,4 @@
-"""FDM loss (paper, FDM Loss; weights from REFERENCE.md, Loss and training).
+"""FDM loss (paper, FDM Loss; weights from docs/reference.md, Loss and training).
 
 L = 2.0 * BCE(per-step failure) + 1.7 * sum_t MSE(x, y) + 1.7 * sum_t MSE(sin, cos) + 1.0 * stop loss,
 where the stop loss is the pose MSE restricted to steps whose true label is failure (labels are frozen from

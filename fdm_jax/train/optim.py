@@ -1,5 +1,5 @@
 """Optimiser: Adam with L2 (authors' code) or decoupled (paper: AdamW) weight decay, gradient-norm clipping,
-and a reduce-on-plateau scale stepped once per epoch with the validation loss (REFERENCE.md)."""
+and a reduce-on-plateau scale stepped once per epoch with the validation loss (docs/reference.md)."""
 
 import dataclasses
 

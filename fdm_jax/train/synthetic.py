@@ -9,12 +9,20 @@ Targets are produced by actual simple dynamics with the same SE(2) integration a
 import jax.numpy as jnp
 import numpy as np
 
-from fdm_jax.models.integrate import PREDICTION_DT_S, integrate_velocities
+from fdm_jax.geometry import integrate_velocities
+from fdm_jax.models.fdm import FDMConfig
+from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.train.augment import NO_HIT, ScanGeometry
 
 HISTORY_STEPS = 10
 HORIZON = 10
 HISTORY_DT_S = 0.05
+
+# The FDM's architecture with narrow layers: for mechanics tests, where learning quality does not matter.
+SMALL_FDM_CONFIG = FDMConfig(
+    history_hidden=16, cnn_channels=(4, 8, 8, 16), action_features=8, bottleneck_features=(8, 4),
+    forecast_hidden=16, state_head_features=(32, 16), collision_head_features=(16,),
+)
 
 
 class InMemoryDataset:

@@ -22,10 +22,13 @@ from flax import struct
 
 from fdm_jax.eval.metrics import failure_scores
 from fdm_jax.models.fdm import count_params
-from fdm_jax.models.integrate import integrate_velocities
+from fdm_jax.geometry import integrate_velocities
+from fdm_jax.models.integrate import PREDICTION_DT_S
+from fdm_jax.models import runs
+from fdm_jax.models.families import check_window_shapes, window_shapes
 from fdm_jax.train import checkpoint as ckpt
 from fdm_jax.train.augment import AugmentConfig
-from fdm_jax.train.families import ModelFamily, check_window_shapes, get_family, window_shapes
+from fdm_jax.train.families import TrainingFamily, get_training_family
 from fdm_jax.train.loader import epoch_batches, padded_batches
 from fdm_jax.train.optim import OptimConfig, make_optimizer, make_plateau, step_plateau
 
@@ -35,7 +38,7 @@ METRICS_FILE = "metrics.jsonl"
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Schedule of one training run (REFERENCE.md, Loss and training: batch 2048, 8 epochs per round)."""
+    """Schedule of one training run (docs/reference.md, Loss and training: batch 2048, 8 epochs per round)."""
 
     epochs: int = 8
     batch_size: int = 2048
@@ -58,12 +61,12 @@ class TrainState:
     step: jnp.ndarray
 
 
-def _device_fields(windows: dict, family: ModelFamily) -> dict:
+def _device_fields(windows: dict, family: TrainingFamily) -> dict:
     """The fields a step reads (inputs and labels), as numpy arrays; other fields stay on the host."""
-    return {name: np.asarray(windows[name]) for name in family.input_fields + LABEL_FIELDS}
+    return {name: np.asarray(windows[name]) for name in family.model.input_fields + LABEL_FIELDS}
 
 
-def make_train_step(family: ModelFamily, module, loss_config, optimizer, augment: AugmentConfig | None):
+def make_train_step(family: TrainingFamily, module, loss_config, optimizer, augment: AugmentConfig | None):
     """Returns jitted step(state, normalizer, windows, key) -> (state, metrics).
 
     windows: raw fields of `_device_fields`, [B, ...]. The key is folded with the step count, so a resumed
@@ -73,7 +76,7 @@ def make_train_step(family: ModelFamily, module, loss_config, optimizer, augment
     def step(state: TrainState, normalizer, windows: dict, key: jax.Array):
         augment_key, dropout_key = jax.random.split(jax.random.fold_in(key, state.step))
         raw = family.augment(augment_key, windows, augment) if augment is not None and family.augment else windows
-        inputs = family.normalize(raw, normalizer)
+        inputs = family.model.normalize(raw, normalizer)
         params = state.variables["params"]
 
         def loss_fn(params):
@@ -98,16 +101,16 @@ def make_train_step(family: ModelFamily, module, loss_config, optimizer, augment
     return jax.jit(step, donate_argnums=0)
 
 
-def make_eval_step(family: ModelFamily, module, loss_config):
+def make_eval_step(family: TrainingFamily, module, loss_config):
     """Returns jitted step(variables, normalizer, windows, weight [B]) -> per-batch sums and window-level
     predictions for the validation metrics (padded rows have weight 0)."""
 
     def step(variables, normalizer, windows: dict, weight: jnp.ndarray):
-        outputs = family.apply_eval(module, variables, family.normalize(windows, normalizer))
+        outputs = family.model.apply_eval(module, variables, family.model.normalize(windows, normalizer))
         loss, terms = family.loss(outputs, windows["future_pose"], windows["future_failure"], loss_config, weight)
-        pose, prob = family.predict(outputs)
+        pose, prob = family.model.predict(outputs)
         final_error = jnp.linalg.norm(pose[:, -1, :2] - windows["future_pose"][:, -1, :2], axis=-1)
-        const_vel = integrate_velocities(windows["commands"])
+        const_vel = integrate_velocities(windows["commands"], PREDICTION_DT_S)
         const_vel_error = jnp.linalg.norm(const_vel[:, -1, :2] - windows["future_pose"][:, -1, :2], axis=-1)
         n = jnp.sum(weight)
         sums = {"loss": loss * n, **{k: v * n for k, v in terms.items()}}
@@ -144,14 +147,14 @@ def _nan_report(windows: dict) -> str:
     return "the inputs are finite, so training diverged; lower --lr"
 
 
-def _run_meta(family: ModelFamily, model_config, loss_config, cfg: TrainConfig, platform: str, shapes: dict) -> dict:
+def _run_meta(family: TrainingFamily, model_config, loss_config, cfg: TrainConfig, platform: str, shapes: dict) -> dict:
     return {
         "family": family.name,
         "platform": platform,
         "input_shapes": {name: list(shape) for name, shape in shapes.items()},
-        "model_config": ckpt.config_to_dict(model_config),
-        "loss_config": ckpt.config_to_dict(loss_config),
-        "train_config": ckpt.config_to_dict(cfg),
+        "model_config": runs.config_to_dict(model_config),
+        "loss_config": runs.config_to_dict(loss_config),
+        "train_config": runs.config_to_dict(cfg),
     }
 
 
@@ -159,7 +162,7 @@ def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
     expected = json.loads(json.dumps(expected))  # compare as stored: tuples become lists
     for key in ("family", "platform", "input_shapes", "model_config", "loss_config"):
         if meta.get(key) != expected[key]:
-            raise ckpt.CheckpointError(
+            raise runs.CheckpointError(
                 f"cannot resume {run_dir}: its {key} is {meta.get(key)!r}, this run's is {expected[key]!r}; "
                 "use a new --out or the original settings"
             )
@@ -201,7 +204,7 @@ def fit(
     Returns:
       summary: run_dir, epochs, best_epoch, best_val_loss, last (the last epoch's metrics line), num_params.
     """
-    family = get_family(family_name)
+    family = get_training_family(family_name)
     run_dir = pathlib.Path(run_dir)
     platform = train_data.metadata["platform"]
     if val_data.metadata["platform"] != platform:
@@ -212,22 +215,22 @@ def fit(
     if len(val_indices) < 1:
         raise ValueError("the validation set holds no windows")
     probe = train_data[train_indices[:1]]
-    shapes = window_shapes(probe, family.input_fields)
+    shapes = window_shapes(probe, family.model.input_fields)
     check_window_shapes(val_data[val_indices[:1]], shapes, "the training data")
-    module = family.build(model_config, shapes)
+    module = family.model.build(model_config, shapes)
     optimizer = make_optimizer(cfg.optim)
     plateau = make_plateau(cfg.optim)
     meta = _run_meta(family, model_config, loss_config, cfg, platform, shapes)
     init_key, step_key = jax.random.split(jax.random.key(cfg.seed))
 
     if resume:
-        _check_resumable(ckpt.read_run_meta(run_dir), meta, run_dir)
-        template = initial_state(family, module, ckpt.example_windows(shapes), optimizer, plateau, init_key, abstract=True)
-        state, normalizer, progress = _restore_last(run_dir, template, family.normalizer_template(shapes))
+        _check_resumable(runs.read_run_meta(run_dir), meta, run_dir)
+        template = initial_state(family, module, runs.example_windows(shapes), optimizer, plateau, init_key, abstract=True)
+        state, normalizer, progress = _restore_last(run_dir, template, family.model.normalizer_template(shapes))
         _truncate_metrics(run_dir, progress["epoch"])
     else:
-        if (run_dir / ckpt.RUN_FILE).exists():
-            raise ckpt.CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it or use a new --out")
+        if (run_dir / runs.RUN_FILE).exists():
+            raise runs.CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it or use a new --out")
         run_dir.mkdir(parents=True, exist_ok=True)
         ckpt.write_run_meta(run_dir, meta)
         normalizer = family.fit_normalizer(train_data, train_indices)
@@ -290,7 +293,7 @@ def _checkpoint_trees(state: TrainState, normalizer) -> tuple[dict, dict]:
 def _restore_last(run_dir: pathlib.Path, template: TrainState, normalizer_template):
     """(state, normalizer, progress) from the run's last checkpoint, restored into the template's structure."""
     model, train = _checkpoint_trees(template, normalizer_template)
-    restored = ckpt.restore_checkpoint(run_dir, "last", {"model": model, "train": train, "progress": None})
+    restored = runs.restore_checkpoint(run_dir, "last", {"model": model, "train": train, "progress": None})
     as_arrays = functools.partial(jax.tree_util.tree_map, jnp.asarray)
     state = TrainState(variables=restored["model"]["variables"], **restored["train"])
     return as_arrays(state), as_arrays(restored["model"]["normalizer"]), restored["progress"]
@@ -298,7 +301,7 @@ def _restore_last(run_dir: pathlib.Path, template: TrainState, normalizer_templa
 
 def initial_state(family, module, windows, optimizer, plateau, key, abstract: bool = False) -> TrainState:
     def build():
-        variables = family.init(module, key, windows)
+        variables = family.model.init(module, key, windows)
         return TrainState(
             variables=variables,
             opt_state=optimizer.init(variables["params"]),

@@ -18,6 +18,8 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
+from fdm_jax.data.collect import CollectArgs, collect_main
+from fdm_jax.perf import timed
 from fdm_jax.sim.backends import MjxBackend
 from fdm_jax.sim.env import CONTROL_DT, PHYSICS_STEPS_PER_TICK, frozen
 from fdm_jax.sim.rollout import Simulator
@@ -38,13 +40,6 @@ class CollectBenchConfig:
     collect_seconds: float = 12.0
 
 
-def _timed(fn, *args):
-    start = time.perf_counter()
-    out = fn(*args)
-    jax.block_until_ready(out)
-    return out, time.perf_counter() - start
-
-
 def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_steps: int) -> float:
     """Physics steps/s of mujoco.rollout, open-loop, from standing poses qpos [N, nq] with ctrl [N, nu]."""
     data = mujoco.MjData(model)
@@ -59,7 +54,7 @@ def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_
     control = np.repeat(ctrl[:, None, :], n_steps, axis=1)
     with mujoco.rollout.Rollout(nthread=nthread) as runner:
         runner.rollout(model, datas, states, control[:, :1], nstep=1)  # thread pool warm-up
-        _, seconds = _timed(lambda: runner.rollout(model, datas, states, control, nstep=n_steps))
+        _, seconds = timed(lambda: runner.rollout(model, datas, states, control, nstep=n_steps))
     return len(qpos) * n_steps / seconds
 
 
@@ -70,8 +65,8 @@ def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, ctrl: np.ndarray, n_steps
     n_ticks = max(1, n_steps // PHYSICS_STEPS_PER_TICK)
     run = jax.jit(lambda d, u: jax.lax.scan(lambda x, _: (backend.advance(x, u), None), d, None, length=n_ticks)[0])
     ctrl = jnp.asarray(ctrl, jnp.float32)
-    _, compile_s = _timed(run, data, ctrl)
-    _, seconds = _timed(run, data, ctrl)
+    _, compile_s = timed(run, data, ctrl)
+    _, seconds = timed(run, data, ctrl)
     return len(qpos) * n_ticks * PHYSICS_STEPS_PER_TICK / seconds, compile_s
 
 
@@ -84,7 +79,7 @@ def closed_loop_steps_per_s(sim: Simulator, qpos, qvel, seconds: float) -> float
     n_ticks = max(1, int(round(seconds / CONTROL_DT)))
     command = np.tile(np.array([[0.6, 0.0, 0.2]], np.float32), (len(qpos), 1))
     sim.run(qpos, qvel, lambda t: command, n_ticks)  # compile (same length: MJX scans compile per length)
-    records, wall = _timed(lambda: sim.run(qpos, qvel, lambda t: command, n_ticks))
+    records, wall = timed(lambda: sim.run(qpos, qvel, lambda t: command, n_ticks))
     if sim.backend.steps_frozen_envs:
         env_ticks = len(qpos) * n_ticks
     else:
@@ -94,8 +89,6 @@ def closed_loop_steps_per_s(sim: Simulator, qpos, qvel, seconds: float) -> float
 
 def collect_windows_per_s(cfg: CollectBenchConfig, backend: str) -> tuple[float, int, float]:
     """(windows/s, windows, wall s) of a real `collect` run into a temporary directory."""
-    from fdm_jax.data.collect import CollectArgs, collect_main
-
     with tempfile.TemporaryDirectory() as tmp:
         args = CollectArgs(platform=cfg.platform, world=cfg.world, envs=cfg.envs, seconds=cfg.collect_seconds,
                            backend=backend, seed=cfg.seed, out=f"{tmp}/data", batch_envs=cfg.envs,

@@ -1,0 +1,115 @@
+"""Navigation benchmark episodes (paper, Planning Performance): goals, outcomes and the paper's metrics.
+
+One episode per tile of a planning world: the robot starts at the tile's origin with yaw 0, its goal lies
+4 m ahead with the paper's jitter (+-0.4 m in x, +-0.1 m in y). The planner replans at 10 Hz (every 5
+control ticks). An episode succeeds when the base comes within 0.5 m of the goal (the paper also asks
+for the robot to be slow there; we end at arrival, so the path time does not depend on how the robot
+brakes), fails on base contact (the env's failure label) or on leaving the world, and times out after 20 s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import numpy as np
+
+from fdm_jax.plan import mppi
+from fdm_jax.plan.closed_loop import ClosedLoop, LoopResult, initial_policy_state
+from fdm_jax.plan.model import PlanningModel
+from fdm_jax.sim import env as env_lib
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchmarkConfig:
+    """The episodes (docs/reference.md, Planner (MPPI): Benchmark).
+
+    goal_jitter_m: (x, y) half-widths of the uniform jitter of each goal, m. success_radius_m: arrival
+    distance to the goal. timeout_s: episode length. replan_ticks: control ticks per planning event (10 Hz).
+    """
+
+    goal_jitter_m: tuple[float, float] = (0.4, 0.1)
+    success_radius_m: float = 0.5
+    timeout_s: float = 20.0
+    replan_ticks: int = 5
+
+    @property
+    def timeout_ticks(self) -> int:
+        return int(round(self.timeout_s / env_lib.CONTROL_DT))
+
+
+def jittered_goals(goal_xy: np.ndarray, rng: np.random.Generator, cfg: BenchmarkConfig) -> np.ndarray:
+    """goal_xy [n, 2] world m plus the uniform jitter -> [n, 2]."""
+    return goal_xy + rng.uniform(-1.0, 1.0, goal_xy.shape) * np.asarray(cfg.goal_jitter_m)
+
+
+def _first_true(mask: np.ndarray) -> np.ndarray:
+    """[N, T] bool -> [N] index of the first true, T where none."""
+    return np.where(mask.any(axis=1), np.argmax(mask, axis=1), mask.shape[1])
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeResults:
+    """Per episode [N]: success, failure (base contact or left the world), path length m and time s up to
+    the episode's end (arrival, failure or time-out)."""
+
+    success: np.ndarray
+    failed: np.ndarray
+    path_length: np.ndarray
+    path_time: np.ndarray
+
+    @staticmethod
+    def concatenate(parts: list["EpisodeResults"]) -> "EpisodeResults":
+        return EpisodeResults(*(np.concatenate([getattr(p, f.name) for p in parts])
+                                for f in dataclasses.fields(EpisodeResults)))
+
+
+def episode_results(records: dict[str, np.ndarray], goal_world: np.ndarray, cfg: BenchmarkConfig) -> EpisodeResults:
+    """Outcomes of N episodes from their records ([N, T, ...]) and goals [N, 2] world m.
+
+    An episode ends at its first tick within success_radius_m of the goal (success), its first failed or
+    invalid tick (failure; on the same tick, failure wins) or at the time-out.
+    """
+    xy = records["pos_world"][..., :2]
+    arrived = _first_true(np.linalg.norm(xy - goal_world[:, None], axis=-1) < cfg.success_radius_m)
+    failed = _first_true(env_lib.frozen(records["failed"], records["valid"]))
+    end = np.minimum(np.minimum(arrived, failed), min(cfg.timeout_ticks, xy.shape[1] - 1))
+    steps = np.linalg.norm(np.diff(xy, axis=1), axis=-1)
+    before_end = np.arange(steps.shape[1])[None, :] < end[:, None]
+    return EpisodeResults(success=arrived < np.minimum(failed, cfg.timeout_ticks + 1), failed=failed <= end,
+                          path_length=np.sum(steps * before_end, axis=1), path_time=end * env_lib.CONTROL_DT)
+
+
+def benchmark_metrics(results: EpisodeResults) -> dict:
+    """Success rate and mean path length (m) / time (s) over successful and over all episodes (the paper's
+    MPL and MPT); None where there is no successful episode."""
+    def mean(values):
+        return float(np.mean(values)) if len(values) else None
+
+    ok = results.success
+    return {
+        "success_rate": mean(ok.astype(float)),
+        "mpl_success": mean(results.path_length[ok]),
+        "mpl_all": mean(results.path_length),
+        "mpt_success": mean(results.path_time[ok]),
+        "mpt_all": mean(results.path_time),
+        "episodes": int(len(ok)),
+    }
+
+
+def run_episodes(loop: ClosedLoop, model: PlanningModel, mppi_cfg: mppi.MPPIConfig, start_xy: np.ndarray,
+                 start_yaw: np.ndarray, goal_world: np.ndarray, keys: jax.Array, cfg: BenchmarkConfig,
+                 progress: Callable[[int], None] | None = None) -> tuple[EpisodeResults, LoopResult]:
+    """One batch of episodes (starts [N, 2], yaws [N], goals [N, 2] world m, keys [N]), ended early once
+    every episode is over."""
+    sim = loop.sim
+    qpos, qvel = sim.standing(start_xy, start_yaw)
+
+    def all_over(record) -> bool:
+        arrived = np.linalg.norm(record.pos_world[:, :2] - goal_world, axis=-1) < cfg.success_radius_m
+        return bool(np.all(arrived | env_lib.frozen(record.failed, record.valid)))
+
+    result = loop.run(qpos, qvel, model.params, initial_policy_state(mppi_cfg, goal_world), keys,
+                      cfg.timeout_ticks, stop=all_over, progress=progress)
+    return episode_results(result.records, goal_world, cfg), result

@@ -1,0 +1,93 @@
+"""Figures of navigation episodes: the executed path and the planner's candidates over the height map."""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+
+from fdm_jax.eval.plots import png_bytes
+from fdm_jax.geometry import rotate_2d
+from fdm_jax.io import write_bytes_atomic
+from fdm_jax.plan import mppi
+from fdm_jax.plan.episodes import BenchmarkConfig, EpisodeResults
+from fdm_jax.sim import env as env_lib
+from fdm_jax.terrain.grid import World
+
+
+def episode_figure(world: World, xy: np.ndarray, goal_xy: np.ndarray, events: list[tuple[np.ndarray, np.ndarray]],
+                   title: str, success_radius_m: float):
+    """One episode over the height map: the executed path xy [T, 2], the goal [2], and per shown planning
+    event its candidates (paths [K, T+1, 2] world m, rewards [K]) coloured by reward."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle
+
+    points = np.concatenate([xy, goal_xy[None]] + [paths.reshape(-1, 2) for paths, _ in events])
+    lo, hi = points.min(axis=0) - 0.5, points.max(axis=0) + 0.5
+    res, origin = world.resolution, np.asarray(world.origin)
+    c0, r0 = np.maximum(((lo - origin) / res).astype(int), 0)
+    c1, r1 = np.minimum(((hi - origin) / res).astype(int) + 2, np.array(world.heights.shape)[::-1])
+    fig = Figure(figsize=(7.0, 5.0), layout="constrained")
+    ax = fig.subplots()
+    image = ax.imshow(world.heights[r0:r1, c0:c1], origin="lower", cmap="gray_r", interpolation="nearest",
+                      extent=(origin[0] + res * (c0 - 0.5), origin[0] + res * (c1 - 0.5),
+                              origin[1] + res * (r0 - 0.5), origin[1] + res * (r1 - 0.5)))
+    fig.colorbar(image, ax=ax, label="terrain height (m)", shrink=0.8)
+    lines = None
+    for paths, rewards in events:
+        # The risk penalty puts risky candidates far below the rest: clipping at the 10th percentile keeps
+        # the spread of the safe ones visible.
+        norm = Normalize(vmin=np.percentile(rewards, 10), vmax=rewards.max())
+        lines = LineCollection(paths, array=rewards, cmap="viridis", norm=norm, linewidths=0.6, alpha=0.5)
+        ax.add_collection(lines)
+        ax.plot(*paths[np.argmax(rewards)].T, color="tab:red", lw=1.5)
+    if lines is not None:
+        fig.colorbar(lines, ax=ax, label="candidate reward (clipped below)", shrink=0.8)
+    ax.plot(*xy.T, color="black", lw=2.0, label="executed path")
+    ax.plot(*xy[0], marker="o", color="black", ls="none", label="start")
+    ax.add_patch(Circle(tuple(goal_xy), success_radius_m, fill=False, color="tab:green", lw=2.0))
+    ax.plot(*goal_xy, marker="*", ms=12, color="tab:green", ls="none", label="goal")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x, world (m)")
+    ax.set_ylabel("y, world (m)")
+    ax.set_title(title, fontsize="medium")
+    ax.legend(loc="upper left", fontsize="small")
+    return fig
+
+
+def candidate_paths_world(info: mppi.PlanInfo, record_xy: np.ndarray, record_yaw: float) -> np.ndarray:
+    """The candidates' predicted paths [K, T+1, 2] in the world frame, from the robot's pose at the event."""
+    xy = np.asarray(rotate_2d(np.asarray(info.pose)[..., :2], record_yaw)) + record_xy
+    return np.concatenate([np.broadcast_to(record_xy, (len(xy), 1, 2)), xy], axis=1)
+
+
+def plot_events(n_ticks: int, replan_ticks: int, count: int = 3) -> list[int]:
+    """`count` planning events spread over an episode of n_ticks ticks."""
+    n_events = max(1, -(-n_ticks // replan_ticks))
+    return sorted({int(e) for e in np.linspace(0, n_events - 1, count + 1)[:-1]})
+
+
+def plot_episode(out: pathlib.Path, world: World, world_name: str, row: str, loop, params, loop_result, keys,
+                 env: int, goal: np.ndarray, kind: str, results: EpisodeResults, cfg: BenchmarkConfig) -> str:
+    """Draws episode `env` of a finished batch (replaying a few planning events for their candidates)
+    and writes it as a PNG under `out`; returns the file name."""
+    records = loop_result.records
+    xy = records["pos_world"][env, :, :2]
+    end = int(round(results.path_time[env] / env_lib.CONTROL_DT))
+    events = []
+    for event in plot_events(end, cfg.replan_ticks):
+        _, info = loop.replay(params, loop_result, keys, env, event)
+        tick = event * cfg.replan_ticks
+        paths = candidate_paths_world(info, xy[tick], float(records["yaw"][env, tick]))
+        events.append((paths, np.asarray(info.rewards.reward)))
+    outcome = "success" if results.success[env] else ("failure" if results.failed[env] else "time-out")
+    fig = episode_figure(world, xy[:end + 1], goal, events,
+                         f"{world_name} / {row}: episode {env} ({kind}), {outcome} after {results.path_time[env]:.1f} s",
+                         cfg.success_radius_m)
+    name = f"episode_{world_name}_{row}_{env}.png"
+    write_bytes_atomic(pathlib.Path(out) / name, png_bytes(fig))
+    return name
