@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= out
 FDM := $(PY) -m fdm_jax
 
-.PHONY: setup test run collect train eval navigate bench clean
+.PHONY: setup test run medium collect train eval navigate bench clean
 
 setup: $(STAMP)
 
@@ -23,6 +23,12 @@ test: setup
 run: setup
 	$(PY) experiments/comparison.py --scale demo --out $(OUT)
 	$(MAKE) --no-print-directory navigate
+
+# About 100k training windows in collect-then-train rounds, 2-3 hours on 2 CPU cores; rerun to continue.
+MEDIUM_OUT ?= $(OUT)/medium
+medium: setup
+	$(PY) experiments/comparison.py --scale medium --out $(MEDIUM_OUT)
+	$(PY) experiments/navigation.py --scale medium --out $(MEDIUM_OUT)
 
 collect: setup
 	$(FDM) collect --preset demo --platform quadruped --world train --out $(OUT)/data/train --resume

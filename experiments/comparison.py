@@ -1,12 +1,17 @@
 """The paper's model comparison (tables "methods_env" and "model_ablations") end to end.
 
-    python experiments/comparison.py --scale demo  --out out      # minutes on a 2-core CPU (make eval)
-    python experiments/comparison.py --scale paper --out out      # the paper's sizes (GPU hours)
+    python experiments/comparison.py --scale demo   --out out          # minutes on a 2-core CPU (make eval)
+    python experiments/comparison.py --scale medium --out out/medium   # about 100k windows, hours (make medium)
+    python experiments/comparison.py --scale paper  --out out          # the paper's sizes (GPU hours)
 
 Steps: collect training data on the training world, collect one test set per test world (seeds never
 used for training), train our FDM, the Kim et al. baseline and the three input ablations on the same
-data, then evaluate everything (and constant velocity) on every test set. Every step is skipped when its
-output is already complete, so an interrupted run continues where it stopped.
+data, then evaluate everything (and constant velocity) on every test set. With rounds (medium, paper)
+our FDM trains in collect-then-train rounds with a growing planner share, and Kim et al. and the
+ablations train on the union of the rounds' data without rounds. At medium scale, FDMs trained on about
+3k and 30k windows of the same data give a data-scaling curve (OUT/report/scaling.json). Every step is
+skipped when its output is already complete, so an interrupted run continues where it stopped; wall-clock
+per stage goes to OUT/report/stages.json.
 """
 
 from __future__ import annotations
@@ -14,12 +19,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
+import subprocess
+import time
 from typing import Literal
 
 import tyro
 
 from fdm_jax.data.collect import CollectArgs, collect_main
 from fdm_jax.eval.report import EvalArgs, eval_main
+from fdm_jax.io import write_json_atomic
 from fdm_jax.train.cli import TrainArgs, train_main
 
 TEST_WORLDS = ("plane", "2d", "2d3d", "3d")
@@ -37,12 +45,17 @@ class Scale:
     test_seconds: float
     epochs: int
     batch_size: int
+    scaling: tuple[int, ...] = ()  # training windows of the smaller FDMs of the data-scaling curve
 
 
 SCALES = {
     # A few thousand windows: small batches give enough optimiser steps in a few minutes per model.
     "demo": Scale(train_envs=256, train_seconds=30.0, rounds=0, test_envs=64, test_seconds=20.0, epochs=12,
                   batch_size=128),
+    # About 100k training windows in 4 rounds of 2500 envs x 20 s, 8 epochs per round; test sets of about
+    # 2.5k windows per world. Two to three hours on a 2-core CPU.
+    "medium": Scale(train_envs=2_500, train_seconds=20.0, rounds=4, test_envs=256, test_seconds=20.0, epochs=8,
+                    batch_size=2048, scaling=(3_000, 30_000)),
     # docs/reference.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; 50k test windows per world.
     "paper": Scale(train_envs=10_000, train_seconds=20.0, rounds=15, test_envs=6_000, test_seconds=20.0, epochs=8,
                    batch_size=2048),
@@ -52,7 +65,7 @@ SCALES = {
 @dataclasses.dataclass(frozen=True)
 class ComparisonArgs:
     out: pathlib.Path = pathlib.Path("out")
-    scale: Literal["demo", "paper"] = "demo"
+    scale: Literal["demo", "medium", "paper"] = "demo"
     platform: str = "quadruped"
     backend: Literal["auto", "mjx", "mujoco"] = "auto"
     seed: int = 0
@@ -64,51 +77,123 @@ def _complete(path: pathlib.Path, marker: str) -> bool:
     return (path / marker).exists()
 
 
-def collect(args: ComparisonArgs, world: str, out: pathlib.Path, envs: int, seconds: float, seed: int) -> None:
-    if _complete(out, "metadata.json"):
-        return
-    collect_main(CollectArgs(platform=args.platform, world=world, out=out, envs=envs, seconds=seconds,
-                             backend=args.backend, seed=seed, preset=args.scale, resume=out.exists()))
+def _preset(args: ComparisonArgs) -> str:
+    """The collect / train preset of a scale (medium sets every size itself, on the demo preset)."""
+    return "paper" if args.scale == "paper" else "demo"
 
 
-def train(args: ComparisonArgs, scale: Scale, out: pathlib.Path, train_data: tuple[pathlib.Path, ...],
-          model: str, ablation: str = "none") -> None:
-    if _complete(out, "metrics.json"):
-        return
+class Stages:
+    """Wall-clock seconds per stage, kept in OUT/report/stages.json across sittings (a stage skipped as
+    complete keeps the time it took when it ran)."""
+
+    def __init__(self, path: pathlib.Path):
+        self.path = path
+        self.seconds = json.loads(path.read_text()) if path.exists() else {}
+
+    def run(self, name: str, done: bool, fn) -> None:
+        if done:
+            return
+        started = time.perf_counter()
+        fn()
+        self.seconds[name] = round(time.perf_counter() - started + self.seconds.get(name, 0.0), 1)
+        write_json_atomic(self.path, self.seconds)
+
+
+def collect(args: ComparisonArgs, stages: Stages, world: str, out: pathlib.Path, envs: int, seconds: float,
+            seed: int) -> None:
+    stages.run(f"collect {out.name}", _complete(out, "metadata.json"), lambda: collect_main(CollectArgs(
+        platform=args.platform, world=world, out=out, envs=envs, seconds=seconds, backend=args.backend, seed=seed,
+        preset=_preset(args), resume=out.exists())))
+
+
+def train(args: ComparisonArgs, scale: Scale, stages: Stages, out: pathlib.Path,
+          train_data: tuple[pathlib.Path, ...], model: str, ablation: str = "none",
+          max_windows: int | None = None) -> None:
     batch_size = scale.batch_size if model == "fdm" else None  # Kim et al. keep their own batch size
-    train_main(TrainArgs(out=out, data=train_data, model=model, ablation=ablation, preset=args.scale,
-                         epochs=scale.epochs, batch_size=batch_size, seed=args.seed, resume=out.exists()))
+    stages.run(f"train {out.name}", _complete(out, "metrics.json"), lambda: train_main(TrainArgs(
+        out=out, data=train_data, model=model, ablation=ablation, preset=_preset(args), epochs=scale.epochs,
+        batch_size=batch_size, seed=args.seed, resume=out.exists(), max_windows=max_windows)))
 
 
-def train_data(args: ComparisonArgs, scale: Scale) -> tuple[pathlib.Path, ...]:
-    """One collection at demo scale; at paper scale our FDM trains in collect-then-train rounds and the
+def train_data(args: ComparisonArgs, scale: Scale, stages: Stages) -> tuple[pathlib.Path, ...]:
+    """One collection at demo scale; with rounds our FDM trains in collect-then-train rounds and the
     other models train on the union of those rounds' data."""
     if not scale.rounds:
         out = args.out / "data" / "train"
-        collect(args, "train", out, scale.train_envs, scale.train_seconds, args.seed)
+        collect(args, stages, "train", out, scale.train_envs, scale.train_seconds, args.seed)
         return (out,)
     run = args.out / "runs" / "fdm"
-    if not _complete(run, "metrics.json"):
-        train_main(TrainArgs(out=run, rounds=scale.rounds, platform=args.platform, envs=scale.train_envs,
-                             seconds=scale.train_seconds, backend=args.backend, preset=args.scale,
-                             epochs=scale.epochs, seed=args.seed, resume=run.exists()))
+    stages.run("train fdm (rounds, with their collection)", _complete(run, "metrics.json"), lambda: train_main(
+        TrainArgs(out=run, rounds=scale.rounds, platform=args.platform, envs=scale.train_envs,
+                  seconds=scale.train_seconds, backend=args.backend, preset=_preset(args), epochs=scale.epochs,
+                  batch_size=scale.batch_size, seed=args.seed, resume=run.exists())))
     return tuple(sorted((run / "rounds").glob("round_*")))
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=pathlib.Path(__file__).parent, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def scaling_curve(args: ComparisonArgs, scale: Scale, stages: Stages, training, tests, full: dict) -> dict:
+    """Final error and F1 per world of FDMs trained on about `scale.scaling` windows and on everything."""
+    curve = {}
+    for size in scale.scaling:
+        run = args.out / "runs" / f"fdm_{size}_windows"
+        train(args, scale, stages, run, training, "fdm", max_windows=size)
+        report = args.out / "report" / "scaling" / run.name
+        stages.run(f"eval {run.name}", _complete(report, "metrics.json"),
+                   lambda run=run, report=report: eval_main(EvalArgs(run=(run,), test=tests, out=report,
+                                                                     const_vel=False)))
+        curve[run.name] = json.loads((report / "metrics.json").read_text())
+    curve["fdm"] = full
+    table = {name: {"training_windows": _training_windows(args.out / "runs" / name),
+                    "worlds": {w: {"final_error_mean": m["worlds"][w]["fdm"]["final_error_mean"],
+                                   "final_error_mean_ci95": m["worlds"][w]["fdm"].get("final_error_mean_ci95"),
+                                   "f1": m["worlds"][w]["fdm"]["f1"], "f1_ci95": m["worlds"][w]["fdm"].get("f1_ci95")}
+                               for w in m["worlds"]}}
+             for name, m in curve.items()}
+    write_json_atomic(args.out / "report" / "scaling.json", table)
+    return table
+
+
+def _training_windows(run: pathlib.Path) -> int:
+    """Training windows of a finished run (its last metrics line)."""
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    return int(json.loads(lines[-1])["train_windows"])
 
 
 def run_comparison(args: ComparisonArgs) -> dict:
     scale = SCALES[args.scale]
     data, runs = args.out / "data", args.out / "runs"
-    training = train_data(args, scale)
+    stages = Stages(args.out / "report" / "stages.json")
+    training = train_data(args, scale, stages)
     tests = []
     for i, world in enumerate(TEST_WORLDS):
         tests.append(data / f"test_{world}")
-        collect(args, world, tests[-1], scale.test_envs, scale.test_seconds, args.seed + TEST_SEED_OFFSET + i)
+        collect(args, stages, world, tests[-1], scale.test_envs, scale.test_seconds,
+                args.seed + TEST_SEED_OFFSET + i)
     trained = [("fdm", "none"), ("kim", "none")] + ([("fdm", a) for a in ABLATIONS] if args.ablations else [])
     run_dirs = []
     for model, ablation in trained:
         run_dirs.append(runs / (model if ablation == "none" else ablation))
-        train(args, scale, run_dirs[-1], training, model, ablation)
-    return eval_main(EvalArgs(run=tuple(run_dirs), test=tuple(tests), out=args.out / "report"))
+        if run_dirs[-1] != runs / "fdm" or not scale.rounds:
+            train(args, scale, stages, run_dirs[-1], training, model, ablation)
+    context = {"name": args.scale, "training_windows": _training_windows(runs / "fdm"),
+               "rounds": scale.rounds, "commit": _commit(), "stage_wall_s": stages.seconds}
+    started = time.perf_counter()
+    metrics = eval_main(EvalArgs(run=tuple(run_dirs), test=tuple(tests), out=args.out / "report"), scale=context)
+    stages.seconds["eval"] = round(time.perf_counter() - started, 1)
+    write_json_atomic(stages.path, stages.seconds)
+    if scale.scaling:
+        metrics["scaling"] = scaling_curve(args, scale, stages, training, tuple(tests), metrics)
+    metrics.update(training_windows=context["training_windows"], rounds=scale.rounds, commit=context["commit"],
+                   stage_wall_s=stages.seconds)
+    write_json_atomic(args.out / "report" / "metrics.json", metrics)
+    return metrics
 
 
 if __name__ == "__main__":

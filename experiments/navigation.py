@@ -1,8 +1,9 @@
 """The paper's planning benchmark (table "planning_performance"): three planners on nav2d and nav3d,
 plus the risk-term ablation of our planner.
 
-    python experiments/navigation.py --scale demo  --out out    # after experiments/comparison.py (make navigate)
-    python experiments/navigation.py --scale paper --out out
+    python experiments/navigation.py --scale demo   --out out          # after experiments/comparison.py (make navigate)
+    python experiments/navigation.py --scale medium --out out/medium   # 32 episodes per planner and world
+    python experiments/navigation.py --scale paper  --out out
 
 Uses the runs that experiments/comparison.py trained (OUT/runs/fdm, OUT/runs/kim); writes
 OUT/navigation/{metrics.json, report.md, PNGs}. Rows already in metrics.json are skipped, so an
@@ -21,13 +22,13 @@ from fdm_jax.plan.navigate import NavigateArgs, navigate_main, read_metrics, rep
 
 WORLDS = ("nav2d", "nav3d")
 PLANNERS = ("fdm", "kim", "heuristic")
-EPISODES = {"demo": 6, "paper": 80}
+EPISODES = {"demo": 6, "medium": 32, "paper": 80}
 
 
 @dataclasses.dataclass(frozen=True)
 class NavigationArgs:
     out: pathlib.Path = pathlib.Path("out")
-    scale: Literal["demo", "paper"] = "demo"
+    scale: Literal["demo", "medium", "paper"] = "demo"
     backend: Literal["auto", "mjx", "mujoco"] = "auto"
     seed: int = 0
 

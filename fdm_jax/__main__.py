@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import json
 import sys
 from pathlib import Path
 from typing import Literal
@@ -54,11 +53,10 @@ _BENCHES = {"collect": "fdm_jax.data.bench:bench_collect", "train": "fdm_jax.tra
 
 
 def _bench(args: BenchArgs):
+    from fdm_jax.io import emit_json
+
     result = _load(_BENCHES[args.what])()
-    print(json.dumps(result, indent=2))
-    if args.json:
-        from fdm_jax.io import write_json_atomic
-        write_json_atomic(args.json, result)
+    emit_json(result, args.json)
     return result
 
 

@@ -30,3 +30,10 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
 
 def write_json_atomic(path: str | Path, obj) -> None:
     write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def emit_json(obj, path: str | Path | None = None) -> None:
+    """Prints obj as indented JSON and, given a path, also writes it there atomically."""
+    print(json.dumps(obj, indent=2))
+    if path:
+        write_json_atomic(path, obj)

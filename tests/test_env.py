@@ -43,7 +43,8 @@ def test_records_have_documented_shapes_and_no_nans(wall_run):
     n, t = 3, 201
     p = proprio_dim(get_platform("quadruped").n_joints)
     expected = {"pos_world": (n, t, 3), "yaw": (n, t), "proprio": (n, t, p), "command": (n, t, 3),
-                "collision": (n, t), "failed": (n, t), "valid": (n, t), "energy": (n, t), "base_vel": (n, t, 6)}
+                "collision": (n, t), "failed": (n, t), "valid": (n, t), "energy": (n, t), "base_vel": (n, t, 6),
+                "episode": (n, t)}
     assert {k: v.shape for k, v in wall_run.items()} == expected
     for name, values in wall_run.items():
         assert np.all(np.isfinite(values)), name
@@ -69,6 +70,26 @@ def test_labels_and_state_stay_frozen_after_failure(wall_run):
         for name, values in observed.items():
             np.testing.assert_array_equal(values[env, t:], np.broadcast_to(values[env, t], values[env, t:].shape),
                                           err_msg=name)
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
+def test_failed_envs_respawn_at_their_pool_pose_in_a_new_episode(backend):
+    """Robots 0.3 m from a wall walk into it; each restarts standing at its next pool pose, 3 m back."""
+    sim = Simulator("quadruped", _wall_world(), backend=backend)
+    qpos, qvel = sim.standing(np.array([[1.0, -1.0], [1.0, 1.0]]), np.zeros(2))
+    pool_xy = np.array([[[-2.0, -1.0], [-2.0, -1.5]], [[-2.0, 1.0], [-2.0, 1.5]]])
+    pool, _ = sim.standing(pool_xy.reshape(-1, 2), np.zeros(4))
+    command = np.tile([[0.8, 0.0, 0.0]], (2, 1)).astype(np.float32)
+    rec = sim.run(qpos, qvel, lambda t: command, 150, respawn=pool.reshape(2, 2, -1))
+    for env in range(2):
+        episode, failed = rec["episode"][env], rec["failed"][env]
+        fail_tick = int(failed.argmax())
+        assert failed[fail_tick] and episode[fail_tick] == 0, "walked into the wall in the first episode"
+        assert np.all(episode[fail_tick + 1:] == 1) and not failed[fail_tick + 1:].any()
+        # The new episode starts where the pool says and walks on from there (it is not frozen).
+        np.testing.assert_allclose(rec["pos_world"][env, fail_tick + 1, :2], pool_xy[env, 0], atol=0.05)
+        assert rec["pos_world"][env, -1, 0] > rec["pos_world"][env, fail_tick + 1, 0] + 0.02
+        assert rec["valid"][env].all()
 
 
 def test_mujoco_backend_steps_only_live_envs(wall_sim):

@@ -1,13 +1,12 @@
 """Platforms and their controllers: MJCF against specs, command tracking, random-command robustness,
 stairs/ramp/step traversal (perceptive vs blind quadruped) and the wheeled robot's missing sideways motion.
 
-Physics runs on MuJoCo C (mj_step, four 200 Hz steps per 50 Hz tick); the controller is the platforms'
-pure JAX function, jitted and vmapped over envs once per platform.
+Everything runs through the project's own rollout path: `Simulator` on the MuJoCo C backend (the
+platforms' pure JAX controller between ticks), the env's failure labels (base contact, tilt), and for
+random commands the collection's own sampler and world builder.
 """
 
 from __future__ import annotations
-
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -15,19 +14,19 @@ import mujoco
 import numpy as np
 import pytest
 
+from fdm_jax.data.commands import random_command_rollout
 from fdm_jax.robots import PLATFORM_NAMES, get_platform
 from fdm_jax.robots.kinematics import legs_forward
+from fdm_jax.sim.rollout import Simulator
 from fdm_jax.sim.scene import build_model
+from fdm_jax.terrain import build_world
 from fdm_jax.terrain.grid import World
 
-TICK_STEPS = 4
 TICK = 0.02
-FALL_TILT_DEG = 60.0
-# Test worlds: 13 m x 4 m at 2.5 cm (stair edges stay sharp), obstacles across the whole width.
+# Test worlds: 13 m x 8 m at 2.5 cm (stair edges stay sharp), obstacles across the whole width; the env
+# ends 1.5 m before the world's edge, so the robots walk along the middle.
 RES = 0.025
-X0, NX, NY = -3.0, 521, 161
-COMMAND_LOW = np.array([-0.1, -0.4, -1.0])
-COMMAND_HIGH = np.array([1.5, 0.4, 1.0])
+X0, NX, NY = -3.0, 521, 321
 
 
 # ---------------------------------------------------------------- worlds
@@ -42,7 +41,7 @@ def _x() -> np.ndarray:
 
 
 def plane_world() -> World:
-    """100 m x 100 m of flat ground: a minute of random commands (about 30 m) stays well on it."""
+    """100 m x 100 m of flat ground: a minute of commands (about 30 m) stays well on it."""
     return World.from_heights(np.zeros((201, 201)), 0.5, origin=(-50.0, -50.0))
 
 
@@ -73,87 +72,28 @@ def step_world(height=0.4, start=1.0, length=1.5) -> tuple[World, float]:
 # ---------------------------------------------------------------- simulation
 
 
-@functools.lru_cache(maxsize=None)
-def _controller(name: str):
-    platform = get_platform(name)
-    init = jax.jit(jax.vmap(platform.controller_init))
-    step = jax.jit(jax.vmap(platform.controller_step, in_axes=(0, 0, 0, 0, None)))
-    return platform, init, step
+def simulate(name: str, world: World, starts, commands, seconds: float) -> dict[str, np.ndarray]:
+    """Closed-loop rollouts of platform ``name`` from ``starts`` [(x, y, yaw)] under ``commands(tick) ->
+    [envs, 3]``: the records of `Simulator.run` ([envs, T+1, ...]; failed envs freeze)."""
+    sim = Simulator(name, world, backend="mujoco")
+    starts = np.asarray(starts, np.float64)
+    qpos, qvel = sim.standing(starts[:, :2], starts[:, 2])
+    return sim.run(qpos, qvel, lambda k: np.asarray(commands(k), np.float32), int(round(seconds / TICK)))
 
 
-def simulate(name: str, world: World, starts, commands, seconds: float):
-    """Closed-loop rollouts of platform ``name`` from ``starts`` [(x, y, yaw)], ``commands(tick) -> [envs, 3]``.
-
-    Returns (qpos [ticks, envs, nq], qvel [ticks, envs, nv], base_contact [ticks, envs] bool).
-    """
-    platform, init, step = _controller(name)
-    model = build_model(platform.mjcf_path, world)
-    grid = world.grid()
-    base_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "base")
-    datas = [mujoco.MjData(model) for _ in starts]
-    for data, (x, y, yaw) in zip(datas, starts):
-        xy = jnp.array([x, y])
-        data.qpos[:] = np.asarray(platform.initial_qpos(xy, yaw, jnp.asarray(0.0)))
-        mujoco.mj_forward(model, data)
-    ticks = int(round(seconds / TICK))
-    qpos = np.zeros((ticks, len(datas), model.nq))
-    qvel = np.zeros((ticks, len(datas), model.nv))
-    contact = np.zeros((ticks, len(datas)), bool)
-    state = init(jnp.asarray(np.stack([d.qpos for d in datas]), jnp.float32))
-    for k in range(ticks):
-        now_q = jnp.asarray(np.stack([d.qpos for d in datas]), jnp.float32)
-        now_v = jnp.asarray(np.stack([d.qvel for d in datas]), jnp.float32)
-        state, ctrl = step(state, now_q, now_v, jnp.asarray(commands(k), jnp.float32), grid)
-        ctrl = np.asarray(ctrl)
-        for i, data in enumerate(datas):
-            data.ctrl[:] = ctrl[i]
-            for _ in range(TICK_STEPS):
-                mujoco.mj_step(model, data)
-                hits = data.contact.geom[: data.ncon]
-                contact[k, i] |= bool((hits == base_geom).any())
-            qpos[k, i], qvel[k, i] = data.qpos, data.qvel
-    return qpos, qvel, contact
-
-
-def tilt_deg(quat: np.ndarray) -> np.ndarray:
-    """Angle between base z and world z, [...] degrees, from quaternions [..., 4] (w, x, y, z)."""
-    x, y = quat[..., 1], quat[..., 2]
-    return np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0)))
-
-
-def heading_velocity(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-    """[..., 3] (vx, vy heading frame, yaw rate) from qpos [..., nq], qvel [..., nv]."""
-    w, x, y, z = (qpos[..., i] for i in range(3, 7))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    c, s = np.cos(yaw), np.sin(yaw)
-    vx = c * qvel[..., 0] + s * qvel[..., 1]
-    vy = -s * qvel[..., 0] + c * qvel[..., 1]
-    # yaw rate: world z of the base-frame angular velocity
-    rz = np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)
-    return np.stack([vx, vy, (rz * qvel[..., 3:6]).sum(-1)], axis=-1)
-
-
-def random_commands(rng: np.random.Generator, envs: int, seconds: float, hold: float = 0.5) -> np.ndarray:
-    """[ticks, envs, 3] time-correlated commands, each held ``hold`` s: a <- beta a + (1 - beta) U(range)."""
-    segments = int(seconds / hold)
-    out = np.zeros((segments, envs, 3))
-    a = rng.uniform(COMMAND_LOW, COMMAND_HIGH, (envs, 3))
-    for s in range(segments):
-        beta = rng.uniform(0.0, 1.0, (envs, 1))
-        a = beta * a + (1 - beta) * rng.uniform(COMMAND_LOW, COMMAND_HIGH, (envs, 3))
-        out[s] = a
-    return np.repeat(out, int(round(hold / TICK)), axis=0)
+def achieved_velocity(records: dict[str, np.ndarray]) -> np.ndarray:
+    """[envs, T+1, 3] (vx, vy, yaw rate) in the base frame, as the command is given."""
+    return records["base_vel"][..., [0, 1, 5]]
 
 
 def traverse(name: str, world: World, far_end: float, tries: int = 10, seed: int = 0, vx: float = 0.5):
-    """Successes out of ``tries`` walks over the obstacle: past ``far_end`` with no fall and no base contact."""
+    """Successes out of ``tries`` walks over the obstacle: past ``far_end`` without a failure label."""
     rng = np.random.default_rng(seed)
     starts = [(rng.uniform(-0.4, -0.2), rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1)) for _ in range(tries)]
     seconds = (far_end + 1.0) / vx + 5.0
-    qpos, _, contact = simulate(name, world, starts, lambda k: np.tile([vx, 0.0, 0.0], (tries, 1)), seconds)
-    fell = (tilt_deg(qpos[..., 3:7]) > FALL_TILT_DEG).any(axis=0)
-    passed = qpos[-1, :, 0] > far_end + 0.3
-    return int((passed & ~fell & ~contact.any(axis=0)).sum())
+    records = simulate(name, world, starts, lambda k: np.tile([vx, 0.0, 0.0], (tries, 1)), seconds)
+    passed = records["pos_world"][:, -1, 0] > far_end + 0.3
+    return int((passed & ~records["failed"][:, -1] & records["valid"][:, -1]).sum())
 
 
 # ---------------------------------------------------------------- specs
@@ -237,19 +177,47 @@ def test_initial_pose_stands_on_the_ground(name):
 
 def test_quadruped_tracks_commands_on_plane():
     commands = np.array([[0.8, 0.0, 0.0], [0.0, 0.3, 0.0], [0.0, 0.0, 0.8]])
-    qpos, qvel, _ = simulate("quadruped", plane_world(), [(0.0, 0.0, 0.0)] * 3, lambda k: commands, 10.0)
-    settled = slice(qpos.shape[0] // 2, None)
-    achieved = heading_velocity(qpos[settled], qvel[settled]).mean(axis=0)
+    records = simulate("quadruped", plane_world(), [(0.0, 0.0, 0.0)] * 3, lambda k: commands, 10.0)
+    settled = records["pos_world"].shape[1] // 2
+    achieved = achieved_velocity(records)[:, settled:].mean(axis=1)
+    assert not records["failed"].any()
     for i, axis in enumerate((0, 1, 2)):
         assert achieved[i, axis] == pytest.approx(commands[i, axis], rel=0.10), (i, achieved[i])
 
 
-def test_quadruped_survives_random_commands():
-    envs, seconds = 16, 60.0
-    commands = random_commands(np.random.default_rng(7), envs, seconds)
-    qpos, _, _ = simulate("quadruped", plane_world(), [(0.0, 0.0, 0.0)] * envs, lambda k: commands[k], seconds)
-    falls = (tilt_deg(qpos[..., 3:7]) > FALL_TILT_DEG).any(axis=0).sum()
-    assert falls <= 1
+def test_commands_beyond_the_gait_are_tracked_at_the_closest_feasible_one():
+    """Turning at full speed exceeds the trot's envelope: it turns on the same curvature, slower."""
+    gait = get_platform("quadruped").robot.gait
+    from fdm_jax.robots.trot import feasible_command
+
+    inside = jnp.array([0.8, 0.0, 0.3])
+    np.testing.assert_allclose(feasible_command(gait, inside), inside)
+    fast_turn = np.asarray(feasible_command(gait, jnp.array([1.5, 0.0, 1.0])))
+    assert fast_turn[0] * fast_turn[2] == pytest.approx(gait.max_turn_accel, rel=1e-5)
+    assert fast_turn[0] / fast_turn[2] == pytest.approx(1.5, rel=1e-5)
+    records = simulate("quadruped", plane_world(), [(0.0, 0.0, 0.0)], lambda k: [[1.5, 0.0, 1.0]], 10.0)
+    achieved = achieved_velocity(records)[0, 250:].mean(axis=0)
+    assert not records["failed"].any()
+    np.testing.assert_allclose(achieved[[0, 2]], fast_turn[[0, 2]], rtol=0.15)
+
+
+def test_quadruped_stands_up_to_a_minute_of_training_commands():
+    """The demo's plane test set, collected the way collection does it: 64 robots x 60 s of the training
+    command sampler (linear and normal segments, the full ranges), respawning after a failure (0 falls at
+    seeds 1000, 1001 and 1002 at this commit; 12 and 19 without the gait's envelope)."""
+    seed = 1000
+    world = build_world("plane", seed)
+    records = random_command_rollout("quadruped", world, "mujoco", jax.random.key(seed), 64, 60.0)
+    last = np.ones(records["failed"].shape, bool)
+    last[:, :-1] = records["episode"][:, 1:] != records["episode"][:, :-1]
+    assert (last & records["failed"]).sum() <= 1
+
+
+def test_perceptive_quadruped_climbs_stairs_at_three_seeds():
+    """0.15 m stairs up and down, 10 tries at each of three seeds (26 of 30 at this commit: 10, 9, 7; the
+    misses veer off the flight, as the gait holds the commanded yaw rate, not a heading)."""
+    world, far_end = stairs_world()
+    assert sum(traverse("quadruped", world, far_end, seed=seed) for seed in range(3)) >= 25
 
 
 @pytest.mark.parametrize("obstacle", ["stairs", "ramp"])
@@ -267,7 +235,7 @@ def test_both_quadrupeds_fail_on_a_step_beyond_reach():
 
 def test_wheeled_does_not_move_sideways():
     commands = np.array([[0.0, 0.4, 0.0], [0.6, 0.0, 0.0]])
-    qpos, _, _ = simulate("wheeled", plane_world(), [(0.0, 0.0, 0.0)] * 2, lambda k: commands, 5.0)
-    moved = qpos[-1, :, 0:2] - qpos[0, :, 0:2]
+    records = simulate("wheeled", plane_world(), [(0.0, 0.0, 0.0)] * 2, lambda k: commands, 5.0)
+    moved = records["pos_world"][:, -1, 0:2] - records["pos_world"][:, 0, 0:2]
     assert np.abs(moved[0]).max() < 0.05, "asked to move sideways, it must stay put"
     assert moved[1, 0] > 2.0 and abs(moved[1, 1]) < 0.1, "asked to drive forward, it must"

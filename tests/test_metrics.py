@@ -97,3 +97,20 @@ def test_method_metrics_rejects_empty_and_mismatched_inputs():
         metrics.method_metrics(np.zeros((0, 10)), np.zeros((0, 10)), np.zeros((0, 10), bool))
     with pytest.raises(ValueError, match="must match"):
         metrics.method_metrics(np.zeros((3, 10)), np.zeros((3, 9)), np.zeros((3, 10), bool))
+
+
+def test_wilson_interval_matches_the_formula_and_stays_in_0_1():
+    np.testing.assert_allclose(metrics.wilson_interval(7, 16), [0.2310, 0.6682], atol=1e-4)
+    lo, hi = metrics.wilson_interval(0, 16)
+    assert lo == 0.0 and hi == pytest.approx(0.1936, abs=1e-4)
+    assert metrics.wilson_interval(16, 16)[1] == 1.0 and metrics.wilson_interval(0, 0) is None
+
+
+def test_bootstrap_interval_of_a_mean_shrinks_like_one_over_root_n():
+    rng = np.random.default_rng(0)
+    small, large = rng.normal(1.0, 1.0, 100), rng.normal(1.0, 1.0, 10_000)
+    lo, hi = metrics.bootstrap_interval(len(small), lambda i: float(small[i].mean()))
+    assert lo < small.mean() < hi and hi - lo == pytest.approx(2 * 1.96 / 10, rel=0.25)
+    lo_l, hi_l = metrics.bootstrap_interval(len(large), lambda i: float(large[i].mean()), samples=200)
+    assert (hi_l - lo_l) < (hi - lo) / 5
+    assert metrics.bootstrap_interval(10, lambda i: None) is None  # undefined statistic: no interval

@@ -230,6 +230,20 @@ def test_occlusion_hides_what_lies_behind_a_wall():
     assert occluded[1, 30, 22:].all()  # everything behind it
 
 
+def test_every_window_of_a_batch_is_occluded_half_the_time():
+    """Occlusion picks its half of the batch at random each step, not by position in the batch."""
+    from fdm_jax.train.augment import NO_HIT, AugmentConfig, augment_batch
+
+    cfg = AugmentConfig(max_missing_patches=0, height_scan_noise=0.0)
+    windows = half_command_windows(8, seed=0)[np.arange(8)]
+    windows["height_scan"] = np.zeros_like(windows["height_scan"])
+    windows["height_scan"][:, :, 20:22] = 1.0  # a wall in every scan: the cells behind it are occluded
+    step = jax.jit(lambda key: augment_batch(key, windows, cfg)["height_scan"])
+    hidden = np.stack([np.asarray(step(jax.random.key(i)))[:, 30, 30] == NO_HIT for i in range(200)])
+    assert np.all(hidden.sum(axis=1) == 4)  # exactly half of each batch
+    assert np.all(np.abs(hidden.mean(axis=0) - 0.5) < 0.15)  # and every row about half the time
+
+
 def test_augmentation_noise_stays_within_its_ranges():
     from fdm_jax.train.augment import NO_HIT, AugmentConfig, augment_batch, proprio_noise_scale
 
@@ -323,3 +337,15 @@ def test_bench_counts_model_flops_per_sample_without_the_blocked_cnn_recompute(t
     parts = result["seconds"]
     assert set(parts) == {"step", "augment", "forward", "forward_backward", "cnn_forward_backward"}
     assert all(np.isfinite(v) and v > 0 for v in parts.values())
+
+
+def test_holdout_keeps_each_env_on_one_side():
+    """An env's windows overlap in time: validation holds out whole envs, about the fraction asked."""
+    from fdm_jax.train.loader import holdout_split
+
+    groups = np.repeat(np.arange(50), 20)  # 50 envs of 20 windows
+    train_idx, val_idx = holdout_split(len(groups), 0.1, seed=3, groups=groups)
+    assert not set(groups[train_idx]) & set(groups[val_idx])
+    assert len(train_idx) + len(val_idx) == len(groups) and 80 <= len(val_idx) <= 120
+    plain_train, plain_val = holdout_split(len(groups), 0.1, seed=3)
+    assert set(groups[plain_train]) & set(groups[plain_val])  # a window-level split mixes them

@@ -41,6 +41,22 @@ def straight_line(n_envs=3, n_ticks=601, speed=1.0, heading=0.3, fail_tick=None,
     }
 
 
+def eligible_starts(traj, cfg):
+    return W.eligible_starts(traj["failed"], traj["valid"], W.episodes_of(traj), cfg)
+
+
+def respawned(traj, fail_tick: int, jump: float = 50.0):
+    """traj with env 0 respawned (moved `jump` m along x) on the tick after its failure at fail_tick."""
+    n_ticks = traj["failed"].shape[1]
+    after = np.arange(n_ticks) > fail_tick
+    traj = {k: v.copy() for k, v in traj.items()}
+    traj["episode"] = np.zeros(traj["failed"].shape, np.int32)
+    traj["episode"][0, after] = 1
+    traj["failed"][0, after] = False
+    traj["pos_world"][0, after, 0] += jump
+    return traj
+
+
 def test_config_derived_ticks():
     assert CFG.history_ticks == 18
     assert CFG.horizon_ticks == 250
@@ -50,13 +66,13 @@ def test_config_derived_ticks():
 
 def test_eligible_starts_on_command_boundaries_with_full_history_and_horizon():
     traj = straight_line(n_envs=1, n_ticks=601)
-    ticks = np.flatnonzero(W.eligible_starts(traj["failed"], traj["valid"], CFG)[0])
+    ticks = np.flatnonzero(eligible_starts(traj, CFG)[0])
     np.testing.assert_array_equal(ticks, np.arange(25, 351, 25))
 
 
 def test_no_start_at_or_after_failure_and_none_crossing_the_invalid_tail():
     traj = straight_line(n_envs=2, n_ticks=601, fail_tick=[300, 601], invalid_tick=[601, 480])
-    eligible = W.eligible_starts(traj["failed"], traj["valid"], CFG)
+    eligible = eligible_starts(traj, CFG)
     failed_env = np.flatnonzero(eligible[0])
     ended_env = np.flatnonzero(eligible[1])
     # A failed env stays valid (frozen), so windows may end after its failure but not start there.
@@ -129,7 +145,7 @@ def test_random_starts_are_distinct_eligible_and_joined_with_failure_starts():
     env, t0 = W.select_windows(traj, cfg, np.random.default_rng(1))
     keys = env * 1001 + t0
     assert len(np.unique(keys)) == len(keys)
-    eligible = W.eligible_starts(traj["failed"], traj["valid"], cfg)
+    eligible = eligible_starts(traj, cfg)
     assert eligible[env, t0].all()
     pre_failure = set(range(475, 651, 25))
     assert pre_failure <= set(t0[env == 0].tolist())
@@ -147,7 +163,7 @@ def test_short_windows_capped_at_ten_percent():
     env, t0 = W.select_windows(traj, cfg, np.random.default_rng(2))
     short = env >= 3
     n_long = int((~short).sum())
-    assert n_long == 3 * W.eligible_starts(fast["failed"], fast["valid"], cfg)[0].sum()
+    assert n_long == 3 * eligible_starts(fast, cfg)[0].sum()
     assert short.sum() == int(np.floor(0.1 * n_long / 0.9 + 1e-9))
     assert short.mean() <= 0.1
 
@@ -187,3 +203,27 @@ def test_sense_windows_batches_match_single_calls():
     assert out["lidar"].min() < 0.3  # the wall is seen
     empty = W.sense_windows(grid, pos[:0], yaw[:0], cfg)
     assert empty["height_scan"].shape == (0, 60, 46) and empty["lidar"].shape == (0, 360)
+
+
+def test_no_window_spans_a_respawn_and_labels_freeze_at_the_episode_failure():
+    """Env 0 fails at tick 300 and restarts 50 m away at 301 (a second episode in the same slot)."""
+    traj = respawned(straight_line(n_envs=1, n_ticks=1001, fail_tick=[300], frozen=False), fail_tick=300)
+    ticks = np.flatnonzero(eligible_starts(traj, CFG)[0])
+    first_episode, second_episode = ticks[ticks < 300], ticks[ticks > 300]
+    np.testing.assert_array_equal(first_episode, np.arange(25, 300, 25))  # the failure covers their horizon
+    # The second episode's windows need their history after the restart and their horizon in the run.
+    np.testing.assert_array_equal(second_episode, np.arange(325, 751, 25))
+    w = W.cut_windows(traj, np.array([0, 0]), np.array([200, 325]), CFG)
+    steps = 200 + 25 * np.arange(1, 11)
+    np.testing.assert_array_equal(w["future_failure"][0], steps >= 300)
+    assert np.abs(w["future_pose"][0, :, 0]).max() < 3.0  # frozen where it failed, not 50 m away
+    np.testing.assert_allclose(w["history_state"][1, :, 0], DT * (2 * np.arange(-9, 1)), atol=1e-4)
+    assert not w["future_failure"][1].any()
+
+
+def test_failure_windows_come_from_every_failing_episode():
+    traj = respawned(straight_line(n_envs=1, n_ticks=1001, fail_tick=[300], frozen=False), fail_tick=300)
+    traj["failed"][0, 800:] = True  # the second episode fails at 800
+    cfg = W.WindowConfig(windows_per_env_s=0.0)
+    _, t0 = W.select_windows(traj, cfg, np.random.default_rng(0))
+    np.testing.assert_array_equal(t0, np.concatenate([np.arange(75, 251, 25), np.arange(575, 751, 25)]))

@@ -36,6 +36,8 @@ from fdm_jax.terrain.grid import World
 # the chunk size divides the batch size, so each batch writes whole chunks.
 MAX_CHUNK_ENVS = 64
 VERSIONED_PACKAGES = ("fdm_jax", "jax", "mujoco", "mujoco-mjx", "numpy", "zarr")
+# progress.json / metadata.json counters (`windows.episode_counts`).
+EPISODE_COUNTS = ("episodes", "failed_episodes", "ended_episodes")
 
 # simulate(platform, world, backend, key, n_envs, seconds, progress=callback(ticks_done)) -> records,
 # the dict of [N, T, ...] arrays of `Simulator.run`
@@ -91,6 +93,12 @@ class CollectArgs:
     """Share of envs driven by the MPPI planner towards random goals instead of random commands."""
     planner_run: pathlib.Path | None = None
     """Training run whose model the planner uses (needed when --planner-share > 0)."""
+    planner_population: int = 128
+    """Candidates per planning call of planner-driven envs, one MPPI iteration (the benchmark plans with 512
+    x 2: data needs plausible plans towards goals, at a quarter of the cost or less)."""
+    respawn: bool = True
+    """Restart an env that failed or left the world at a new spawn point (a new episode in its slot);
+    --no-respawn keeps it frozen to the end of its batch."""
     progress: bool = True
     """Show a progress bar (sim-seconds and windows)."""
 
@@ -117,6 +125,8 @@ def resolve_args(args: CollectArgs) -> CollectArgs:
     for name, value in (("envs", envs), ("seconds", seconds), ("batch_envs", batch_envs)):
         if not value > 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    if args.planner_population < 2:
+        raise ValueError(f"--planner-population must be at least 2, got {args.planner_population}")
     if not 0.0 <= args.planner_share <= 1.0:
         raise ValueError(f"--planner-share must be in [0, 1], got {args.planner_share}")
     if args.planner_share > 0 and args.planner_run is None:
@@ -185,9 +195,9 @@ def package_versions() -> dict[str, str]:
     return {name: importlib.metadata.version(name) for name in VERSIONED_PACKAGES}
 
 
-def random_rollout(simulator: rollout.Simulator) -> SimulateFn:
+def random_rollout(simulator: rollout.Simulator, respawn: bool = True) -> SimulateFn:
     """Random time-correlated commands on one Simulator (compiled once, shared by all batches)."""
-    return functools.partial(commands_lib.random_command_rollout, simulator=simulator)
+    return functools.partial(commands_lib.random_command_rollout, simulator=simulator, respawn=respawn)
 
 
 def random_rollout_for(args: CollectArgs, world: World) -> SimulateFn:
@@ -196,7 +206,7 @@ def random_rollout_for(args: CollectArgs, world: World) -> SimulateFn:
     if args.planner_share > 0:
         raise ValueError("--planner-share > 0 needs a planner-driven rollout: run `python -m fdm_jax collect` "
                          "or pass rollout_for=fdm_jax.plan.driven.collection_rollout")
-    return random_rollout(rollout.Simulator(args.platform, world, args.backend))
+    return random_rollout(rollout.Simulator(args.platform, world, args.backend), args.respawn)
 
 
 def batch_windows(traj: dict[str, np.ndarray], world: World, env_start: int, rng: np.random.Generator,
@@ -240,8 +250,8 @@ def collect_main(args: CollectArgs,
         out.mkdir(parents=True)
         world = build_world(args.world, args.seed)
         root = storage.create_store(out, world)
-        progress = {"run": run_identity(args), "batches_done": 0, "windows": 0, "failed_envs": 0,
-                    "ended_envs": 0}
+        progress = {"run": run_identity(args), "batches_done": 0, "windows": 0,
+                    **dict.fromkeys(EPISODE_COUNTS, 0)}
         write_json_atomic(out / storage.PROGRESS_NAME, progress)
     else:
         root = storage.open_store(out, mode="r+")
@@ -269,8 +279,7 @@ def collect_main(args: CollectArgs,
                 **progress,
                 "batches_done": b + 1,
                 "windows": storage.append_windows(root, windows),
-                "failed_envs": progress["failed_envs"] + int(traj["failed"][:, -1].sum()),
-                "ended_envs": progress["ended_envs"] + int((~traj["valid"][:, -1]).sum()),
+                **{name: progress[name] + count for name, count in windows_lib.episode_counts(traj).items()},
             }
             write_json_atomic(out / storage.PROGRESS_NAME, progress)
             bar.set_postfix(windows=progress["windows"])
@@ -279,8 +288,7 @@ def collect_main(args: CollectArgs,
     metadata = {
         **run_identity(args),
         "windows": progress["windows"],
-        "failed_envs": progress["failed_envs"],
-        "ended_envs": progress["ended_envs"],
+        **{name: progress[name] for name in EPISODE_COUNTS},
         "records_per_env": int(traj_group["failed"].shape[1]),
         "proprio_dim": int(traj_group["proprio"].shape[2]),
         "dt": cfg.dt,
@@ -300,6 +308,6 @@ def format_summary(metadata: dict, out: pathlib.Path, wall_s: float) -> str:
         f"collected {m['platform']} on {m['world']} (seed {m['seed']}, backend {m['backend']}): "
         f"{m['envs']} envs x {m['seconds']:g} s in {wall_s:.1f} s",
         f"  windows      {m['windows']}",
-        f"  failed envs  {m['failed_envs']}   ended (left the world) {m['ended_envs']}",
+        f"  episodes     {m['episodes']}: {m['failed_episodes']} failed, {m['ended_episodes']} left the world",
         f"  stored in    {out}  (open with fdm_jax.data.open_dataset)",
     ])

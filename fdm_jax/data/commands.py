@@ -147,18 +147,30 @@ def command_schedule(key: jax.Array, n_envs: int, n_ticks: int, cfg: CommandConf
     return np.asarray(jax.vmap(lambda k: sample_command_sequence(k, n_commands, cfg))(keys))
 
 
+# Restart poses drawn per env slot and simulated second: more than a slot uses unless its episodes are
+# shorter than that (then the poses are reused in turn).
+RESPAWNS_PER_ENV_S = 0.5
+
+
 def random_command_rollout(platform, world: World, backend: str, key: jax.Array, n_envs: int, seconds: float,
                            command_cfg: CommandConfig = CommandConfig(),
                            simulator: rollout.Simulator | None = None,
-                           progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+                           progress: Callable[[int], None] | None = None,
+                           respawn: bool = True) -> dict[str, np.ndarray]:
     """Spawn n_envs robots on `world` and drive them with random time-correlated commands.
 
     Returns the records as numpy arrays [N, T, ...] with T = seconds / 0.02 + 1 (see `TickRecord`).
-    Pass a `simulator` to reuse its compiled functions across calls.
+    respawn: an env that failed or left the world starts a new episode at a fresh spawn point (`episode`
+    counts them); False keeps it frozen to the end. Pass a `simulator` to reuse its compiled functions.
     """
     sim = simulator or rollout.Simulator(platform, world, backend)
     n_ticks = int(round(seconds / CONTROL_DT))
-    spawn_key, command_key = jax.random.split(key)
+    spawn_key, command_key, respawn_key = jax.random.split(key, 3)
     qpos, qvel = sim.spawn(int(jax.random.randint(spawn_key, (), 0, 2**31 - 1)), n_envs)
+    pool = None
+    if respawn:
+        per_env = max(1, int(np.ceil(RESPAWNS_PER_ENV_S * seconds)))
+        pool = sim.spawn_pool(int(jax.random.randint(respawn_key, (), 0, 2**31 - 1)), n_envs, per_env)
     schedule = command_schedule(command_key, n_envs, n_ticks, command_cfg)
-    return sim.run(qpos, qvel, lambda t: schedule[:, t // rollout.COMMAND_HOLD_TICKS], n_ticks, progress)
+    return sim.run(qpos, qvel, lambda t: schedule[:, t // rollout.COMMAND_HOLD_TICKS], n_ticks, progress,
+                   respawn=pool)

@@ -62,6 +62,12 @@ class WindowDataset:
     def __len__(self) -> int:
         return self._len
 
+    def column(self, name: str) -> np.ndarray:
+        """Field `name` of every window, [len, ...] (e.g. env_id, to split by env)."""
+        if name not in self._arrays:
+            raise KeyError(f"collection at {self.path} has no field {name!r}; fields: {sorted(self._arrays)}")
+        return np.asarray(self._arrays[name][...])
+
     def __getitem__(self, idx) -> dict[str, np.ndarray]:
         idx = np.asarray(idx)
         if not np.issubdtype(idx.dtype, np.integer):

@@ -5,11 +5,13 @@ A window starts at a control tick t0 on a command boundary (t0 % 25 == 0) and ho
   (ticks t0 - stride * (history_len - 1 - k));
 - the future: `future_len` prediction steps of one command hold each (ticks t0 + 25 k, k = 1..10),
   with the command held during each step, the pose at its end in the base frame at t0 and the
-  failure label, both frozen from the env's first failure on;
+  failure label, both frozen from the episode's failure on;
 - the height scan and lidar at t0 (computed from the world grid, see `sense_windows`).
 
 Selection (the paper's data sampling): random eligible starts, plus every window starting 2..9
 prediction steps before a failure, then windows that move less than 1 m capped at 10 % of the total.
+An env slot may hold several episodes (`episode`, counted by the rollout's respawns); a window lies
+within one.
 
 Trajectories are dicts of numpy arrays [envs, T, ...] as `fdm_jax.sim.rollout.Simulator.run` returns them;
 record t is the state at time t * dt.
@@ -73,29 +75,64 @@ class WindowConfig:
         return self.first_start + self.horizon_ticks + 1
 
 
-def first_failure_tick(failed: np.ndarray) -> np.ndarray:
-    """failed [envs, T] bool -> [envs] int: the first failed tick, T where an env never failed."""
-    n_ticks = failed.shape[1]
-    return np.where(failed.any(axis=1), np.argmax(failed, axis=1), n_ticks)
+def episodes_of(traj: Mapping[str, np.ndarray]) -> np.ndarray:
+    """[envs, T] int episode counter of each record (zeros for trajectories without respawns)."""
+    episode = traj.get("episode")
+    return np.zeros(traj["failed"].shape, np.int32) if episode is None else np.asarray(episode)
 
 
-def eligible_starts(failed: np.ndarray, valid: np.ndarray, cfg: WindowConfig) -> np.ndarray:
-    """[envs, T] bool: ticks at which a window may start.
+def episode_failure_tick(failed: np.ndarray, episode: np.ndarray) -> np.ndarray:
+    """failed, episode [envs, T] -> [envs, T] int: for each record, the first failed tick of its episode
+    (T where that episode never fails).
 
-    A start lies on a command boundary, has a full history before it, is not failed, and its whole
-    horizon lies within the env's valid prefix (an env that ended without failure is invalid from
-    then on; failed envs stay valid, frozen).
+    Episodes are contiguous runs of one env's records, so in the env-major flattening each is one segment.
     """
     n_envs, n_ticks = failed.shape
-    valid_prefix = np.logical_and.accumulate(valid, axis=1)
+    flat_episode = episode.ravel()
+    starts = np.ones(failed.size, bool)
+    starts[1:] = flat_episode[1:] != flat_episode[:-1]
+    starts[::n_ticks] = True
+    segments = np.flatnonzero(starts)
+    ticks = np.broadcast_to(np.arange(n_ticks), failed.shape).ravel()
+    first = np.minimum.reduceat(np.where(failed.ravel(), ticks, n_ticks), segments)
+    return np.repeat(first, np.diff(np.append(segments, failed.size))).reshape(failed.shape)
+
+
+def episode_counts(traj: Mapping[str, np.ndarray]) -> dict[str, int]:
+    """How the episodes in a batch's records ended: {"episodes", "failed_episodes", "ended_episodes" (left
+    the world)}.
+
+    An episode that runs to the end of the rollout counts as neither failed nor ended.
+    """
+    failed, valid, episode = traj["failed"], traj["valid"], episodes_of(traj)
+    last = np.ones(failed.shape, bool)
+    last[:, :-1] = episode[:, 1:] != episode[:, :-1]
+    return {"episodes": int(last.sum()), "failed_episodes": int((last & failed).sum()),
+            "ended_episodes": int((last & ~failed & ~valid).sum())}
+
+
+def eligible_starts(failed: np.ndarray, valid: np.ndarray, episode: np.ndarray, cfg: WindowConfig) -> np.ndarray:
+    """[envs, T] bool: ticks at which a window may start.
+
+    A start lies on a command boundary, has its full history in its own episode, is not failed, its
+    horizon ends within the rollout (its commands are known), and that horizon is covered: the episode
+    fails before the horizon ends (the labels freeze there), or the horizon ends in the same episode
+    while the env is still valid (an env that leaves the world is invalid from then on). No window
+    spans a respawn.
+    """
+    n_envs, n_ticks = failed.shape
     ticks = np.arange(n_ticks)
+    fail_tick = episode_failure_tick(failed, episode)
     on_grid = (ticks % cfg.future_stride == 0) & (ticks >= cfg.first_start)
+    history_start = np.clip(ticks - cfg.history_ticks, 0, None)
+    same_history = episode[:, history_start] == episode
     end = ticks + cfg.horizon_ticks
     in_range = end <= n_ticks - 1
-    end_valid = np.zeros((n_envs, n_ticks), bool)
-    end_valid[:, in_range] = valid_prefix[:, end[in_range]]
-    not_failed = ticks[None, :] < first_failure_tick(failed)[:, None]
-    return on_grid[None, :] & end_valid & not_failed
+    end_ok = np.zeros((n_envs, n_ticks), bool)
+    end_ok[:, in_range] = valid[:, end[in_range]] & (episode[:, end[in_range]] == episode[:, in_range])
+    fails_in_horizon = (fail_tick < n_ticks) & (fail_tick <= end[None, :])
+    not_failed = ticks[None, :] < fail_tick
+    return (on_grid & in_range)[None, :] & same_history & not_failed & (fails_in_horizon | end_ok)
 
 
 def random_starts(eligible: np.ndarray, n_windows: int, rng: np.random.Generator) -> np.ndarray:
@@ -105,14 +142,13 @@ def random_starts(eligible: np.ndarray, n_windows: int, rng: np.random.Generator
     return np.sort(rng.choice(candidates, size=n, replace=False))
 
 
-def failure_starts(failed: np.ndarray, eligible: np.ndarray, cfg: WindowConfig) -> np.ndarray:
-    """Eligible starts 2..9 prediction steps before each env's failure: flat indices into [envs, T]."""
-    n_ticks = failed.shape[1]
-    fail_tick = first_failure_tick(failed)
+def failure_starts(fail_tick: np.ndarray, eligible: np.ndarray, cfg: WindowConfig) -> np.ndarray:
+    """Eligible starts 2..9 prediction steps before their episode's failure (`episode_failure_tick`):
+    flat indices into [envs, T]."""
+    n_ticks = fail_tick.shape[1]
     first, last = cfg.failure_lead_steps
-    ticks = np.arange(n_ticks)
-    lead = fail_tick[:, None] - ticks[None, :]
-    near = (lead >= first * cfg.future_stride) & (lead <= last * cfg.future_stride)
+    lead = fail_tick - np.arange(n_ticks)[None, :]
+    near = (lead >= first * cfg.future_stride) & (lead <= last * cfg.future_stride) & (fail_tick < n_ticks)
     return np.flatnonzero(near & eligible)
 
 
@@ -139,13 +175,14 @@ def select_windows(traj: dict[str, np.ndarray], cfg: WindowConfig,
     Random starts (windows_per_env_s per simulated env-second) joined with the pre-failure starts,
     deduplicated, then short windows capped (`cap_short_windows`).
     """
-    failed, valid = traj["failed"], traj["valid"]
+    failed, valid, episode = traj["failed"], traj["valid"], episodes_of(traj)
     n_envs, n_ticks = failed.shape
-    eligible = eligible_starts(failed, valid, cfg)
+    eligible = eligible_starts(failed, valid, episode, cfg)
+    fail_tick = episode_failure_tick(failed, episode)
     n_random = int(round(cfg.windows_per_env_s * n_envs * (n_ticks - 1) * cfg.dt))
-    flat = np.union1d(random_starts(eligible, n_random, rng), failure_starts(failed, eligible, cfg))
+    flat = np.union1d(random_starts(eligible, n_random, rng), failure_starts(fail_tick, eligible, cfg))
     env, t0 = np.unravel_index(flat, (n_envs, n_ticks))
-    end = np.minimum(t0 + cfg.horizon_ticks, first_failure_tick(failed)[env])
+    end = np.minimum(t0 + cfg.horizon_ticks, fail_tick[env, t0])
     xy = traj["pos_world"][..., :2]
     displacement = np.linalg.norm(xy[env, end] - xy[env, t0], axis=-1)
     keep = cap_short_windows(displacement, cfg, rng)
@@ -206,9 +243,9 @@ def cut_windows(traj: dict[str, np.ndarray], env: np.ndarray, t0: np.ndarray,
     pos, yaw = traj["pos_world"], traj["yaw"]
     span = t0[:, None] - np.arange(cfg.history_ticks, -1, -1)[None, :]
     steps = t0[:, None] + cfg.future_stride * np.arange(1, cfg.future_len + 1)[None, :]
-    fail_tick = first_failure_tick(traj["failed"])[env][:, None]
-    # The env is frozen after its first failure; reading the failure tick makes the labels frozen
-    # by construction, whatever the records hold afterwards.
+    fail_tick = episode_failure_tick(traj["failed"], episodes_of(traj))[env, t0][:, None]
+    # Reading the episode's failure tick makes the labels frozen from the failure on by construction,
+    # whatever the records hold afterwards (a frozen env, or the next episode after a respawn).
     future = np.minimum(steps, fail_tick)
     e = env[:, None]
     history = jax.vmap(functools.partial(history_features, cfg=cfg))(

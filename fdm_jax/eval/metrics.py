@@ -13,6 +13,31 @@ import numpy as np
 
 FAILURE_THRESHOLD = 0.5  # docs/reference.md, Model: "in collision" if any step's probability exceeds 0.5
 FINAL_QUANTILE = 0.95  # the paper's final-error figures stop at the 95 % quantile
+BOOTSTRAP_SAMPLES = 1000
+CI_QUANTILES = (0.025, 0.975)  # 95 % intervals
+WILSON_Z = 1.959964  # the standard normal's 97.5 % quantile
+
+
+def bootstrap_interval(n: int, statistic, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0) -> list[float] | None:
+    """95 % percentile-bootstrap interval [lo, hi] of statistic(indices) over n windows resampled with
+    replacement; None where the statistic is undefined (None) in half the resamples or more."""
+    rng = np.random.default_rng(seed)
+    values = [statistic(rng.integers(0, n, n)) for _ in range(samples)]
+    values = [v for v in values if v is not None]
+    if len(values) < samples / 2:
+        return None
+    lo, hi = np.quantile(values, CI_QUANTILES)
+    return [float(lo), float(hi)]
+
+
+def wilson_interval(successes: int, n: int, z: float = WILSON_Z) -> list[float] | None:
+    """95 % Wilson score interval [lo, hi] of a success rate; None for n = 0."""
+    if n == 0:
+        return None
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return [float(max(0.0, centre - half)), float(min(1.0, centre + half))]
 
 
 def position_errors(pred_pose: np.ndarray, true_pose: np.ndarray) -> np.ndarray:
@@ -89,7 +114,8 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
 
     Returns:
       dict with final_error_mean, final_error_std, final_error_q95 (m, last step), step_error_mean and
-      step_error_std ([T] m), precision, recall, accuracy, f1 (see `failure_scores`), windows (N), and
+      step_error_std ([T] m), precision, recall, accuracy, f1 (see `failure_scores`), the 95 % bootstrap
+      intervals final_error_mean_ci95 and f1_ci95 ([lo, hi] or None), windows (N), and
       split: {"failing": ..., "not_failing": ...} final-error summaries (`error_summary`) of the windows
       that truly fail and that do not.
     """
@@ -104,9 +130,13 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
     final = errors[:, -1]
     failing = truly_failing(future_failure)
     summary = error_summary(final)
-    scores = failure_scores(predicted_failing(failure_prob), failing)
+    predicted = predicted_failing(failure_prob)
+    scores = failure_scores(predicted, failing)
+    n = errors.shape[0]
     return {
         "final_error_mean": summary["mean"],
+        "final_error_mean_ci95": bootstrap_interval(n, lambda i: float(final[i].mean())),
+        "f1_ci95": bootstrap_interval(n, lambda i: failure_scores(predicted[i], failing[i])["f1"]),
         "final_error_std": summary["std"],
         "final_error_q95": summary["q95"],
         "step_error_mean": np.mean(errors, axis=0).tolist(),

@@ -27,7 +27,7 @@ import tyro
 from tqdm import tqdm
 
 from fdm_jax.eval import metrics as metrics_lib
-from fdm_jax.eval import plots
+from fdm_jax.eval import paper, plots
 from fdm_jax.io import write_bytes_atomic, write_json_atomic
 from fdm_jax.models.integrate import PREDICTION_DT_S
 
@@ -151,8 +151,12 @@ def example_indices(failing: np.ndarray, k: int, rng: np.random.Generator) -> np
     return np.sort(np.concatenate(chosen)).astype(np.int64)
 
 
+def _fmt_interval(interval) -> str:
+    return "" if not interval else f" [{interval[0]:.2f}, {interval[1]:.2f}]"
+
+
 def _fmt_offset(m: dict) -> str:
-    return f"{m['final_error_mean']:.2f} ± {m['final_error_std']:.2f}"
+    return f"{m['final_error_mean']:.2f} ± {m['final_error_std']:.2f}{_fmt_interval(m.get('final_error_mean_ci95'))}"
 
 
 def _fmt_score(value: float | None, percent: bool) -> str:
@@ -188,18 +192,22 @@ def _table_rows(world: str, per_method: dict, methods: tuple[str, ...]) -> list[
     rows = []
     for i, m in enumerate(present):
         cells = [world if i == 0 else "", plots.METHOD_LABELS[m],
-                 bold(_fmt_offset(per_method[m]), per_method[m]["final_error_mean"] == best_offset)]
+                 bold(_fmt_offset(per_method[m]), per_method[m]["final_error_mean"] == best_offset),
+                 paper.final_error(world, m)]
         for name, percent in SCORE_COLUMNS:
             value = scores[m][name]
-            cells.append(bold(_fmt_score(value, percent), value is not None and value == best_score[name]))
-        rows.append("| " + " | ".join(cells) + " |")
+            text = _fmt_score(value, percent)
+            if name == "f1" and value is not None:
+                text += _fmt_interval(per_method[m].get("f1_ci95"))
+            cells.append(bold(text, value is not None and value == best_score[name]))
+        rows.append("| " + " | ".join(cells + [paper.f1(world, m)]) + " |")
     return rows
 
 
 def metrics_table(worlds: dict, methods: tuple[str, ...], method_header: str) -> str:
     """A markdown table laid out like the paper's methods_env / model_ablations tables."""
-    header = (f"| Env. | {method_header} | Pos. Offset (m) | Precision (%) | Recall (%) | Accuracy (%) | F1 Score |\n"
-              "|---|---|---|---|---|---|---|")
+    header = (f"| Env. | {method_header} | Pos. Offset (m) | Paper (m) | Precision (%) | Recall (%) | Accuracy (%) "
+              "| F1 Score | Paper F1 |\n|---|---|---|---|---|---|---|---|---|")
     rows = [row for world, per_method in worlds.items() for row in _table_rows(world, per_method, methods)]
     return "\n".join([header, *rows])
 
@@ -224,10 +232,16 @@ def render_report(metrics: dict, figures: list[str]) -> str:
     worlds = metrics["worlds"]
     has_ablation = any(m in per_method for per_method in worlds.values() for m in MODEL_ABLATIONS[1:])
     windows = ", ".join(f"{w}: {next(iter(pm.values()))['windows']}" for w, pm in worlds.items())
+    scale = metrics.get("scale")
+    scale_line = ([f"Scale: {scale['name']}; {scale['training_windows']:,} training windows "
+                   f"(the paper: about 1.2 M); commit {scale.get('commit', '?')}.", ""] if scale else [])
     parts = [
         "# Prediction evaluation",
         "",
-        f"Test windows per world: {windows}. Pos. Offset: final-step (5 s) position error, mean ± std. "
+        *scale_line,
+        f"Test windows per world: {windows}. Pos. Offset: final-step (5 s) position error, mean ± std "
+        "[95 % bootstrap interval of the mean]; F1 with its 95 % bootstrap interval; 'Paper': the paper's "
+        "figure in simulation (ANYmal). "
         "A window counts as failing if any step's predicted probability exceeds "
         f"{metrics_lib.FAILURE_THRESHOLD}; a positive is a failing window; scores pool all windows of a world. "
         "Best value per world in bold; '-' where undefined or, for constant velocity, not predicted.",
@@ -284,6 +298,7 @@ def evaluate(
     datasets: Mapping[str, Windows],
     out_dir: str | pathlib.Path,
     config: EvalConfig = EvalConfig(),
+    scale: Mapping | None = None,
 ) -> dict:
     """Evaluates every model on every test world and writes the report (see the module docstring).
 
@@ -292,6 +307,8 @@ def evaluate(
       datasets: test world name -> its windows (`fdm_jax.data.open_dataset`).
       out_dir: the report directory (created).
       config: batching and example choice.
+      scale: what the models were trained at ({"name", "training_windows", "commit", ...}), stored as
+        metrics["scale"] and stated at the top of the report.
 
     Returns:
       the metrics dict written to metrics.json.
@@ -308,7 +325,8 @@ def evaluate(
         if idx.size:
             chosen = windows[idx]
             examples[world] = (chosen, {m: model.predict(chosen) for m, model in models.items()})
-    metrics = {"worlds": {world: world_metrics(r) for world, r in results.items()}}
+    metrics = {"worlds": {world: world_metrics(r) for world, r in results.items()},
+               **({"scale": dict(scale)} if scale else {})}
     figures = write_figures(results, examples, out_dir, config.dt_s)
     write_bytes_atomic(out_dir / "report.md", render_report(metrics, figures).encode())
     write_json_atomic(out_dir / "metrics.json", metrics)
@@ -359,8 +377,9 @@ def load_run(run_dir: pathlib.Path) -> tuple[str, Model]:
     return method_of(model), model
 
 
-def eval_main(args: EvalArgs, load_run: Callable[[pathlib.Path], tuple[str, Model]] = load_run) -> dict:
-    """The `eval` command. load_run: run directory -> (method name, model)."""
+def eval_main(args: EvalArgs, load_run: Callable[[pathlib.Path], tuple[str, Model]] = load_run,
+              scale: Mapping | None = None) -> dict:
+    """The `eval` command. load_run: run directory -> (method name, model); scale: see `evaluate`."""
     from fdm_jax.data import open_dataset
     from fdm_jax.models.const_vel import ConstantVelocityModel
 
@@ -380,6 +399,6 @@ def eval_main(args: EvalArgs, load_run: Callable[[pathlib.Path], tuple[str, Mode
             raise ValueError(f"two test sets are both world {world!r} (the second is {path}): give one per world")
         datasets[world] = windows
     config = EvalConfig(batch_size=args.batch_size, examples_per_world=args.examples_per_world, seed=args.seed)
-    metrics = evaluate(models, datasets, args.out, config)
+    metrics = evaluate(models, datasets, args.out, config, scale)
     print("\n".join(summary_lines(metrics) + [f"report: {args.out / 'report.md'}"]))
     return metrics

@@ -6,6 +6,7 @@ drives a share of each batch's envs with the planner of a trained run and the re
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Callable
 
@@ -57,11 +58,12 @@ def collection_rollout(args: collect.CollectArgs, world: World) -> collect.Simul
     One Simulator (compiled once) serves all batches.
     """
     simulator = rollout.Simulator(args.platform, world, args.backend)
-    random_commands = collect.random_rollout(simulator)
+    random_commands = collect.random_rollout(simulator, args.respawn)
     if args.planner_share <= 0:
         return random_commands
     model = planning_model(load_model(args.planner_run, which="last", platform=args.platform))
-    mppi_cfg = mppi.MPPIConfig.for_platform(args.platform)
+    mppi_cfg = dataclasses.replace(mppi.MPPIConfig.for_platform(args.platform),
+                                   population=args.planner_population, iterations=1)
 
     def mixed(platform, world, backend, key, n_envs, seconds, progress=None):
         n_planned = int(round(args.planner_share * n_envs))

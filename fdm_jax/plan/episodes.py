@@ -15,6 +15,7 @@ from typing import Callable
 import jax
 import numpy as np
 
+from fdm_jax.eval.metrics import wilson_interval
 from fdm_jax.plan import mppi
 from fdm_jax.plan.closed_loop import ClosedLoop, LoopResult, initial_policy_state
 from fdm_jax.plan.model import PlanningModel
@@ -82,14 +83,15 @@ def episode_results(records: dict[str, np.ndarray], goal_world: np.ndarray, cfg:
 
 
 def benchmark_metrics(results: EpisodeResults) -> dict:
-    """Success rate and mean path length (m) / time (s) over successful and over all episodes (the paper's
-    MPL and MPT); None where there is no successful episode."""
+    """Success rate (with its 95 % Wilson interval) and mean path length (m) / time (s) over successful and
+    over all episodes (the paper's MPL and MPT); None where there is no successful episode."""
     def mean(values):
         return float(np.mean(values)) if len(values) else None
 
     ok = results.success
     return {
         "success_rate": mean(ok.astype(float)),
+        "success_ci95": wilson_interval(int(ok.sum()), int(len(ok))),
         "mpl_success": mean(results.path_length[ok]),
         "mpl_all": mean(results.path_length),
         "mpt_success": mean(results.path_time[ok]),

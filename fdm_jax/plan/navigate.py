@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import tqdm
 
+from fdm_jax.eval import paper
 from fdm_jax.io import write_bytes_atomic, write_json_atomic
 from fdm_jax.plan.closed_loop import ClosedLoop, planning_policy
 from fdm_jax.plan.episodes import BenchmarkConfig, EpisodeResults, benchmark_metrics, jittered_goals, run_episodes
@@ -33,7 +34,7 @@ from fdm_jax.terrain import WorldConfig, build_nav_world
 from fdm_jax.terrain.worlds import NAV_KINDS
 
 NO_RISK_SUFFIX = "_no_risk"
-METRIC_KEYS = ("success_rate", "mpl_success", "mpl_all", "mpt_success", "mpt_all", "episodes")
+METRIC_KEYS = ("success_rate", "success_ci95", "mpl_success", "mpl_all", "mpt_success", "mpt_all", "episodes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,12 +101,15 @@ def _fmt(value, digits: int = 2) -> str:
 
 def report_table(metrics: dict) -> str:
     """The paper's table (success %, MPL and MPT over successful and all episodes) as markdown."""
-    lines = ["| world | planner | episodes | success (%) | MPL suc. (m) | MPL all (m) | MPT suc. (s) | MPT all (s) |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| world | planner | episodes | success (%) [95 % Wilson] | paper (%) | MPL suc. (m) | MPL all (m) | "
+             "MPT suc. (s) | MPT all (s) |", "|---|---|---|---|---|---|---|---|---|"]
     for world, planners in sorted(metrics["worlds"].items()):
         for planner, m in sorted(planners.items()):
             rate = None if m["success_rate"] is None else 100 * m["success_rate"]
-            lines.append(f"| {world} | {planner} | {m['episodes']} | {_fmt(rate, 1)} | {_fmt(m['mpl_success'])} | "
+            ci = m.get("success_ci95")
+            interval = "" if not ci else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+            lines.append(f"| {world} | {planner} | {m['episodes']} | {_fmt(rate, 1)}{interval} | "
+                         f"{paper.success(world, planner)} | {_fmt(m['mpl_success'])} | "
                          f"{_fmt(m['mpl_all'])} | {_fmt(m['mpt_success'])} | {_fmt(m['mpt_all'])} |")
     return "\n".join(lines)
 

@@ -67,6 +67,10 @@ class MjxBackend:
         return jax.tree.map(
             lambda o, n: jnp.where(keep.reshape((-1,) + (1,) * (n.ndim - 1)), o, n), old, new)
 
+    def respawn(self, data: mjx.Data, restart: jnp.ndarray, qpos: jnp.ndarray, qvel: jnp.ndarray) -> mjx.Data:
+        """Envs where restart [N] start afresh at (qpos [N, nq], qvel [N, nv]); pure, safe inside jit."""
+        return self.select(~restart, data, self.init(qpos, qvel))
+
 
 class MujocoBackend:
     """Batched MuJoCo C state vectors [N, nstate] (mjSTATE_FULLPHYSICS), advanced on the host."""
@@ -118,6 +122,14 @@ class MujocoBackend:
 
     def qpos_qvel(self, state: np.ndarray):
         return state[:, self._qpos], state[:, self._qvel]
+
+    def respawn(self, state: np.ndarray, restart: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """Envs where restart [N] start afresh at (qpos [N, nq], qvel [N, nv]); the others keep their state."""
+        idx = np.flatnonzero(np.asarray(restart))
+        new = state.copy()
+        if idx.size:
+            new[idx] = self.init(np.asarray(qpos)[idx], np.asarray(qvel)[idx])
+        return new
 
 
 def make_backend(name: str, model: mujoco.MjModel):

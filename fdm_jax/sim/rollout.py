@@ -25,14 +25,18 @@ from fdm_jax.terrain.grid import World
 COMMAND_HOLD_TICKS = 25  # 0.5 s at 50 Hz
 
 
-def stack_records(records: list, commands: np.ndarray) -> dict[str, np.ndarray]:
-    """[T+1] list of batched TickRecords and the [T, N, 3] commands run -> dict of [N, T+1, ...] arrays.
+def stack_records(records: list, commands: np.ndarray, episodes: list | None = None) -> dict[str, np.ndarray]:
+    """[T+1] list of batched TickRecords, the [T, N, 3] commands run and the [T+1] list of [N] episode
+    counters (None: one episode per env) -> dict of [N, T+1, ...] arrays.
 
     Record t's command is the one in force during [t, t+1) ticks; the last record repeats the last one.
     """
     stacked = jax.tree.map(lambda *xs: np.stack(xs, axis=1), *records)
     out = {name: np.asarray(getattr(stacked, name)) for name in stacked.__dataclass_fields__}
     out["command"] = np.concatenate([commands, commands[-1:]], axis=0).transpose(1, 0, 2)
+    n_envs, n_records = out["failed"].shape
+    out["episode"] = (np.zeros((n_envs, n_records), np.int32) if episodes is None
+                      else np.stack([np.asarray(e, np.int32) for e in episodes], axis=1))
     return out
 
 
@@ -43,7 +47,11 @@ class Simulator:
     giving the command of each tick; it returns the per-tick records as [N, T+1, ...] arrays
     (record 0 is the state before the first tick) plus `command` [N, T+1, 3], the command in force
     after each record (commands keep coming after a failure: a window's future commands stay the ones
-    the robot was given).
+    the robot was given), and `episode` [N, T+1] int32.
+
+    An env that fails or leaves the world is frozen. Given a respawn pool, it starts a new episode at its
+    next pool pose on the following tick instead (as IsaacLab resets an env): its failure record is the
+    last of its episode, and `episode` counts the restarts of each env slot.
     """
 
     def __init__(self, platform: Platform | str, world: World, backend: str = "auto",
@@ -64,6 +72,7 @@ class Simulator:
                                             in_axes=(None, 0, 0)))
         self._control_jit = jax.jit(self._control)
         self._observe_jit = jax.jit(self._observe)
+        self._restarted_jit = jax.jit(self._restarted)
 
     def spawn(self, seed: int, n_envs: int) -> tuple[np.ndarray, np.ndarray]:
         """Standing poses at n_envs spawn points sampled on traversable cells: qpos [N, nq], qvel [N, nv]."""
@@ -99,33 +108,75 @@ class Simulator:
         q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(new_phys))
         return new_phys, self._observe_jit(self.terrain, state, after, q, v, ctrl, command)
 
+    def spawn_pool(self, seed: int, n_envs: int, per_env: int) -> np.ndarray:
+        """Standing poses [N, per_env, nq] at spawn points sampled on traversable cells: where each env
+        slot restarts (its k-th restart at pose k % per_env)."""
+        qpos, _ = self.spawn(seed, n_envs * per_env)
+        return qpos.reshape(n_envs, per_env, -1)
+
+    def _restarted(self, terrain: env_lib.Terrain, state: env_lib.EnvState, episode: jnp.ndarray,
+                   pool: jnp.ndarray):
+        """(restart [N] bool, qpos [N, nq], qvel [N, nv], state): the envs that ended restart in the
+        standing state at their next pool pose; the others keep theirs. Pure JAX."""
+        restart = state.frozen
+        qpos = jnp.take_along_axis(pool, (episode % pool.shape[1])[:, None, None], axis=1)[:, 0]
+        qvel = jnp.zeros((qpos.shape[0], self.model.nv), qpos.dtype)
+        fresh = self._reset(terrain, qpos, qvel)
+        state = jax.tree.map(
+            lambda old, new: jnp.where(restart.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), state, fresh)
+        return restart, qpos, qvel, state
+
+    def respawn(self, terrain: env_lib.Terrain, phys, state: env_lib.EnvState, episode: jnp.ndarray,
+                pool: jnp.ndarray):
+        """Envs that ended start a new episode at their next pool pose [N, K, nq]: (phys, state, episode).
+
+        Pure JAX on the MJX backend (use inside jit/scan); MuJoCo C resets the envs' host state.
+        """
+        restart, qpos, qvel, state = self._restarted_jit(terrain, state, episode, pool)
+        return self.backend.respawn(phys, restart, qpos, qvel), state, episode + restart.astype(episode.dtype)
+
     def run(self, qpos: np.ndarray, qvel: np.ndarray, command_fn: Callable[[int], np.ndarray],
-            n_ticks: int, progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+            n_ticks: int, progress: Callable[[int], None] | None = None,
+            respawn: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """respawn: pool [N, K, nq] of restart poses (`spawn_pool`), or None to keep ended envs frozen."""
         commands = np.stack([command_fn(t) for t in range(n_ticks)]).astype(np.float32)  # [T, N, 3]
         phys, state = self.initial(qpos, qvel)
-        records = [jax.tree.map(np.asarray, state.record)]
+        episode = jnp.zeros(len(qpos), jnp.int32)
+        pool = None if respawn is None else jnp.asarray(respawn, jnp.float32)
+        records, episodes = [jax.tree.map(np.asarray, state.record)], [np.asarray(episode)]
         chunk = self.MJX_CHUNK_TICKS if isinstance(self.backend, MjxBackend) else 1
         for done in range(0, n_ticks, chunk):
             if chunk == 1:
                 phys, state = self.host_tick(phys, state, commands[done])
                 records.append(state.record)
+                episodes.append(np.asarray(episode))
+                if pool is not None and np.asarray(state.frozen).any():
+                    phys, state, episode = self.respawn(self.terrain, phys, state, episode, pool)
             else:
-                (phys, state), recs = self._scan_mjx(self.terrain, phys, state, commands[done:done + chunk])
+                (phys, state, episode), (recs, eps) = self._scan_mjx(
+                    self.terrain, phys, state, episode, pool, commands[done:done + chunk])
                 recs = jax.tree.map(np.asarray, recs)
                 records.extend(jax.tree.map(lambda x, i=i: x[i], recs) for i in range(len(recs.yaw)))
+                episodes.extend(np.asarray(eps))
             if progress:
                 progress(min(done + chunk, n_ticks))
-        return stack_records(records, commands)
+        return stack_records(records, commands, episodes)
 
     # Ticks per compiled MJX scan: long enough to amortise dispatch, short enough for a progress bar.
     MJX_CHUNK_TICKS = 250
 
     @functools.cached_property
     def _scan_mjx(self):
-        def rollout(terrain, phys, state, commands):
+        def rollout(terrain, phys, state, episode, pool, commands):
             def tick(carry, command):
-                phys, state = self.tick(terrain, *carry, command)
-                return (phys, state), state.record
-            return jax.lax.scan(tick, (phys, state), commands)
+                phys, state, episode = carry
+                phys, state = self.tick(terrain, phys, state, command)
+                out = (state.record, episode)
+                if pool is not None:
+                    phys, state, episode = jax.lax.cond(
+                        jnp.any(state.frozen), lambda c: self.respawn(terrain, *c, pool), lambda c: c,
+                        (phys, state, episode))
+                return (phys, state, episode), out
+            return jax.lax.scan(tick, (phys, state, episode), commands)
 
         return jax.jit(rollout)

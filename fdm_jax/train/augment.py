@@ -157,23 +157,25 @@ def augment_batch(key: jax.Array, batch: dict, cfg: AugmentConfig) -> dict:
 
     batch: `history_proprio` [N, H, P], `height_scan` [N, rows, cols] raw (not yet normalised).
     """
-    keys = jax.random.split(key, 3)
+    keys = jax.random.split(key, 4)
     proprio = batch["history_proprio"]
     scale = jnp.asarray(proprio_noise_scale(cfg, proprio.shape[-1]))
     proprio = proprio + scale * jax.random.uniform(keys[0], proprio.shape, minval=-1.0, maxval=1.0)
 
-    scan = batch["height_scan"]
+    scan = jnp.asarray(batch["height_scan"])
     n = scan.shape[0]
     noise = cfg.height_scan_noise * jax.random.uniform(keys[1], scan.shape, minval=-1.0, maxval=1.0)
     hit = scan < NO_HIT
     noisy = jnp.where(hit, jnp.clip(scan + noise, -1.0, NO_HIT), NO_HIT)
-    # The line-of-sight test is the costly part, so it runs only on the leading share of the batch; batches
-    # are shuffled, so which windows that is stays random.
+    # The line-of-sight test is the costly part, so it runs on exactly occluded_fraction of the batch: rows
+    # drawn afresh each step (the loader sorts a batch's indices, so a fixed share of rows would always
+    # occlude the same end of the index range).
     n_occluded = int(round(cfg.occluded_fraction * n))
     occluded = jnp.zeros(scan.shape, bool)
     if n_occluded:
-        hidden = map_in_chunks(functools.partial(occlusion_mask, cfg=cfg), scan[:n_occluded], OCCLUSION_CHUNK)
-        occluded = occluded.at[:n_occluded].set(hidden)
+        rows = jax.random.permutation(keys[3], n)[:n_occluded]
+        hidden = map_in_chunks(functools.partial(occlusion_mask, cfg=cfg), scan[rows], OCCLUSION_CHUNK)
+        occluded = occluded.at[rows].set(hidden)
     missing = missing_patch_mask(keys[2], n, cfg)
     scan = jnp.where(occluded | missing, NO_HIT, noisy)
     return {**batch, "history_proprio": proprio, "height_scan": scan}

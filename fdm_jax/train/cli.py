@@ -1,8 +1,11 @@
 """`python -m fdm_jax train`: train a model on collected windows (--data) or in collect-then-train rounds.
 
 With --rounds R each round collects fresh windows on a new terrain seed (fdm_jax.data.collect) into
-RUN_DIR/rounds/round_K and trains `epochs` more epochs on them, continuing the same run (paper: 15 rounds
-of 8 epochs); the input normalisation is fitted on the first round's data and kept.
+RUN_DIR/rounds/round_K, a growing share of them driven by the planner with the run's current model, and
+trains `epochs` more epochs on all rounds so far, continuing the same run (paper: 15 rounds of 8 epochs).
+Every round is validated on the same set (--val, or RUN_DIR/rounds/validation collected once). The input
+normalisation is fitted on the first round's data and kept: refitting it would move the inputs under a
+partly trained network, and the later rounds' proprioception comes from the same gait and command ranges.
 """
 
 import dataclasses
@@ -22,6 +25,8 @@ from fdm_jax.train.optim import OptimConfig
 from fdm_jax.train.trainer import TrainConfig, fit
 
 Paths = Annotated[tuple[pathlib.Path, ...], tyro.conf.UseAppendAction]
+# The rounds' validation world: a seed no round uses (rounds use seed, seed + 1, ...; test sets seed + 1000).
+VALIDATION_SEED_OFFSET = 500
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +70,8 @@ class TrainArgs:
     augment: bool = True
     """Train-time noise, missing patches and occlusion."""
     val_fraction: float = 0.1
+    max_windows: int | None = None
+    """Train on a random subset of whole envs holding about this many windows (data-scaling curves)."""
     rounds: int | None = None
     """Collect-then-train rounds (needs --platform, --world); 0 or unset: train on --data."""
     platform: str = "quadruped"
@@ -118,8 +125,20 @@ def _splits(train_data, val_paths, val_fraction: float, seed: int):
     if val_paths:
         val_data = _open(val_paths)
         return np.arange(len(train_data)), val_data, np.arange(len(val_data))
-    train_idx, val_idx = holdout_split(len(train_data), val_fraction, seed)
+    train_idx, val_idx = holdout_split(len(train_data), val_fraction, seed, train_data.env_groups())
     return train_idx, train_data, val_idx
+
+
+def _subset(train_data, train_idx: np.ndarray, max_windows: int, seed: int) -> np.ndarray:
+    """About max_windows of train_idx, whole envs at a time (all of them if there are fewer)."""
+    if max_windows < 1:
+        raise ValueError(f"--max-windows must be positive, got {max_windows}")
+    if max_windows >= len(train_idx):
+        return train_idx
+    groups = train_data.env_groups()
+    _, picked = holdout_split(len(train_idx), max_windows / len(train_idx), seed,
+                              None if groups is None else groups[train_idx])
+    return train_idx[picked]
 
 
 def _train_on_data(args: TrainArgs, family, model_config) -> dict:
@@ -127,32 +146,46 @@ def _train_on_data(args: TrainArgs, family, model_config) -> dict:
     cfg = _train_config(args, family, epochs)
     train_data = _open(args.data)
     train_idx, val_data, val_idx = _splits(train_data, args.val, args.val_fraction, args.seed)
+    if args.max_windows is not None:
+        train_idx = _subset(train_data, train_idx, args.max_windows, args.seed)
     return fit(family.name, model_config, family.loss_config_type(), cfg, train_data, train_idx, val_data, val_idx,
                args.out, resume=args.resume)
 
 
 def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict:
+    from fdm_jax.data.collect import PRESETS as COLLECT_PRESETS
     from fdm_jax.data.collect import CollectArgs, collect_main
     from fdm_jax.plan.driven import collection_rollout
 
+    def collect(out: pathlib.Path, seed: int, envs: int | None, share: float) -> None:
+        collect_main(CollectArgs(
+            platform=args.platform, world=args.world, out=out, envs=envs, seconds=args.seconds,
+            backend=args.backend, seed=seed, preset=args.preset, resume=out.exists(), progress=args.progress,
+            planner_share=share, planner_run=args.out if share > 0 else None,
+        ), rollout_for=collection_rollout)
+
+    rounds_dir = args.out / "rounds"
+    if args.val:
+        val_data = _open(args.val)
+    else:
+        # One validation set for every round, so that the best checkpoint and the plateau schedule compare
+        # like with like: random commands on a world of its own seed, a --val-fraction of a round's envs.
+        envs = args.envs or COLLECT_PRESETS[args.preset].envs
+        collect(rounds_dir / "validation", args.seed + VALIDATION_SEED_OFFSET,
+                max(1, round(args.val_fraction * envs)), 0.0)
+        val_data = _open([rounds_dir / "validation"])
     per_round = args.epochs or PRESETS[args.preset].epochs
     summary = None
     for round_index in range(rounds):
-        data_dir = args.out / "rounds" / f"round_{round_index}"
         share = args.planner_share * round_index / max(rounds - 1, 1)
-        collect_main(CollectArgs(
-            platform=args.platform, world=args.world, out=data_dir, envs=args.envs, seconds=args.seconds,
-            backend=args.backend, seed=args.seed + round_index, preset=args.preset,
-            resume=data_dir.exists(), progress=args.progress,
-            planner_share=share, planner_run=args.out if share > 0 else None,
-        ), rollout_for=collection_rollout)
-        train_data = _open([data_dir])
-        train_idx, val_data, val_idx = _splits(train_data, args.val, args.val_fraction, args.seed + round_index)
+        collect(rounds_dir / f"round_{round_index}", args.seed + round_index, args.envs, share)
+        train_data = _open([rounds_dir / f"round_{k}" for k in range(round_index + 1)])
         cfg = _train_config(args, family, per_round * (round_index + 1))
         continuing = round_index > 0 or args.resume
-        summary = fit(family.name, model_config, family.loss_config_type(), cfg, train_data, train_idx, val_data,
-                      val_idx, args.out, resume=continuing, log_extra={"round": round_index})
-    return {**summary, "rounds": rounds}
+        summary = fit(family.name, model_config, family.loss_config_type(), cfg, train_data,
+                      np.arange(len(train_data)), val_data, np.arange(len(val_data)), args.out, resume=continuing,
+                      log_extra={"round": round_index})
+    return {**summary, "rounds": rounds, "training_windows": len(train_data)}
 
 
 def train_main(args: TrainArgs) -> dict:

@@ -21,6 +21,17 @@ class ConcatDataset:
     def __len__(self) -> int:
         return int(self._starts[-1])
 
+    def column(self, name: str) -> np.ndarray:
+        return np.concatenate([ds.column(name) for ds in self.datasets])
+
+    def env_groups(self) -> np.ndarray | None:
+        """[len] int64 id of each window's env (dataset, env_id), or None where windows carry no env_id."""
+        try:
+            return np.concatenate([(k << 32) + ds.column("env_id").astype(np.int64)
+                                   for k, ds in enumerate(self.datasets)])
+        except KeyError:
+            return None
+
     def __getitem__(self, idx: np.ndarray) -> dict:
         idx = np.asarray(idx)
         which = np.searchsorted(self._starts, idx, side="right") - 1
@@ -33,12 +44,26 @@ class ConcatDataset:
         return {key: value[order] for key, value in merged.items()}
 
 
-def holdout_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Random (train, validation) index split holding out `fraction` of n windows (at least one each)."""
+def holdout_split(n: int, fraction: float, seed: int, groups: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Random (train, validation) index split holding out about `fraction` of n windows (at least one each).
+
+    groups: [n] ids (an env's windows overlap in time, so a window's neighbours in the training set would
+    make validation optimistic): whole groups are held out, in random order, until the fraction is
+    reached. Without groups (or with a single one) windows are held out one by one.
+    """
     if n < 2:
         raise ValueError(f"a dataset of {n} windows cannot be split into training and validation; collect more")
-    order = np.random.default_rng(seed).permutation(n)
+    rng = np.random.default_rng(seed)
     n_val = min(max(1, int(round(fraction * n))), n - 1)
+    if groups is not None and len(np.unique(groups)) > 1:
+        ids, inverse, counts = np.unique(groups, return_inverse=True, return_counts=True)
+        order = rng.permutation(len(ids))
+        taken = np.cumsum(counts[order])
+        held = order[: max(1, int(np.searchsorted(taken, n_val)) + 1)]
+        if len(held) < len(ids):
+            val = np.isin(inverse, held)
+            return np.flatnonzero(~val), np.flatnonzero(val)
+    order = rng.permutation(n)
     return np.sort(order[n_val:]), np.sort(order[:n_val])
 
 

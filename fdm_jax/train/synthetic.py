@@ -38,6 +38,9 @@ class InMemoryDataset:
     def __len__(self) -> int:
         return len(next(iter(self.arrays.values())))
 
+    def column(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
     def __getitem__(self, idx) -> dict:
         return {key: value[idx] for key, value in self.arrays.items()}
 

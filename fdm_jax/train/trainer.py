@@ -261,6 +261,8 @@ def fit(
         last_line = {
             "epoch": epoch,
             **(log_extra or {}),
+            "train_windows": len(train_indices),
+            "val_windows": len(val_indices),
             **{f"train_{k}": v for k, v in train_metrics.items()},
             **{f"val_{k}": v for k, v in val.items()},
             "learning_rate": cfg.optim.learning_rate * float(state.plateau_state.scale),

@@ -1,0 +1,43 @@
+"""The medium-scale comparison end to end at a tiny size: rounds, Kim et al., the scaling curve, the
+report's scale line, intervals and the stage timings; rerunning continues instead of redoing."""
+
+import importlib.util
+import json
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def load_experiment(name: str):
+    spec = importlib.util.spec_from_file_location(f"experiments_{name}", ROOT / "experiments" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up while the file runs
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
+    comparison = load_experiment("comparison")
+    tiny = comparison.Scale(train_envs=12, train_seconds=8.0, rounds=2, test_envs=6, test_seconds=8.0, epochs=1,
+                            batch_size=32, scaling=(20,))
+    monkeypatch.setitem(comparison.SCALES, "medium", tiny)
+    monkeypatch.setattr(comparison, "TEST_WORLDS", ("plane", "2d"))
+    args = comparison.ComparisonArgs(out=tmp_path, scale="medium", backend="mujoco", ablations=False)
+    metrics = comparison.run_comparison(args)
+    assert set(metrics["worlds"]) == {"plane", "2d"} and metrics["rounds"] == 2
+    lines = [json.loads(line) for line in (tmp_path / "runs" / "fdm" / "metrics.jsonl").read_text().splitlines()]
+    assert len({line["val_windows"] for line in lines}) == 1  # one validation set for every round
+    assert lines[0]["train_windows"] < lines[-1]["train_windows"] == metrics["training_windows"]  # rounds add up
+    assert metrics["training_windows"] == metrics["scaling"]["fdm"]["training_windows"]
+    assert metrics["scaling"]["fdm_20_windows"]["training_windows"] < metrics["training_windows"]
+    fdm = metrics["worlds"]["plane"]["fdm"]
+    lo, hi = fdm["final_error_mean_ci95"]
+    assert lo <= fdm["final_error_mean"] <= hi
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "Scale: medium" in report and "Paper (m)" in report
+    stages = json.loads((tmp_path / "report" / "stages.json").read_text())
+    assert any(name.startswith("train kim") for name in stages) and "eval" in stages
+    again = comparison.run_comparison(args)  # everything complete: evaluated again, nothing retrained
+    assert json.loads((tmp_path / "report" / "stages.json").read_text())["train kim"] == stages["train kim"]
+    assert again["training_windows"] == metrics["training_windows"]
