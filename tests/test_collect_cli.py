@@ -112,7 +112,7 @@ def test_complete_collection(complete):
     assert n == metadata["windows"] > 0
     batch = ds[np.arange(n)]
     p = metadata["proprio_dim"]
-    shapes = {"history_state": (10, 6), "history_proprio": (10, p), "history_base_vel": (10, 6),
+    shapes = {"history_state": (10, 5), "history_proprio": (10, p), "history_base_vel": (10, 6),
               "height_scan": (60, 46), "lidar": (360,), "commands": (10, 3), "future_pose": (10, 4),
               "future_failure": (10,), "env_id": (), "t0": (), "pose_world_t0": (3,)}
     assert {k: v.shape[1:] for k, v in batch.items()} == shapes

@@ -19,7 +19,7 @@ def integrate_velocities(vel_base, dt=PREDICTION_DT_S):
     return _integrate(vel_base, dt)
 
 QUADRUPED = InputSpec(proprio_dim=60)
-QUADRUPED_SHAPES = {"history_state": (10, 6), "history_proprio": (10, 60), "height_scan": (60, 46), "commands": (10, 3)}
+QUADRUPED_SHAPES = {"history_state": (10, 5), "history_proprio": (10, 60), "height_scan": (60, 46), "commands": (10, 3)}
 
 
 def init(config: FDMConfig, spec: InputSpec = QUADRUPED):
@@ -35,9 +35,9 @@ def full_model():
 def test_parameter_count_matches_the_paper_listing(full_model):
     _, variables = full_model
     n = count_params(variables["params"])
-    # The listing without the authors' energy head: GRU 50,304 + CNN 389,120 + action 64 + bottleneck
+    # The listing without the authors' energy head: GRU 50,112 (65 inputs) + CNN 389,120 + action 64 + bottleneck
     # 2,212 + forecast GRU 377,856 + state head 174,174 + collision head 82,634.
-    assert n == 1_076_364
+    assert n == 1_076_172  # the paper's 1,076,364 less the 3 x 64 GRU weights of the contact flag
     assert abs(n - 1.08e6) / 1.08e6 < 0.01
 
 
@@ -52,7 +52,7 @@ def test_cnn_flattens_the_scan_to_512(full_model):
 def test_proprio_size_comes_from_the_platform():
     _, variables = init(FDMConfig(), InputSpec(proprio_dim=12 + 4 * 4))  # a 4-joint platform
     kernel = variables["params"]["history_encoder"]["layer0_input"]["kernel"]
-    assert kernel.shape == (6 + 28, 3 * 64)
+    assert kernel.shape == (5 + 28, 3 * 64)
 
 
 @pytest.mark.parametrize("ablation,ignored", [

@@ -72,7 +72,7 @@ def test_parameter_count_matches_the_listed_architecture(variables):
 
 
 def test_observation_is_history_with_yaw_then_lidar():
-    history_state = np.zeros((1, HISTORY, 6), np.float32)
+    history_state = np.zeros((1, HISTORY, 5), np.float32)
     history_state[0, :, 0] = np.arange(HISTORY)  # x
     history_state[0, :, 2:4] = [np.sin(0.3), np.cos(0.3)]
     base_vel = np.tile(np.arange(6, dtype=np.float32), (1, HISTORY, 1))
@@ -125,7 +125,7 @@ def test_missing_input_field_is_named(model, variables, windows):
 
 
 def test_build_checks_the_history_shapes():
-    shapes = {"history_state": (10, 6), "history_base_vel": (10, 6), "lidar": (360,), "commands": (10, 3)}
+    shapes = {"history_state": (10, 5), "history_base_vel": (10, 6), "lidar": (360,), "commands": (10, 3)}
     assert isinstance(kim.build(kim.KimConfig(), shapes), kim.KimFDM)
     with pytest.raises(ValueError, match="history_base_vel"):
         kim.build(kim.KimConfig(), {**shapes, "history_base_vel": (10, 3)})

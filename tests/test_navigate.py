@@ -198,7 +198,7 @@ def test_kim_adapter_predicts_as_the_model():
     from fdm_jax.models.kim import KimConfig, KimFDM, predictions
 
     module = KimFDM(KimConfig())
-    shapes = {"history_state": (10, 6), "history_base_vel": (10, 6), "lidar": (360,)}
+    shapes = {"history_state": (10, 5), "history_base_vel": (10, 6), "lidar": (360,)}
     rng = np.random.default_rng(0)
     obs = {k: rng.normal(size=s).astype(np.float32) for k, s in shapes.items()}
     commands = rng.normal(size=(4, 10, 3)).astype(np.float32)

@@ -19,7 +19,7 @@ def small_world():
 
 def fake_windows(start, n, rng):
     return {
-        "history_state": rng.normal(size=(n, 10, 6)).astype(np.float32),
+        "history_state": rng.normal(size=(n, 10, 5)).astype(np.float32),
         "height_scan": rng.normal(size=(n, 60, 46)).astype(np.float32),
         "future_failure": rng.uniform(size=(n, 10)) < 0.3,
         "t0": np.arange(start, start + n, dtype=np.int32),
@@ -103,7 +103,7 @@ def test_dataset_random_access(tmp_path, max_memory_bytes):
         np.testing.assert_array_equal(batch[name], values[idx])
         assert batch[name].dtype == values.dtype
     one = ds[7]
-    assert one["history_state"].shape == (10, 6) and one["t0"] == 7
+    assert one["history_state"].shape == (10, 5) and one["t0"] == 7
     assert ds.world().name == "tiny"
     with pytest.raises(IndexError, match="out of range"):
         ds[np.array([550])]

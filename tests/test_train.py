@@ -205,7 +205,7 @@ def test_train_cli_on_collected_windows(tmp_path):
     data = write_collection(tmp_path / "train_data", half_command_windows(128, seed=0))
     out = tmp_path / "run"
     summary = train_main(TrainArgs(out=out, data=(data,), epochs=1, batch_size=64, progress=False))
-    assert summary["epochs"] == 1 and summary["num_params"] == 1_076_364
+    assert summary["epochs"] == 1 and summary["num_params"] == 1_076_172
     assert json.loads((out / "metrics.json").read_text())["best_epoch"] == 1
     model = runs.load_model(out)
     pose, _ = model.predict(half_command_windows(3, seed=5)[np.arange(3)])

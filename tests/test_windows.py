@@ -90,8 +90,8 @@ def test_history_and_future_indices_and_base_frame():
     steps = t0[:, None] + 25 * np.arange(1, 11)
     np.testing.assert_array_equal(w["history_proprio"][..., 0], hist)
     np.testing.assert_array_equal(w["commands"][..., 0], steps - 25)
-    np.testing.assert_allclose(w["history_state"][..., 5], 0.1 * hist, rtol=1e-6)
-    np.testing.assert_array_equal(w["history_state"][..., 4], hist % 3 == 0)
+    np.testing.assert_allclose(w["history_state"][..., 4], 0.1 * hist, rtol=1e-6)
+    assert w["history_state"].shape[-1] == 5  # no contact flag: no window's history can hold a contact
     # Walking straight ahead: poses lie on the base x axis at t0, heading unchanged.
     np.testing.assert_allclose(w["future_pose"][..., 0], 0.8 * DT * (steps - t0[:, None]), atol=1e-4)
     np.testing.assert_allclose(w["history_state"][..., 0], 0.8 * DT * (hist - t0[:, None]), atol=1e-4)
@@ -181,7 +181,7 @@ def test_too_short_trajectory_gives_no_windows_with_the_right_shapes():
     env, t0 = W.select_windows(traj, CFG, np.random.default_rng(0))
     assert env.size == 0
     w = W.cut_windows(traj, env, t0, CFG)
-    assert w["history_state"].shape == (0, 10, 6) and w["future_pose"].shape == (0, 10, 4)
+    assert w["history_state"].shape == (0, 10, 5) and w["future_pose"].shape == (0, 10, 4)
     traj = straight_line(n_envs=2, n_ticks=CFG.min_records)
     env, t0 = W.select_windows(traj, W.WindowConfig(windows_per_env_s=10.0), np.random.default_rng(0))
     np.testing.assert_array_equal(t0, [25, 25])

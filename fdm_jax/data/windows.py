@@ -190,7 +190,7 @@ def select_windows(traj: dict[str, np.ndarray], cfg: WindowConfig,
 
 
 # The record fields a window's history is computed from (`history_features`).
-HISTORY_FIELDS = ("pos_world", "yaw", "collision", "energy", "proprio", "base_vel")
+HISTORY_FIELDS = ("pos_world", "yaw", "energy", "proprio", "base_vel")
 
 
 def history_features(records: Mapping[str, jnp.ndarray], cfg: WindowConfig) -> dict[str, jnp.ndarray]:
@@ -199,14 +199,18 @@ def history_features(records: Mapping[str, jnp.ndarray], cfg: WindowConfig) -> d
 
     Args:
       records: the `HISTORY_FIELDS` of the last history_ticks + 1 ticks, oldest first, ending at t0:
-        pos_world [S, 3] m and yaw [S] rad (world frame), collision [S] bool, energy [S], proprio [S, P],
+        pos_world [S, 3] m and yaw [S] rad (world frame), energy [S], proprio [S, P],
         base_vel [S, 6] (S = 19 by default). Pure jnp: jit, vmap (over windows or envs) and scan apply.
       cfg: the history layout (history_len, history_stride).
 
     Returns:
-      history_state [H, 6]: x, y, sin yaw, cos yaw in the base frame at t0, collision flag, energy (raw
-        sum torque^2 * 1e-3); history_proprio [H, P]; history_base_vel [H, 6] (linear, angular velocity,
-        base frame); all float32, from the records at ticks t0 - stride * (H - 1 - k).
+      history_state [H, 5]: x, y, sin yaw, cos yaw in the base frame at t0, energy (raw sum torque^2 *
+        1e-3); history_proprio [H, P]; history_base_vel [H, 6] (linear, angular velocity, base frame); all
+        float32, from the records at ticks t0 - stride * (H - 1 - k).
+
+    The paper's state also holds a base-contact flag. Here an episode ends at its first base contact (the
+    base box is the failure volume, not a collider), so no window's history can hold one: the flag would
+    be a constant input, and it is left out.
     """
     span = cfg.history_ticks + 1
     for name in HISTORY_FIELDS:
@@ -217,7 +221,6 @@ def history_features(records: Mapping[str, jnp.ndarray], cfg: WindowConfig) -> d
     xy, yaw = picked["pos_world"][:, :2], picked["yaw"]
     history_state = jnp.concatenate([
         pose_in_frame(xy, yaw, xy[-1], yaw[-1]),
-        picked["collision"][:, None].astype(jnp.float32),
         picked["energy"][:, None].astype(jnp.float32),
     ], axis=-1).astype(jnp.float32)
     return {

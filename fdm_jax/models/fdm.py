@@ -6,8 +6,9 @@ forecast outputs: velocity corrections (integrated with the commands into poses)
 `encode_observation` and `forecast` are separate methods so a planner encodes once and forecasts many
 command sequences.
 
-The GRUs follow PyTorch's gate layout (separate input and hidden biases), so the parameter count equals the
-paper's listing: 1,076,364 for the quadruped inputs. The authors' code also has an energy head (another
+The GRUs follow PyTorch's gate layout (separate input and hidden biases), so the parameter count follows the
+paper's listing: 1,076,364 for its 66 history inputs, 1,076,172 for ours (65: no contact flag, see
+`fdm_jax.data.windows.history_features`). The authors' code also has an energy head (another
 1280 -> 64 -> 10 MLP, 1.16 M in total); the paper's loss does not use energy, so it is not built here.
 """
 
@@ -24,7 +25,7 @@ from fdm_jax.blocks import map_in_chunks
 from fdm_jax.models.integrate import PREDICTION_DT_S, residual_poses
 
 ABLATIONS = ("none", "no_state", "no_proprio", "no_height_scan")
-ENERGY_CHANNEL = 5  # history_state channels: x, y, sin, cos, collision flag, energy.
+ENERGY_CHANNEL = 4  # history_state channels: x, y, sin, cos, energy (no contact flag: data/windows.py).
 
 
 INPUT_FIELDS = ("history_state", "history_proprio", "height_scan", "commands")
@@ -36,7 +37,7 @@ class InputSpec:
 
     proprio_dim: int
     history_len: int = 10
-    state_dim: int = 6
+    state_dim: int = 5
     scan_shape: tuple[int, int] = (60, 46)
     horizon: int = 10
     command_dim: int = 3
@@ -96,7 +97,7 @@ class FDMNormalizer:
     """Input statistics from the training data, stored with the model.
 
     proprio_mean, proprio_std: [P] over all training windows and history steps.
-    energy_min, energy_max: scalars of the raw energy channel (history_state[..., 5]).
+    energy_min, energy_max: scalars of the raw energy channel (history_state[..., ENERGY_CHANNEL]).
     """
 
     proprio_mean: jnp.ndarray
@@ -125,7 +126,7 @@ def normalize_history(
     """Scales the history inputs with training statistics.
 
     Args:
-      history_state: [N, H, 6] (x, y, sin, cos, collision flag, raw energy).
+      history_state: [N, H, 5] (x, y, sin, cos, raw energy).
       history_proprio: [N, H, P] raw proprioception.
       norm: training statistics.
 

@@ -3,7 +3,7 @@
 A planning model is two pure functions over its parameters (`PlanningModel`):
 
     encode(params, observation) -> encoding
-        observation: one robot's input fields, e.g. history_state [10, 6], history_proprio [10, P],
+        observation: one robot's input fields, e.g. history_state [10, 5], history_proprio [10, P],
         height_scan [60, 46], lidar [360] (a dataset window's fields without the batch axis);
         encoding: any pytree, computed once per planner call.
     forecast(params, encoding, commands [K, 10, 3]) -> (future_pose [K, 10, 4], failure_prob [K, 10])

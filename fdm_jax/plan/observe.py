@@ -56,7 +56,7 @@ def observation_from_history(history: TickRecord, grid: HeightGrid,
       grid: the world's height grid (the sensors read it).
 
     Returns:
-      history_state [10, 6], history_proprio [10, P], history_base_vel [10, 6] (see
+      history_state [10, 5], history_proprio [10, P], history_base_vel [10, 6] (see
       `windows.history_features`); height_scan [60, 46] and lidar [360] at the newest pose. Under jit a
       field no model reads (the lidar, for the FDM) is not computed.
     """

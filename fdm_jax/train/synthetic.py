@@ -64,11 +64,11 @@ def _history(rng: np.random.Generator, base_vel: np.ndarray, proprio_dim: int) -
     # Poses relative to the newest one: the robot came from behind along its current twist.
     age_s = HISTORY_DT_S * np.arange(HISTORY_STEPS - 1, -1, -1, dtype=np.float32)
     yaw = -held[..., 2] * age_s
-    state = np.zeros((n, HISTORY_STEPS, 6), np.float32)
+    state = np.zeros((n, HISTORY_STEPS, 5), np.float32)
     state[..., 0] = -held[..., 0] * age_s
     state[..., 1] = -held[..., 1] * age_s
     state[..., 2], state[..., 3] = np.sin(yaw), np.cos(yaw)
-    state[..., 5] = rng.uniform(0.0, 5.0, (n, HISTORY_STEPS))
+    state[..., 4] = rng.uniform(0.0, 5.0, (n, HISTORY_STEPS))
     proprio = rng.normal(0.0, 0.3, (n, HISTORY_STEPS, proprio_dim)).astype(np.float32)
     proprio[..., 3:6] = (0.0, 0.0, -1.0)  # projected gravity on flat ground
     proprio[..., 6:8] = held[..., :2]
