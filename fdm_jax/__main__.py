@@ -75,14 +75,21 @@ def _load(target: str):
     return getattr(importlib.import_module(module), attribute)
 
 
+# What a user can cause: a bad flag value, a missing or foreign file, a run or dataset that does not fit.
+# These print one line and exit 2; anything else is a bug and keeps its traceback. --debug keeps it always.
+USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError, NotADirectoryError, IsADirectoryError)
+
+
 def usage() -> str:
-    lines = [f"usage: {PROG} COMMAND [--help | ARGS]", "", "commands:"]
+    lines = [f"usage: {PROG} [--debug] COMMAND [--help | ARGS]", "", "commands:"]
     lines += [f"  {name:<10}{text}" for name, (_, _, text) in COMMANDS.items()]
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> None:
-    argv = sys.argv[1:] if argv is None else argv
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv[:1]
+    argv = argv[1:] if debug else argv
     if not argv or argv[0] not in COMMANDS:
         if argv and argv[0] in ("-h", "--help"):
             print(usage())
@@ -95,7 +102,14 @@ def main(argv: list[str] | None = None) -> None:
     absl_logging.set_verbosity(absl_logging.ERROR)
     target, run, text = COMMANDS[argv[0]]
     args = tyro.cli(_load(target), args=argv[1:], prog=f"{PROG} {argv[0]}", description=text)
-    run(args)
+    try:
+        run(args)
+    except USER_ERRORS as err:
+        if debug:
+            raise
+        print(f"{PROG} {argv[0]}: error: {err}\n(rerun with `{PROG} --debug {argv[0]} ...` for the traceback)",
+              file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":

@@ -114,3 +114,21 @@ def test_bootstrap_interval_of_a_mean_shrinks_like_one_over_root_n():
     lo_l, hi_l = metrics.bootstrap_interval(len(large), lambda i: float(large[i].mean()), samples=200)
     assert (hi_l - lo_l) < (hi - lo) / 5
     assert metrics.bootstrap_interval(10, lambda i: None) is None  # undefined statistic: no interval
+
+
+def test_window_kinds_split_by_command_change_turning_and_speed():
+    commands = np.zeros((4, 10, 3))
+    commands[0, :, 0] = 1.2  # fast, straight, the same command as before t0
+    commands[1, :, 2] = 0.8  # turning on the spot (slow)
+    commands[2, :, 0] = 0.7  # medium speed, after a change from standing
+    commands[3, :, 0] = 0.2
+    previous = np.array([[1.2, 0.0, 0.0], [0.0, 0.0, 0.8], [0.0, 0.0, 0.0], [0.2, 0.0, 0.0]])
+    kinds = metrics.window_kinds(commands, previous)
+    np.testing.assert_array_equal(kinds["command_change"], [False, False, True, False])
+    np.testing.assert_array_equal(kinds["turning"], [False, True, False, False])
+    np.testing.assert_array_equal(kinds["fast"], [True, False, False, False])
+    np.testing.assert_array_equal(kinds["medium"], [False, False, True, False])
+    np.testing.assert_array_equal(kinds["slow"], [False, True, False, True])
+    errors = np.tile(np.arange(4.0)[:, None], (1, 10))
+    m = metrics.method_metrics(errors, np.zeros((4, 10)), np.zeros((4, 10), bool), kinds)
+    assert m["breakdown"]["slow"] == {"mean": 2.0, "std": 1.0, "q95": pytest.approx(2.9), "windows": 2}

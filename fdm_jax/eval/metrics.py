@@ -104,7 +104,31 @@ def error_summary(errors: np.ndarray, quantile: float = FINAL_QUANTILE) -> dict:
     }
 
 
-def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure: np.ndarray) -> dict:
+# What splits the error (issue: what limits the model): thresholds on the window's commands.
+COMMAND_CHANGE = 0.3  # norm of (vx, vy, yaw rate) between the command before t0 and the first one after
+TURNING_RATE = 0.3  # rad/s, mean |commanded yaw rate| over the horizon
+SPEED_BINS = (("slow", 0.0, 0.5), ("medium", 0.5, 1.0), ("fast", 1.0, np.inf))  # mean commanded speed, m/s
+
+
+def window_kinds(commands: np.ndarray, previous_command: np.ndarray) -> dict[str, np.ndarray]:
+    """Masks [N] of the kinds of window the error is broken down by.
+
+    Args:
+      commands: [N, T, 3] the commands of the horizon (vx, vy, yaw rate).
+      previous_command: [N, 3] the command in force just before t0 (the newest history proprioception's
+        command part).
+    """
+    commands, previous_command = np.asarray(commands), np.asarray(previous_command)
+    change = np.linalg.norm(commands[:, 0] - previous_command, axis=-1) > COMMAND_CHANGE
+    turning = np.abs(commands[..., 2]).mean(axis=1) > TURNING_RATE
+    speed = np.linalg.norm(commands[..., :2], axis=-1).mean(axis=1)
+    kinds = {"command_change": change, "steady_command": ~change, "turning": turning, "straight": ~turning}
+    kinds.update({name: (speed >= lo) & (speed < hi) for name, lo, hi in SPEED_BINS})
+    return kinds
+
+
+def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure: np.ndarray,
+                   kinds: dict[str, np.ndarray] | None = None) -> dict:
     """All metrics of one method on one world.
 
     Args:
@@ -117,7 +141,8 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
       step_error_std ([T] m), precision, recall, accuracy, f1 (see `failure_scores`), the 95 % bootstrap
       intervals final_error_mean_ci95 and f1_ci95 ([lo, hi] or None), windows (N), and
       split: {"failing": ..., "not_failing": ...} final-error summaries (`error_summary`) of the windows
-      that truly fail and that do not.
+      that truly fail and that do not; with `kinds` (`window_kinds`) also breakdown: {kind: summary} over
+      the non-failing windows of each kind.
     """
     errors = np.asarray(errors, np.float64)
     if errors.ndim != 2 or errors.shape[0] == 0:
@@ -147,4 +172,6 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
             "failing": error_summary(final[failing]),
             "not_failing": error_summary(final[~failing]),
         },
+        **({"breakdown": {name: error_summary(final[mask & ~failing]) for name, mask in kinds.items()}}
+           if kinds is not None else {}),
     }

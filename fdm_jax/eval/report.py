@@ -71,11 +71,13 @@ class WorldResults(NamedTuple):
     """Per-window outcomes of every method on one world.
 
     errors: method -> [N, T] position error, m. failure_prob: method -> [N, T]. future_failure: [N, T] bool.
+    kinds: window kind -> [N] bool (`metrics.window_kinds`).
     """
 
     errors: dict[str, np.ndarray]
     failure_prob: dict[str, np.ndarray]
     future_failure: np.ndarray
+    kinds: dict[str, np.ndarray]  # `metrics.window_kinds` masks [N]
 
 
 def check_method_names(names) -> None:
@@ -115,11 +117,13 @@ def predict_world(models: Mapping[str, Model], windows: Windows, batch_size: int
         raise ValueError(f"test set {desc!r} holds no windows: collect it again with more envs or seconds")
     errors = {m: [] for m in models}
     probs = {m: [] for m in models}
-    labels = []
+    labels, kinds = [], []
     for idx, valid in tqdm(batch_indices(n, batch_size), desc=f"eval {desc}", unit="batch", leave=False):
         batch = windows[idx]
         true_pose = np.asarray(batch["future_pose"])[:valid]
         labels.append(np.asarray(batch["future_failure"], bool)[:valid])
+        kinds.append(metrics_lib.window_kinds(np.asarray(batch["commands"])[:valid],
+                                              np.asarray(batch["history_proprio"])[:valid, -1, :3]))
         for method, model in models.items():
             pose, prob = _checked_prediction(method, model.predict(batch), len(idx), true_pose.shape[1])
             errors[method].append(metrics_lib.position_errors(pose[:valid], true_pose))
@@ -128,13 +132,15 @@ def predict_world(models: Mapping[str, Model], windows: Windows, batch_size: int
         {m: np.concatenate(e) for m, e in errors.items()},
         {m: np.concatenate(p) for m, p in probs.items()},
         np.concatenate(labels),
+        {name: np.concatenate([k[name] for k in kinds]) for name in kinds[0]},
     )
 
 
 def world_metrics(results: WorldResults) -> dict:
     """method -> `metrics.method_metrics` of one world."""
     return {
-        method: metrics_lib.method_metrics(results.errors[method], results.failure_prob[method], results.future_failure)
+        method: metrics_lib.method_metrics(results.errors[method], results.failure_prob[method],
+                                           results.future_failure, results.kinds)
         for method in results.errors
     }
 
@@ -227,6 +233,20 @@ def split_table(worlds: dict) -> str:
     return "\n".join(lines)
 
 
+def breakdown_table(worlds: dict) -> str:
+    """Final-step error mean (windows) of the non-failing windows of each kind, per world and method."""
+    kinds = next((m["breakdown"] for pm in worlds.values() for m in pm.values() if "breakdown" in m), None)
+    if kinds is None:
+        return "No breakdown in these metrics."
+    lines = ["| Env. | Method | " + " | ".join(kinds) + " |", "|---|---|" + "---|" * len(kinds)]
+    for world, per_method in worlds.items():
+        for i, m in enumerate(mm for mm in KNOWN_METHODS if mm in per_method and "breakdown" in per_method[mm]):
+            cells = ["-" if s["windows"] == 0 else f"{s['mean']:.2f} ({s['windows']})"
+                     for s in per_method[m]["breakdown"].values()]
+            lines.append(f"| {world if i == 0 else ''} | {plots.METHOD_LABELS[m]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def render_report(metrics: dict, figures: list[str]) -> str:
     """report.md from the metrics dict (see the module docstring) and the figure file names."""
     worlds = metrics["worlds"]
@@ -257,6 +277,15 @@ def render_report(metrics: dict, figures: list[str]) -> str:
         "## Final-step error of truly failing and non-failing windows",
         "",
         split_table(worlds),
+        "",
+        "## Final-step error of non-failing windows by kind",
+        "",
+        f"Windows after a command change (the first command differs from the one before t0 by more than "
+        f"{metrics_lib.COMMAND_CHANGE}), turning (mean |yaw rate| over {metrics_lib.TURNING_RATE} rad/s) or "
+        "straight, and by mean commanded speed (slow < 0.5 m/s <= medium < 1.0 m/s <= fast); mean in m "
+        "(windows).",
+        "",
+        breakdown_table(worlds),
         "",
         "## Figures",
         "",

@@ -11,14 +11,34 @@ sensors, labels) is shared JAX code in `env`.
 
 from __future__ import annotations
 
+import contextlib
+import io
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import mujoco.rollout
 import numpy as np
-from mujoco import mjx
 
 from fdm_jax.sim.env import PHYSICS_STEPS_PER_TICK
+
+# mujoco-mjx prints a notice on import when its optional warp backend is not installed; fdm_jax does not use
+# warp, so that notice is dropped and anything else the import prints passes through.
+_WARP_NOTICES = ("Failed to import warp: No module named 'warp'",
+                 "Failed to import mujoco_warp: No module named 'warp'")
+
+
+def _import_mjx():
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        from mujoco import mjx
+    for line in printed.getvalue().splitlines():
+        if line not in _WARP_NOTICES:
+            print(line)
+    return mjx
+
+
+mjx = _import_mjx()
 
 BACKEND_NAMES = ("auto", "mjx", "mujoco")
 

@@ -92,6 +92,11 @@ class TrainArgs:
     progress: bool = True
 
 
+def _given(value, default):
+    """The flag's value where given, else the default (a given 0 stays 0, to be refused by the checks)."""
+    return default if value is None else value
+
+
 def _model_config(family, ablation: str):
     if ablation == "none":
         return family.model.config_type()
@@ -102,11 +107,15 @@ def _model_config(family, ablation: str):
 
 def _train_config(args: TrainArgs, family, epochs: int) -> TrainConfig:
     preset = PRESETS[args.preset]
-    batch_size = args.batch_size or preset.batch_size or family.default_batch_size
-    lr = args.lr or family.default_learning_rate
+    batch_size = _given(args.batch_size, _given(preset.batch_size, family.default_batch_size))
+    lr = _given(args.lr, family.default_learning_rate)
     for name, value in (("epochs", epochs), ("batch-size", batch_size), ("lr", lr)):
         if not value > 0:
             raise ValueError(f"--{name} must be positive, got {value}")
+    if not 0.0 < args.val_fraction < 1.0:
+        raise ValueError(f"--val-fraction must lie in (0, 1), got {args.val_fraction}")
+    if not args.weight_decay >= 0.0:
+        raise ValueError(f"--weight-decay must be a non-negative number, got {args.weight_decay}")
     optim = OptimConfig(learning_rate=lr, weight_decay=args.weight_decay, decoupled_weight_decay=args.decoupled_weight_decay)
     return TrainConfig(
         epochs=epochs, batch_size=batch_size, seed=args.seed, optim=optim,
@@ -142,7 +151,7 @@ def _subset(train_data, train_idx: np.ndarray, max_windows: int, seed: int) -> n
 
 
 def _train_on_data(args: TrainArgs, family, model_config) -> dict:
-    epochs = args.epochs or PRESETS[args.preset].epochs
+    epochs = _given(args.epochs, PRESETS[args.preset].epochs)
     cfg = _train_config(args, family, epochs)
     train_data = _open(args.data)
     train_idx, val_data, val_idx = _splits(train_data, args.val, args.val_fraction, args.seed)
@@ -170,11 +179,11 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict
     else:
         # One validation set for every round, so that the best checkpoint and the plateau schedule compare
         # like with like: random commands on a world of its own seed, a --val-fraction of a round's envs.
-        envs = args.envs or COLLECT_PRESETS[args.preset].envs
+        envs = _given(args.envs, COLLECT_PRESETS[args.preset].envs)
         collect(rounds_dir / "validation", args.seed + VALIDATION_SEED_OFFSET,
                 max(1, round(args.val_fraction * envs)), 0.0)
         val_data = _open([rounds_dir / "validation"])
-    per_round = args.epochs or PRESETS[args.preset].epochs
+    per_round = _given(args.epochs, PRESETS[args.preset].epochs)
     summary = None
     for round_index in range(rounds):
         share = args.planner_share * round_index / max(rounds - 1, 1)
