@@ -265,7 +265,7 @@ def collect_main(args: CollectArgs,
     done_s = min(progress["batches_done"] * args.batch_envs, args.envs) * args.seconds
     with tqdm.tqdm(total=total_s, initial=done_s, unit="sim-s", desc=f"collect {args.platform}/{args.world}",
                    bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s [{elapsed}<{remaining}{postfix}]",
-                   disable=not args.progress) as bar:
+                   disable=None if args.progress else True) as bar:
         bar.set_postfix(windows=progress["windows"])
         for b in range(progress["batches_done"], n_batches):
             env_start = b * args.batch_envs

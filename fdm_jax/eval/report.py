@@ -118,7 +118,8 @@ def predict_world(models: Mapping[str, Model], windows: Windows, batch_size: int
     errors = {m: [] for m in models}
     probs = {m: [] for m in models}
     labels, kinds = [], []
-    for idx, valid in tqdm(batch_indices(n, batch_size), desc=f"eval {desc}", unit="batch", leave=False):
+    for idx, valid in tqdm(batch_indices(n, batch_size), desc=f"eval {desc}", unit="batch", leave=False,
+                           disable=None):
         batch = windows[idx]
         true_pose = np.asarray(batch["future_pose"])[:valid]
         labels.append(np.asarray(batch["future_failure"], bool)[:valid])

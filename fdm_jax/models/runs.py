@@ -11,6 +11,7 @@ and schedule state (what `--resume` also needs), "progress" the epoch counters a
 (`fdm_jax.train.checkpoint`) writes this format; nothing here imports training code.
 """
 
+import contextlib
 import dataclasses
 import json
 import pathlib
@@ -20,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
+from absl import logging as absl_logging
 
 from fdm_jax.models.families import ModelFamily, check_window_shapes, get_family
 from fdm_jax.models.fdm import count_params
@@ -85,6 +87,17 @@ def _check_shapes(restored, template, what: str, path: pathlib.Path) -> None:
             )
 
 
+@contextlib.contextmanager
+def _orbax_quiet():
+    """Orbax logs every read-only open as an absl warning; a load says what matters itself."""
+    level = absl_logging.get_verbosity()
+    absl_logging.set_verbosity(absl_logging.ERROR)
+    try:
+        yield
+    finally:
+        absl_logging.set_verbosity(level)
+
+
 def restore_checkpoint(run_dir: pathlib.Path, kind: str, templates: dict) -> dict:
     """Restores the items named in `templates` ({"model": tree, "train": tree, "progress": None}) from the
     newest checkpoint of `kind`; raises CheckpointError saying what is missing, corrupt or mismatched."""
@@ -93,7 +106,7 @@ def restore_checkpoint(run_dir: pathlib.Path, kind: str, templates: dict) -> dic
     directory = pathlib.Path(run_dir) / "checkpoints" / kind
     if not directory.is_dir():
         raise CheckpointError(f"{run_dir} has no {kind!r} checkpoint ({directory} is missing)")
-    with checkpoint_manager(run_dir, kind, read_only=True) as manager:
+    with _orbax_quiet(), checkpoint_manager(run_dir, kind, read_only=True) as manager:
         step = manager.latest_step()
         if step is None:
             raise CheckpointError(f"{directory} holds no finished checkpoint")

@@ -136,7 +136,7 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
         started = time.perf_counter()
         parts, first = [], None
         with tqdm.tqdm(total=n * cfg.timeout_s, unit="sim-s", desc=f"navigate {args.world}/{row}",
-                       disable=not args.progress, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s") as bar:
+                       disable=None if args.progress else True, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s") as bar:
             for lo in range(0, n, args.batch_envs):
                 hi = min(lo + args.batch_envs, n)
                 results, loop_result = run_episodes(loop, model, row_cfg, tiles.start_xy[lo:hi],

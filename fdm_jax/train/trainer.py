@@ -318,7 +318,7 @@ def _train_epoch(train_step, state, normalizer, dataset, indices, batch_size, rn
     """One pass over shuffled full batches; returns (state, mean train metrics)."""
     batches = epoch_batches(indices, batch_size, rng)
     sums, pending = {}, None
-    bar = tqdm.tqdm(total=len(batches), desc=f"epoch {epoch}", disable=not progress, leave=False)
+    bar = tqdm.tqdm(total=len(batches), desc=f"epoch {epoch}", disable=None if progress else True, leave=False)
 
     def finish(metrics, windows):
         metrics = jax.device_get(metrics)
