@@ -210,6 +210,10 @@ def test_train_cli_on_collected_windows(tmp_path):
     model = runs.load_model(out)
     pose, _ = model.predict(half_command_windows(3, seed=5)[np.arange(3)])
     assert pose.shape == (3, 10, 4) and np.all(np.isfinite(pose))
+    # Resuming a finished run is a no-op: the summary of the real training stays.
+    before = (out / "metrics.json").read_bytes()
+    again = train_main(TrainArgs(out=out, data=(data,), epochs=1, batch_size=64, progress=False, resume=True))
+    assert (out / "metrics.json").read_bytes() == before and again["wall_s"] == summary["wall_s"]
 
 
 def test_train_cli_needs_data_or_rounds(tmp_path):

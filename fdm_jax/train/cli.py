@@ -9,6 +9,7 @@ partly trained network, and the later rounds' proprioception comes from the same
 """
 
 import dataclasses
+import json
 import pathlib
 import time
 from typing import Annotated, Literal
@@ -206,6 +207,12 @@ def train_main(args: TrainArgs) -> dict:
         raise ValueError(f"--rounds must be >= 0, got {rounds}")
     if bool(rounds) == bool(args.data):
         raise ValueError("give either --data DIR (train on collected windows) or --rounds R (collect and train)")
+    finished = pathlib.Path(args.out) / "metrics.json"
+    if args.resume and finished.exists():
+        # The run is complete: resuming changes nothing (its summary stays the one of the real training).
+        summary = json.loads(finished.read_text())
+        print(f"{args.out} is already trained ({summary['epochs']} epochs); nothing to resume")
+        return summary
     started = time.perf_counter()
     if rounds:
         summary = _train_in_rounds(args, family, model_config, rounds)
