@@ -249,3 +249,27 @@ def test_navigate_main_writes_metrics_report_and_plots(tmp_path):
     assert "| nav2d | heuristic | 2 |" in report and "| nav3d | fdm |" in report
     pngs = list(tmp_path.glob("episode_nav2d_heuristic_*.png"))
     assert len(pngs) == 1 and pngs[0].read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
+def test_closed_loop_respawns_ended_envs_with_a_fresh_policy_state(backend):
+    """Robots 0.3 m before the wall walk into it, restart 3 m back with the fresh policy state, walk on."""
+    sim = Simulator("quadruped", _wall_world(), backend=backend)
+
+    def forward(params, grid, state, history, key):
+        return {"events": state["events"] + 1}, jnp.array([0.8, 0.0, 0.0]), ()
+
+    loop = L.ClosedLoop(sim, forward, BENCH.replan_ticks, chunk_events=10)
+    qpos, qvel = sim.standing(np.array([[-0.55, -0.5], [-0.55, 0.5]]), np.zeros(2))
+    pool, _ = sim.standing(np.array([[-3.5, -0.5], [-3.5, 0.5]]), np.zeros(2))
+    fresh = {"events": jnp.full(2, -100, jnp.int32)}
+    result = loop.run(qpos, qvel, None, {"events": jnp.zeros(2, jnp.int32)}, _keys(2), 150,
+                      respawn=pool[:, None], fresh_state=fresh)
+    rec = result.records
+    for env in range(2):
+        fail_tick = int(rec["failed"][env].argmax())
+        assert rec["failed"][env, fail_tick] and np.all(rec["episode"][env, fail_tick + 1:] == 1)
+        np.testing.assert_allclose(rec["pos_world"][env, fail_tick + 1, 0], -3.5, atol=0.05)
+        assert rec["pos_world"][env, -1, 0] > -3.4  # walked on from the restart
+    # The policy state restarted from `fresh`: its event count went negative at the restart.
+    assert np.all(np.asarray(result.decisions["events"])[-1] < 0)

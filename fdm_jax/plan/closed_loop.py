@@ -55,7 +55,8 @@ def planning_policy(model: PlanningModel, cfg: mppi.MPPIConfig,
                     goals: GoalSampler | None = None) -> Callable:
     """The per-robot policy `(params, grid, state, history, key) -> (state, command [3], PlanInfo)`.
 
-    history: TickRecord [S, ...] (see `observe`); the goal stays fixed, or with `goals` is redrawn on arrival.
+    history: TickRecord [S, ...] (see `observe`); the goal stays fixed, or with `goals` is redrawn on arrival
+    and drawn where a NaN goal stands (`restarted_policy_state`).
     """
 
     def policy(params, grid: HeightGrid, state: PolicyState, history: env_lib.TickRecord, key: jax.Array):
@@ -64,7 +65,8 @@ def planning_policy(model: PlanningModel, cfg: mppi.MPPIConfig,
         if goals is not None:
             goal_key, key = jax.random.split(key)
             arrived = jnp.linalg.norm(newest.pos_world[:2] - goal) < goals.reached_m
-            goal = jnp.where(arrived, goals.draw(goal_key, newest.pos_world[:2]), goal)
+            # A NaN goal means none yet (a robot that has just respawned): it gets one where it stands.
+            goal = jnp.where(arrived | jnp.any(jnp.isnan(goal)), goals.draw(goal_key, newest.pos_world[:2]), goal)
         # Traced here, so this checks the fields' shapes against the model's inputs at compile time.
         inputs = select_inputs(model, observe.observation_from_history(history, grid, obs_cfg), ())
         goal_robot = observe.goal_in_robot_frame(goal, newest)
@@ -72,6 +74,12 @@ def planning_policy(model: PlanningModel, cfg: mppi.MPPIConfig,
         return PolicyState(planner, goal), command, info
 
     return policy
+
+
+def restarted_policy_state(cfg: mppi.MPPIConfig, n: int) -> PolicyState:
+    """Batched state [N] a respawned robot restarts from: standing still, no goal yet (NaN; the policy
+    draws one with its GoalSampler)."""
+    return initial_policy_state(cfg, np.full((n, 2), np.nan, np.float32))
 
 
 def initial_policy_state(cfg: mppi.MPPIConfig, goal_world: np.ndarray) -> PolicyState:
@@ -85,7 +93,8 @@ def initial_policy_state(cfg: mppi.MPPIConfig, goal_world: np.ndarray) -> Policy
 @dataclasses.dataclass(frozen=True)
 class LoopResult:
     """records: dict of [N, T+1, ...] arrays as `Simulator.run` returns them (T: ticks run; the loop may
-    stop early). decisions: the policy state each planning event started from, leaves [E, N, ...]."""
+    stop early), `episode` included. decisions: the policy state each planning event started from, leaves
+    [E, N, ...]."""
 
     records: dict[str, np.ndarray]
     decisions: Any
@@ -101,7 +110,9 @@ class ClosedLoop:
     """A per-robot policy (see `planning_policy`) in the loop with a Simulator's envs.
 
     run(...) replans every `replan_ticks` ticks from each env's history buffer and holds the command in
-    between. chunk_events: planning events per compiled scan on the mjx backend.
+    between. chunk_events: planning events per compiled scan on the mjx backend. With a respawn pool, an
+    env that fails or leaves the world restarts there (`Simulator.respawn`) with a fresh history buffer
+    and the policy state `fresh_state` (e.g. `restarted_policy_state`).
     """
 
     def __init__(self, sim: rollout.Simulator, policy: Callable, replan_ticks: int,
@@ -120,7 +131,25 @@ class ClosedLoop:
         self._init_history = jax.jit(jax.vmap(functools.partial(observe.init_history, cfg=obs_cfg)))
         self._push_jit = jax.jit(jax.vmap(observe.push_record))
         self._policy_jit = jax.jit(policy)
+        self._fresh_parts = jax.jit(self._fresh_parts_of)
         self.obs_cfg = obs_cfg
+
+    def _fresh_parts_of(self, record, history, policy_state, restarted, fresh_state):
+        """(history, policy state) with the restarted envs' [N] history started again from their new record
+        and their policy state taken from `fresh_state`."""
+        def pick(old, new):
+            return jnp.where(restarted.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+
+        return (jax.tree.map(pick, history, self._init_history(record)),
+                jax.tree.map(pick, policy_state, fresh_state))
+
+    def _restart(self, terrain, phys, state, history, policy_state, episode, pool, fresh_state):
+        """Respawns the envs that ended (pure JAX on mjx, the physics on the host for MuJoCo C) with a fresh
+        history and policy state. Returns the five updated parts."""
+        phys, state, new_episode = self.sim.respawn(terrain, phys, state, episode, pool)
+        history, policy_state = self._fresh_parts(state.record, history, policy_state, new_episode != episode,
+                                                  fresh_state)
+        return phys, state, history, policy_state, new_episode
 
     def replay(self, params, result: LoopResult, keys: jax.Array, env: int, event: int):
         """Re-runs planning event `event` of env `env` from a finished run: (command [3], PlanInfo).
@@ -136,24 +165,33 @@ class ClosedLoop:
 
     def run(self, qpos: np.ndarray, qvel: np.ndarray, params, policy_state, keys: jax.Array, n_ticks: int,
             stop: Callable[[env_lib.TickRecord], bool] | None = None,
-            progress: Callable[[int], None] | None = None) -> LoopResult:
+            progress: Callable[[int], None] | None = None, respawn: np.ndarray | None = None,
+            fresh_state=None) -> LoopResult:
         """Runs N envs from (qpos [N, nq], qvel [N, nv]) for up to n_ticks ticks.
 
         params: the policy's parameters; policy_state: batched [N, ...]; keys: [N] one PRNG key per env.
         stop(record) -> bool, asked at every planning event with the batched current record: end early
-        (when every episode is over). progress(ticks_done) is called as ticks complete.
+        (when every episode is over). progress(ticks_done) is called as ticks complete. respawn: restart
+        poses [N, K, nq] (`Simulator.spawn_pool`) with fresh_state, the batched policy state restarted envs
+        take; None keeps ended envs frozen (the benchmark's episodes end there).
         """
+        if (respawn is None) != (fresh_state is None):
+            raise ValueError("respawn and fresh_state go together: give both (restart poses and the policy "
+                             "state restarted envs take) or neither")
         sim = self.sim
         phys, state = sim.initial(qpos, qvel)
         history = self._init_history(state.record)
+        restart = None if respawn is None else (jnp.asarray(respawn, jnp.float32), fresh_state)
         run = self._run_mjx if isinstance(sim.backend, MjxBackend) else self._run_host
-        records, commands, decisions = run(phys, state, history, params, policy_state, keys, n_ticks, stop,
-                                           progress)
+        records, commands, decisions, episodes = run(phys, state, history, params, policy_state, keys, n_ticks,
+                                                     stop, progress, restart)
         decisions = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *decisions)
-        return LoopResult(rollout.stack_records(records, np.concatenate(commands)), decisions)
+        return LoopResult(rollout.stack_records(records, np.concatenate(commands), episodes), decisions)
 
-    def _run_host(self, phys, state, history, params, policy_state, keys, n_ticks, stop, progress):
+    def _run_host(self, phys, state, history, params, policy_state, keys, n_ticks, stop, progress, restart):
         records, commands, decisions = [state.record], [], []
+        episode = jnp.zeros(len(keys), jnp.int32)
+        episodes = [np.asarray(episode)]
         command = None
         for tick in range(n_ticks):
             if tick % self.replan_ticks == 0:
@@ -165,49 +203,60 @@ class ClosedLoop:
             phys, state = self.sim.host_tick(phys, state, command)
             history = self._push_jit(history, state.record)
             records.append(state.record)
+            episodes.append(np.asarray(episode))
             commands.append(np.asarray(command)[None])
+            if restart is not None and np.asarray(state.frozen).any():
+                phys, state, history, policy_state, episode = self._restart(
+                    self.sim.terrain, phys, state, history, policy_state, episode, *restart)
             if progress:
                 progress(tick + 1)
-        return records, commands, decisions
+        return records, commands, decisions, episodes
 
-    def _run_mjx(self, phys, state, history, params, policy_state, keys, n_ticks, stop, progress):
+    def _run_mjx(self, phys, state, history, params, policy_state, keys, n_ticks, stop, progress, restart):
         records, commands, decisions = [jax.tree.map(np.asarray, state.record)], [], []
+        episodes = [np.zeros(len(keys), np.int32)]
         n_events = -(-n_ticks // self.replan_ticks)
-        carry = (phys, state, history, policy_state)
+        carry = (phys, state, history, policy_state, jnp.zeros(len(keys), jnp.int32))
         for first in range(0, n_events, self.chunk_events):
             if stop is not None and stop(jax.tree.map(np.asarray, carry[1].record)):
                 break
             events = jnp.arange(first, first + self.chunk_events)
-            carry, (recs, chunk_commands, chunk_decisions) = self._scan_events(
-                params, self.sim.terrain, carry, keys, events)
+            carry, ((recs, eps), chunk_commands, chunk_decisions) = self._scan_events(
+                params, self.sim.terrain, carry, keys, events, restart)
             # recs: [E, R, N, ...] -> ticks in order, clipped at n_ticks.
             ticks = min(n_ticks - first * self.replan_ticks, self.chunk_events * self.replan_ticks)
             recs = jax.tree.map(lambda x: np.asarray(x).reshape((-1,) + x.shape[2:])[:ticks], recs)
             records.extend(jax.tree.map(lambda x, i=i: x[i], recs) for i in range(ticks))
+            episodes.extend(np.asarray(eps).reshape((-1,) + eps.shape[2:])[:ticks])
             commands.append(np.repeat(np.asarray(chunk_commands), self.replan_ticks, axis=0)[:ticks])
             n_decisions = -(-ticks // self.replan_ticks)
             decisions.extend(jax.tree.map(lambda x, i=i: x[i], chunk_decisions) for i in range(n_decisions))
             if progress:
                 progress(first * self.replan_ticks + ticks)
-        return records, commands, decisions
+        return records, commands, decisions, episodes
 
     @functools.cached_property
     def _scan_events(self):
         sim, replan = self.sim, self.replan_ticks
         push = jax.vmap(observe.push_record)
 
-        def tick(terrain, command, carry, _):
-            phys, state, history = carry
+        def tick(terrain, command, restart, carry, _):
+            phys, state, history, policy_state, episode = carry
             phys, state = sim.tick(terrain, phys, state, command)
-            return (phys, state, push(history, state.record)), state.record
+            carry = (phys, state, push(history, state.record), policy_state, episode)
+            out = (state.record, episode)
+            if restart is not None:
+                carry = jax.lax.cond(jnp.any(state.frozen), lambda c: self._restart(terrain, *c, *restart),
+                                     lambda c: c, carry)
+            return carry, out
 
-        def scan_events(params, terrain, carry, keys, events):
+        def scan_events(params, terrain, carry, keys, events, restart):
             def event(carry, e):
-                phys, state, history, policy_state = carry
+                phys, state, history, policy_state, episode = carry
                 new_policy_state, command = self._decide(params, terrain.grid, policy_state, history, keys, e)
-                (phys, state, history), recs = jax.lax.scan(
-                    functools.partial(tick, terrain, command), (phys, state, history), None, length=replan)
-                return (phys, state, history, new_policy_state), (recs, command, policy_state)
+                carry, recs = jax.lax.scan(functools.partial(tick, terrain, command, restart),
+                                           (phys, state, history, new_policy_state, episode), None, length=replan)
+                return carry, (recs, command, policy_state)
             return jax.lax.scan(event, carry, events)
 
         return jax.jit(scan_events)
