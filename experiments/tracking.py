@@ -29,7 +29,7 @@ from fdm_jax.geometry import integrate_velocities
 from fdm_jax.io import emit_json
 from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.robots import get_platform
-from fdm_jax.robots.trot import TrotConfig, _filter_command
+from fdm_jax.robots.trot import TrotConfig, pursued_command
 from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS, Simulator
 from fdm_jax.terrain import build_world
 
@@ -47,7 +47,7 @@ class TrackingArgs:
 def gait_commands(gait: TrotConfig, commands: np.ndarray) -> np.ndarray:
     """[N, T, 3] commands -> the [N, T, 3] commands the trot pursues (envelope + acceleration limit)."""
     def run(cmds):
-        return jax.lax.scan(lambda prev, c: (_filter_command(gait, prev, c),) * 2, jnp.zeros(3), cmds)[1]
+        return jax.lax.scan(lambda prev, c: (pursued_command(gait, prev, c),) * 2, jnp.zeros(3), cmds)[1]
     return np.asarray(jax.jit(jax.vmap(run))(jnp.asarray(commands, jnp.float32)))
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
@@ -37,3 +38,13 @@ def emit_json(obj, path: str | Path | None = None) -> None:
     print(json.dumps(obj, indent=2))
     if path:
         write_json_atomic(path, obj)
+
+
+def png_bytes(fig, dpi: int = 120) -> bytes:
+    """A matplotlib figure rendered by the Agg canvas as PNG bytes."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # only where figures are drawn
+
+    FigureCanvasAgg(fig)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight")
+    return buffer.getvalue()

@@ -11,9 +11,11 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "fdm_jax"
 
-# Bottom to top: a layer may import itself and the layers before it. "core" is the top-level modules
-# (io, blocks, geometry, perf); "cli" is fdm_jax/__main__.py.
-LAYERS = ("core", "terrain", "robots", "sim", "data", "models", "eval", "plan", "train", "cli")
+# Bottom to top: a layer may import itself and the layers of lower rank. train and eval share the top
+# rank below the command line and import neither each other. "core" is the top-level modules (io, blocks,
+# geometry, perf, stats, paper); "cli" is fdm_jax/__main__.py.
+RANK = {"core": 0, "terrain": 1, "robots": 2, "sim": 3, "data": 4, "models": 5, "plan": 6, "train": 7, "eval": 7,
+        "cli": 8}
 
 
 def layer_of(module: str) -> str:
@@ -55,10 +57,11 @@ def import_graph(files=None) -> dict[str, set[str]]:
 def layering_violations(graph: dict[str, set[str]]) -> list[str]:
     bad = []
     for module, imports in sorted(graph.items()):
-        own = LAYERS.index(layer_of(module))
+        own = layer_of(module)
         for target in sorted(imports):
-            if LAYERS.index(layer_of(target)) > own:
-                bad.append(f"{module} ({layer_of(module)}) imports {target} ({layer_of(target)})")
+            other = layer_of(target)
+            if RANK[other] > RANK[own] or (RANK[other] == RANK[own] and other != own):
+                bad.append(f"{module} ({own}) imports {target} ({other})")
     return bad
 
 
@@ -93,16 +96,19 @@ def test_no_import_circle_between_files():
 
 
 def test_the_check_catches_back_arrows_and_circles():
-    """Yesterday's back-arrows (plan -> train, robots -> sim, sim -> data, data -> plan) and a circle."""
+    """Earlier back-arrows (plan -> train, robots -> sim, sim -> data, data -> plan, plan -> eval, and
+    train -> eval across the top rank) and a circle."""
     graph = {
         "fdm_jax.plan.navigate": {"fdm_jax.train.checkpoint"},
         "fdm_jax.robots.trot": {"fdm_jax.sim.sensors"},
         "fdm_jax.sim.rollout": {"fdm_jax.data.commands"},
         "fdm_jax.data.collect": {"fdm_jax.plan.api"},
         "fdm_jax.plan.bench": {"fdm_jax.train.bench"},
+        "fdm_jax.plan.episodes": {"fdm_jax.eval.metrics"},
+        "fdm_jax.train.trainer": {"fdm_jax.eval.metrics"},
         "fdm_jax.geometry": set(),
     }
-    assert len(layering_violations(graph)) == 5
+    assert len(layering_violations(graph)) == 7
     assert import_cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
     assert layering_violations({"fdm_jax.train.cli": {"fdm_jax.plan.driven", "fdm_jax.geometry"}}) == []
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from fdm_jax import stats
 from fdm_jax.eval import metrics
 
 
@@ -31,7 +32,7 @@ def test_failure_scores_on_known_counts():
     # 3 true positives, 1 false positive, 2 false negatives, 4 true negatives.
     predicted = np.array([1, 1, 1, 1, 0, 0, 0, 0, 0, 0], bool)
     actual = np.array([1, 1, 1, 0, 1, 1, 0, 0, 0, 0], bool)
-    scores = metrics.failure_scores(predicted, actual)
+    scores = stats.failure_scores(predicted, actual)
     assert (scores["tp"], scores["fp"], scores["fn"], scores["tn"]) == (3, 1, 2, 4)
     assert scores["precision"] == pytest.approx(0.75)
     assert scores["recall"] == pytest.approx(0.6)
@@ -42,11 +43,11 @@ def test_failure_scores_on_known_counts():
 def test_undefined_scores_are_none():
     never = np.zeros(4, bool)
     some = np.array([1, 0, 0, 0], bool)
-    no_prediction = metrics.failure_scores(never, some)
+    no_prediction = stats.failure_scores(never, some)
     assert no_prediction["precision"] is None
     assert no_prediction["recall"] == 0.0 and no_prediction["f1"] == 0.0
     assert no_prediction["accuracy"] == pytest.approx(0.75)
-    nothing_at_all = metrics.failure_scores(never, never)
+    nothing_at_all = stats.failure_scores(never, never)
     assert nothing_at_all["recall"] is None and nothing_at_all["f1"] is None
     assert nothing_at_all["accuracy"] == 1.0
 
@@ -100,20 +101,20 @@ def test_method_metrics_rejects_empty_and_mismatched_inputs():
 
 
 def test_wilson_interval_matches_the_formula_and_stays_in_0_1():
-    np.testing.assert_allclose(metrics.wilson_interval(7, 16), [0.2310, 0.6682], atol=1e-4)
-    lo, hi = metrics.wilson_interval(0, 16)
+    np.testing.assert_allclose(stats.wilson_interval(7, 16), [0.2310, 0.6682], atol=1e-4)
+    lo, hi = stats.wilson_interval(0, 16)
     assert lo == 0.0 and hi == pytest.approx(0.1936, abs=1e-4)
-    assert metrics.wilson_interval(16, 16)[1] == 1.0 and metrics.wilson_interval(0, 0) is None
+    assert stats.wilson_interval(16, 16)[1] == 1.0 and stats.wilson_interval(0, 0) is None
 
 
 def test_bootstrap_interval_of_a_mean_shrinks_like_one_over_root_n():
     rng = np.random.default_rng(0)
     small, large = rng.normal(1.0, 1.0, 100), rng.normal(1.0, 1.0, 10_000)
-    lo, hi = metrics.bootstrap_interval(len(small), lambda i: float(small[i].mean()))
+    lo, hi = stats.bootstrap_interval(len(small), lambda i: float(small[i].mean()))
     assert lo < small.mean() < hi and hi - lo == pytest.approx(2 * 1.96 / 10, rel=0.25)
-    lo_l, hi_l = metrics.bootstrap_interval(len(large), lambda i: float(large[i].mean()), samples=200)
+    lo_l, hi_l = stats.bootstrap_interval(len(large), lambda i: float(large[i].mean()), samples=200)
     assert (hi_l - lo_l) < (hi - lo) / 5
-    assert metrics.bootstrap_interval(10, lambda i: None) is None  # undefined statistic: no interval
+    assert stats.bootstrap_interval(10, lambda i: None) is None  # undefined statistic: no interval
 
 
 def test_window_kinds_split_by_command_change_turning_and_speed():

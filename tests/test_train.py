@@ -7,10 +7,11 @@ import jax
 import numpy as np
 import pytest
 
-from fdm_jax.eval.metrics import failure_scores, predicted_failing, truly_failing
+from fdm_jax.eval.metrics import predicted_failing, truly_failing
 from fdm_jax.models.const_vel import ConstantVelocityModel
 from fdm_jax.models.fdm import FDMConfig
 from fdm_jax.models import runs
+from fdm_jax.stats import failure_scores
 from fdm_jax.train import checkpoint as ckpt
 from fdm_jax.train.families import get_training_family
 from fdm_jax.train.losses import FDMLossConfig

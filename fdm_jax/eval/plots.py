@@ -7,10 +7,7 @@ global backend is touched. Colours are the paper's (`\\definecolor` in the tex s
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
@@ -36,14 +33,6 @@ METHOD_COLORS = {
 COMPARED_METHODS = ("const_vel", "kim", "fdm")  # the methods of the paper's comparison figures
 COLLISION_COLOR = (0.824, 0.169, 0.149)
 TRUE_PATH_COLOR = "black"
-
-
-def png_bytes(fig: Figure, dpi: int = 120) -> bytes:
-    """The figure rendered by the Agg canvas as PNG bytes."""
-    FigureCanvasAgg(fig)
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight")
-    return buffer.getvalue()
 
 
 def _compared(methods) -> list[str]:

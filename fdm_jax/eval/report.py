@@ -27,8 +27,9 @@ import tyro
 from tqdm import tqdm
 
 from fdm_jax.eval import metrics as metrics_lib
-from fdm_jax.eval import paper, plots
-from fdm_jax.io import write_bytes_atomic, write_json_atomic
+from fdm_jax import paper
+from fdm_jax.eval import plots
+from fdm_jax.io import png_bytes, write_bytes_atomic, write_json_atomic
 from fdm_jax.models.integrate import PREDICTION_DT_S
 
 METHODS_ENV = ("const_vel", "kim", "fdm")  # rows of the paper's table methods_env
@@ -319,7 +320,7 @@ def write_figures(
             world, windows["height_scan"], windows["future_pose"], windows["future_failure"], predictions
         )
     for name, fig in figures.items():
-        write_bytes_atomic(out_dir / name, plots.png_bytes(fig))
+        write_bytes_atomic(out_dir / name, png_bytes(fig))
     return list(figures)
 
 

@@ -1,7 +1,7 @@
 """Planning: a jit-compiled MPPI planner over any planning model (learned FDM, constant velocity, heuristic),
 the closed loop with simulated robots, the navigation benchmark and planner-driven collection.
 
-May import: core, terrain, robots, sim, data, models, eval. Never train.
+May import: core, terrain, robots, sim, data, models. Never train or eval.
 """
 
 from fdm_jax.plan.api import Planner, make_planner

@@ -15,7 +15,7 @@ from typing import Callable
 import jax
 import numpy as np
 
-from fdm_jax.eval.metrics import wilson_interval
+from fdm_jax.stats import wilson_interval
 from fdm_jax.plan import mppi
 from fdm_jax.plan.closed_loop import ClosedLoop, LoopResult, initial_policy_state
 from fdm_jax.plan.model import PlanningModel

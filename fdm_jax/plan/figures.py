@@ -6,9 +6,8 @@ import pathlib
 
 import numpy as np
 
-from fdm_jax.eval.plots import png_bytes
 from fdm_jax.geometry import rotate_2d
-from fdm_jax.io import write_bytes_atomic
+from fdm_jax.io import png_bytes, write_bytes_atomic
 from fdm_jax.plan import mppi
 from fdm_jax.plan.episodes import BenchmarkConfig, EpisodeResults
 from fdm_jax.sim import env as env_lib

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import tqdm
 
-from fdm_jax.eval import paper
+from fdm_jax import paper
 from fdm_jax.io import write_bytes_atomic, write_json_atomic
 from fdm_jax.plan.closed_loop import ClosedLoop, planning_policy
 from fdm_jax.plan.episodes import BenchmarkConfig, EpisodeResults, benchmark_metrics, jittered_goals, run_episodes

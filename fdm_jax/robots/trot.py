@@ -169,7 +169,7 @@ def feasible_command(cfg: TrotConfig, command: jnp.ndarray) -> jnp.ndarray:
     return command * jnp.minimum(turn_scale, 1.0 / jnp.maximum(size, 1.0))
 
 
-def _filter_command(cfg: TrotConfig, previous: jnp.ndarray, command: jnp.ndarray) -> jnp.ndarray:
+def pursued_command(cfg: TrotConfig, previous: jnp.ndarray, command: jnp.ndarray) -> jnp.ndarray:
     """Acceleration-limited feasible command: sudden command jumps otherwise topple the trot."""
     step = jnp.array(cfg.max_accel) * cfg.control_dt
     return previous + jnp.clip(feasible_command(cfg, command) - previous, -step, step)
@@ -330,7 +330,7 @@ def trot_step(cfg: TrotConfig, geometry: QuadrupedGeometry, state: TrotState, qp
     dt = cfg.control_dt
     base, rot, rpy, vel_heading, yaw_rate, ang_vel_base = _base_pose(qpos, qvel)
     base_xy, yaw = base[0:2], rpy[2]
-    cmd = _filter_command(cfg, state.command, command)
+    cmd = pursued_command(cfg, state.command, command)
 
     measured = jnp.concatenate([vel_heading, yaw_rate[None]])
     limit = jnp.array(cfg.velocity_integral_limit)

@@ -20,12 +20,12 @@ import optax
 import tqdm
 from flax import struct
 
-from fdm_jax.eval.metrics import failure_scores
-from fdm_jax.models.fdm import count_params
 from fdm_jax.geometry import integrate_velocities
-from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.models import runs
 from fdm_jax.models.families import check_window_shapes, window_shapes
+from fdm_jax.models.fdm import count_params
+from fdm_jax.models.integrate import PREDICTION_DT_S
+from fdm_jax.stats import failure_scores
 from fdm_jax.train import checkpoint as ckpt
 from fdm_jax.train.augment import AugmentConfig
 from fdm_jax.train.families import TrainingFamily, get_training_family
