@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import pathlib
 import subprocess
 import time
@@ -46,6 +47,11 @@ class Scale:
     epochs: int
     batch_size: int
     scaling: tuple[int, ...] = ()  # training windows of the smaller FDMs of the data-scaling curve
+    # A scaling run trains in batches of `scaling_batch` for at least `scaling_min_steps` optimiser steps, so
+    # a small run is not judged after a dozen steps of 2048; its best-validation checkpoint guards the long
+    # small runs against overfitting.
+    scaling_batch: int = 256
+    scaling_min_steps: int = 400
 
 
 SCALES = {
@@ -108,11 +114,13 @@ def collect(args: ComparisonArgs, stages: Stages, world: str, out: pathlib.Path,
 
 def train(args: ComparisonArgs, scale: Scale, stages: Stages, out: pathlib.Path,
           train_data: tuple[pathlib.Path, ...], model: str, ablation: str = "none",
-          max_windows: int | None = None) -> None:
-    batch_size = scale.batch_size if model == "fdm" else None  # Kim et al. keep their own batch size
+          max_windows: int | None = None, batch_size: int | None = None, epochs: int | None = None) -> None:
+    if batch_size is None and model == "fdm":  # Kim et al. keep their own batch size
+        batch_size = scale.batch_size
     stages.run(f"train {out.name}", _complete(out, "metrics.json"), lambda: train_main(TrainArgs(
-        out=out, data=train_data, model=model, ablation=ablation, preset=_preset(args), epochs=scale.epochs,
-        batch_size=batch_size, seed=args.seed, resume=out.exists(), max_windows=max_windows)))
+        out=out, data=train_data, model=model, ablation=ablation, preset=_preset(args),
+        epochs=epochs or scale.epochs, batch_size=batch_size, seed=args.seed, resume=out.exists(),
+        max_windows=max_windows)))
 
 
 def train_data(args: ComparisonArgs, scale: Scale, stages: Stages) -> tuple[pathlib.Path, ...]:
@@ -138,12 +146,18 @@ def _commit() -> str:
         return "unknown"
 
 
+def scaling_schedule(scale: Scale, windows: int) -> tuple[int, int]:
+    """(batch size, epochs) of the data-scaling run on `windows` windows."""
+    return scale.scaling_batch, max(scale.epochs, math.ceil(scale.scaling_min_steps * scale.scaling_batch / windows))
+
+
 def scaling_curve(args: ComparisonArgs, scale: Scale, stages: Stages, training, tests, full: dict) -> dict:
     """Final error and F1 per world of FDMs trained on about `scale.scaling` windows and on everything."""
     curve = {}
     for size in scale.scaling:
         run = args.out / "runs" / f"fdm_{size}_windows"
-        train(args, scale, stages, run, training, "fdm", max_windows=size)
+        batch_size, epochs = scaling_schedule(scale, size)
+        train(args, scale, stages, run, training, "fdm", max_windows=size, batch_size=batch_size, epochs=epochs)
         report = args.out / "report" / "scaling" / run.name
         stages.run(f"eval {run.name}", _complete(report, "metrics.json"),
                    lambda run=run, report=report: eval_main(EvalArgs(run=(run,), test=tests, out=report,

@@ -20,7 +20,7 @@ def load_experiment(name: str):
 def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
     comparison = load_experiment("comparison")
     tiny = comparison.Scale(train_envs=12, train_seconds=8.0, rounds=2, test_envs=6, test_seconds=8.0, epochs=1,
-                            batch_size=32, scaling=(20,))
+                            batch_size=32, scaling=(20,), scaling_batch=8, scaling_min_steps=6)
     monkeypatch.setitem(comparison.SCALES, "medium", tiny)
     monkeypatch.setattr(comparison, "TEST_WORLDS", ("plane", "2d"))
     args = comparison.ComparisonArgs(out=tmp_path, scale="medium", backend="mujoco", ablations=False)
@@ -31,6 +31,8 @@ def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
     assert lines[0]["train_windows"] < lines[-1]["train_windows"] == metrics["training_windows"]  # rounds add up
     assert metrics["training_windows"] == metrics["scaling"]["fdm"]["training_windows"]
     assert metrics["scaling"]["fdm_20_windows"]["training_windows"] < metrics["training_windows"]
+    small = [json.loads(line) for line in (tmp_path / "runs" / "fdm_20_windows" / "metrics.jsonl").read_text().splitlines()]
+    assert len(small) == comparison.scaling_schedule(tiny, 20)[1] == 3  # 6 steps of 8 on 20 windows: 3 epochs
     fdm = metrics["worlds"]["plane"]["fdm"]
     lo, hi = fdm["final_error_mean_ci95"]
     assert lo <= fdm["final_error_mean"] <= hi
