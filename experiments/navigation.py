@@ -1,5 +1,6 @@
 """The paper's planning benchmark (table "planning_performance"): three planners on nav2d and nav3d,
-plus the risk-term ablation of our planner.
+plus the risk-term ablation of our planner and, from medium scale on, the oracle planner (the simulator as
+the model: the benchmark's upper bound, and which tiles the platform can solve at all).
 
     python experiments/navigation.py --scale demo   --out out          # after experiments/comparison.py (make navigate)
     python experiments/navigation.py --scale medium --out out/medium   # 32 episodes per planner and world
@@ -18,11 +19,14 @@ from typing import Literal
 
 import tyro
 
-from fdm_jax.plan.navigate import NavigateArgs, navigate_main, read_metrics, report_table
+from fdm_jax.plan.navigate import NavigateArgs, kind_table, navigate_main, read_metrics, report_table
+from fdm_jax.plan.planners import LEARNED
 
 WORLDS = ("nav2d", "nav3d")
 PLANNERS = ("fdm", "kim", "heuristic")
 EPISODES = {"demo": 6, "medium": 32, "paper": 80}
+# The oracle simulates every candidate: about 20 CPU-minutes per 32 episodes, too slow for the demo.
+WITH_ORACLE = {"demo": False, "medium": True, "paper": True}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,17 +40,20 @@ class NavigationArgs:
 def run_navigation(args: NavigationArgs) -> dict:
     out = args.out / "navigation"
     episodes = EPISODES[args.scale]
+    planners = PLANNERS + (("oracle",) if WITH_ORACLE[args.scale] else ())
     for world in WORLDS:
-        for planner in PLANNERS:
+        for planner in planners:
             done = read_metrics(out / "metrics.json").get("worlds", {}).get(world, {})
             if planner in done:
                 continue
-            run = None if planner == "heuristic" else args.out / "runs" / planner
+            run = args.out / "runs" / planner if planner in LEARNED else None
             navigate_main(NavigateArgs(world=world, planner=planner, out=out, run=run, episodes=episodes,
-                                       batch_envs=episodes, backend=args.backend, seed=args.seed,
+                                       batch_envs=episodes,
+                                       backend="mujoco" if planner == "oracle" else args.backend, seed=args.seed,
                                        risk_ablation=planner == "fdm", progress=False))
     metrics = read_metrics(out / "metrics.json")
     print(report_table(metrics))
+    print(kind_table(metrics))
     return metrics
 
 

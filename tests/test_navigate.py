@@ -162,6 +162,7 @@ def test_episode_results_and_metrics_on_constructed_episodes():
     np.testing.assert_allclose(results.path_length, [76 * 0.02, 40 * 0.02, 0.0, 76 * 0.02], atol=1e-6)
     metrics = E.benchmark_metrics(results)
     assert metrics["episodes"] == 4 and metrics["success_rate"] == 0.25
+    assert metrics["failure_rate"] == 0.5 and metrics["timeout_rate"] == 0.25
     assert metrics["mpl_success"] == pytest.approx(1.52) and metrics["mpt_success"] == pytest.approx(1.52)
     assert metrics["mpl_all"] == pytest.approx((1.52 + 0.8 + 0.0 + 1.52) / 4)
     assert metrics["mpt_all"] == pytest.approx((1.52 + 0.8 + 20.0 + 1.52) / 4)
@@ -273,3 +274,17 @@ def test_closed_loop_respawns_ended_envs_with_a_fresh_policy_state(backend):
         assert rec["pos_world"][env, -1, 0] > -3.4  # walked on from the restart
     # The policy state restarted from `fresh`: its event count went negative at the restart.
     assert np.all(np.asarray(result.decisions["events"])[-1] < 0)
+
+
+def test_report_counts_success_by_tile_kind_and_on_the_tiles_the_oracle_solved():
+    assert N.tile_label("stairs", 0.15) == "stairs < 0.2 m" and N.tile_label("ramp", 40.0) == "ramp >= 35 deg"
+    assert N.tile_label("pillars", 3.0) == "pillars"
+    episodes = {"kinds": ["stairs", "stairs", "ramp"], "params": [0.15, 0.35, 20.0]}
+    row = dict.fromkeys(N.METRIC_KEYS, 0.5) | {"success_ci95": None, "episodes": 3}
+    metrics = {"worlds": {"nav3d": {"fdm": row, "oracle": row}},
+               "runs": {"nav3d": {"fdm": episodes | {"success": [True, False, True]},
+                                  "oracle": episodes | {"success": [True, True, False]}}}}
+    table = N.report_table(metrics)
+    assert "| nav3d | fdm | 3 | 50.0 | 73.8 | 1/2 | 50.0 | 50.0 |" in table  # 1 of the oracle's 2 tiles
+    kinds = N.kind_table(metrics)
+    assert "| stairs >= 0.3 m | 0/1 | 1/1 |" in kinds and "| ramp < 25 deg | 1/1 | 0/1 |" in kinds

@@ -110,16 +110,22 @@ class ClosedLoop:
     """A per-robot policy (see `planning_policy`) in the loop with a Simulator's envs.
 
     run(...) replans every `replan_ticks` ticks from each env's history buffer and holds the command in
-    between. chunk_events: planning events per compiled scan on the mjx backend. With a respawn pool, an
+    between. chunk_events: planning events per compiled scan on the mjx backend. on_decide(phys, state),
+    host backend only, is called with the envs' true states before each planning event (the oracle planner
+    plans from them). With a respawn pool, an
     env that fails or leaves the world restarts there (`Simulator.respawn`) with a fresh history buffer
     and the policy state `fresh_state` (e.g. `restarted_policy_state`).
     """
 
     def __init__(self, sim: rollout.Simulator, policy: Callable, replan_ticks: int,
-                 obs_cfg: observe.ObservationConfig = observe.ObservationConfig(), chunk_events: int = 50):
+                 obs_cfg: observe.ObservationConfig = observe.ObservationConfig(), chunk_events: int = 50,
+                 on_decide: Callable[[Any, env_lib.EnvState], None] | None = None):
         if replan_ticks < 1:
             raise ValueError(f"replan_ticks = {replan_ticks}: replan every 1 or more control ticks")
+        if on_decide is not None and isinstance(sim.backend, MjxBackend):
+            raise ValueError("on_decide runs on the host before each planning event: use the mujoco backend")
         self.sim, self.policy, self.replan_ticks, self.chunk_events = sim, policy, replan_ticks, chunk_events
+        self.on_decide = on_decide
         batched = jax.vmap(policy, in_axes=(None, None, 0, 0, 0))
 
         def decide(params, grid, state, history, keys, event):
@@ -198,6 +204,8 @@ class ClosedLoop:
                 if stop is not None and stop(jax.tree.map(np.asarray, state.record)):
                     break
                 decisions.append(policy_state)
+                if self.on_decide is not None:
+                    self.on_decide(phys, state)
                 policy_state, command = self._decide_jit(params, self.sim.terrain.grid, policy_state, history,
                                                          keys, tick // self.replan_ticks)
             phys, state = self.sim.host_tick(phys, state, command)

@@ -27,7 +27,8 @@ class BenchmarkConfig:
     """The episodes (docs/reference.md, Planner (MPPI): Benchmark).
 
     goal_jitter_m: (x, y) half-widths of the uniform jitter of each goal, m. success_radius_m: arrival
-    distance to the goal. timeout_s: episode length. replan_ticks: control ticks per planning event (10 Hz).
+    distance to the goal. timeout_s: episode length. replan_ticks: control ticks per planning event (10 Hz;
+    the oracle planner replans at its own rate).
     """
 
     goal_jitter_m: tuple[float, float] = (0.4, 0.1)
@@ -83,8 +84,9 @@ def episode_results(records: dict[str, np.ndarray], goal_world: np.ndarray, cfg:
 
 
 def benchmark_metrics(results: EpisodeResults) -> dict:
-    """Success rate (with its 95 % Wilson interval) and mean path length (m) / time (s) over successful and
-    over all episodes (the paper's MPL and MPT); None where there is no successful episode."""
+    """Success rate (with its 95 % Wilson interval), failure and time-out rates, and mean path length (m) /
+    time (s) over successful and over all episodes (the paper's MPL and MPT); None where there is no
+    successful episode."""
     def mean(values):
         return float(np.mean(values)) if len(values) else None
 
@@ -92,6 +94,8 @@ def benchmark_metrics(results: EpisodeResults) -> dict:
     return {
         "success_rate": mean(ok.astype(float)),
         "success_ci95": wilson_interval(int(ok.sum()), int(len(ok))),
+        "failure_rate": mean(results.failed.astype(float)),
+        "timeout_rate": mean((~ok & ~results.failed).astype(float)),
         "mpl_success": mean(results.path_length[ok]),
         "mpl_all": mean(results.path_length),
         "mpt_success": mean(results.path_time[ok]),

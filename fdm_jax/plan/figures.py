@@ -71,16 +71,19 @@ def plot_events(n_ticks: int, replan_ticks: int, count: int = 3) -> list[int]:
 
 
 def plot_episode(out: pathlib.Path, world: World, world_name: str, row: str, loop, params, loop_result, keys,
-                 env: int, goal: np.ndarray, kind: str, results: EpisodeResults, cfg: BenchmarkConfig) -> str:
-    """Draws episode `env` of a finished batch (replaying a few planning events for their candidates)
-    and writes it as a PNG under `out`; returns the file name."""
+                 env: int, goal: np.ndarray, kind: str, results: EpisodeResults, cfg: BenchmarkConfig,
+                 candidates: bool = True) -> str:
+    """Draws episode `env` of a finished batch and writes it as a PNG under `out`; returns the file name.
+
+    candidates: also draw the candidates of a few planning events, replayed from the records (a planner
+    that plans from the true simulator state, the oracle, cannot be replayed: its path only)."""
     records = loop_result.records
     xy = records["pos_world"][env, :, :2]
     end = int(round(results.path_time[env] / env_lib.CONTROL_DT))
     events = []
-    for event in plot_events(end, cfg.replan_ticks):
+    for event in plot_events(end, loop.replan_ticks) if candidates else ():
         _, info = loop.replay(params, loop_result, keys, env, event)
-        tick = event * cfg.replan_ticks
+        tick = event * loop.replan_ticks
         paths = candidate_paths_world(info, xy[tick], float(records["yaw"][env, tick]))
         events.append((paths, np.asarray(info.rewards.reward)))
     outcome = "success" if results.success[env] else ("failure" if results.failed[env] else "time-out")

@@ -1,9 +1,11 @@
 """`python -m fdm_jax navigate`: the closed-loop navigation benchmark (paper, Planning Performance).
 
 Episodes (`fdm_jax.plan.episodes`) of a planner (`fdm_jax.plan.planners`) in the loop with simulated
-robots (`fdm_jax.plan.closed_loop`), batched. Outputs in --out: metrics.json ({"worlds": {W: {PLANNER:
-{success_rate, mpl_success, mpl_all, mpt_success, mpt_all, episodes}}}, "runs": ...; results of earlier
-calls with other worlds or planners are kept), report.md (the table), and PNGs of a few episodes
+robots (`fdm_jax.plan.closed_loop`), batched. Outputs in --out: metrics.json ({"worlds": {W: {ROW:
+{success_rate, success_ci95, failure_rate, timeout_rate, mpl_success, mpl_all, mpt_success, mpt_all,
+episodes}}}, "runs": {W: {ROW: per-episode tile kinds, sizes and outcomes, settings}}; results of earlier
+calls with other worlds or planners are kept), report.md (the table, with success on the tiles the oracle
+solved where an oracle row exists, and successes by tile kind), and PNGs of a few episodes
 (`fdm_jax.plan.figures`): the executed path and, at a few planning events, the sampled candidates
 coloured by reward over the height map.
 """
@@ -26,7 +28,7 @@ from fdm_jax.io import write_bytes_atomic, write_json_atomic
 from fdm_jax.plan.closed_loop import ClosedLoop, planning_policy
 from fdm_jax.plan.episodes import BenchmarkConfig, EpisodeResults, benchmark_metrics, jittered_goals, run_episodes
 from fdm_jax.plan.figures import plot_episode
-from fdm_jax.plan.planners import PLANNERS, load_planner, without_risk
+from fdm_jax.plan.planners import LEARNED, PLANNERS, load_planner, planner_platform, without_risk
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.sim import rollout
 from fdm_jax.sim.backends import BACKEND_NAMES
@@ -34,7 +36,8 @@ from fdm_jax.terrain import WorldConfig, build_nav_world
 from fdm_jax.terrain.worlds import NAV_KINDS
 
 NO_RISK_SUFFIX = "_no_risk"
-METRIC_KEYS = ("success_rate", "success_ci95", "mpl_success", "mpl_all", "mpt_success", "mpt_all", "episodes")
+METRIC_KEYS = ("success_rate", "success_ci95", "failure_rate", "timeout_rate", "mpl_success", "mpl_all",
+               "mpt_success", "mpt_all", "episodes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,7 +47,8 @@ class NavigateArgs:
     world: str
     """Planning world: nav2d (pillars, box, cylinder, wall, cross) or nav3d (ramps, stairs)."""
     planner: str
-    """fdm or kim (the model of --run), or heuristic (constant velocity on a traversability map)."""
+    """fdm or kim (the model of --run), heuristic (constant velocity on a traversability map) or oracle (the
+    simulator itself as the model: the benchmark's upper bound; mujoco backend)."""
     out: pathlib.Path
     """Output directory (metrics.json, report.md, PNGs); results for other worlds/planners there are kept."""
     run: pathlib.Path | None = None
@@ -54,13 +58,17 @@ class NavigateArgs:
     batch_envs: int = 16
     """Episodes simulated at once."""
     platform: str | None = None
-    """Robot platform (default: the run's for fdm and kim, quadruped for heuristic)."""
+    """Robot platform (default: the run's for fdm and kim, quadruped for heuristic and oracle)."""
     backend: str = "auto"
     """Physics backend; auto: mjx on an accelerator, mujoco on a CPU."""
     seed: int = 0
     """Seeds the world, the goal jitter and the planners' sampling."""
     risk_ablation: bool = False
     """Also run the planner with lambda_risk = 0 (row PLANNER_no_risk)."""
+    replan_ticks: int | None = None
+    """Control ticks (20 ms) between planning events; default 5 (10 Hz), the oracle 25 (2 Hz)."""
+    row: str | None = None
+    """Name of the planner's row in metrics.json (default: the planner's name)."""
     plot_episodes: int = 3
     """Episodes drawn as PNGs (with candidates at a few planning events)."""
     progress: bool = True
@@ -73,15 +81,17 @@ def check_args(args: NavigateArgs) -> None:
                         ("backend", BACKEND_NAMES)):
         if not (name == "platform" and args.platform is None) and getattr(args, name) not in valid:
             raise ValueError(f"unknown {name} {getattr(args, name)!r}; valid: {', '.join(valid)}")
-    for name in ("episodes", "batch_envs"):
+    for name in ("episodes", "batch_envs", "replan_ticks"):
         value = getattr(args, name)
+        if name == "replan_ticks" and value is None:
+            continue
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
     if args.plot_episodes < 0:
         raise ValueError(f"--plot-episodes must be >= 0, got {args.plot_episodes}")
-    if args.planner == "heuristic" and args.run is not None:
-        raise ValueError("--planner heuristic uses no model; leave out --run")
-    if args.planner != "heuristic" and args.run is None:
+    if args.planner not in LEARNED and args.run is not None:
+        raise ValueError(f"--planner {args.planner} uses no trained model; leave out --run")
+    if args.planner in LEARNED and args.run is None:
         raise ValueError(f"--planner {args.planner} needs --run RUN_DIR (a training run of the {args.planner} model)")
 
 
@@ -99,40 +109,100 @@ def _fmt(value, digits: int = 2) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
+# Stairs (step height, m) and ramps (slope, deg) are reported in three bins of their size.
+SIZE_BINS = {"stairs": ((0.2, 0.3), "m"), "ramp": ((25.0, 35.0), "deg")}
+
+
+def tile_label(kind: str, param: float) -> str:
+    """A tile's row in the by-kind table: its obstacle; stairs and ramps binned by step height / slope."""
+    if kind not in SIZE_BINS:
+        return kind
+    (low, high), unit = SIZE_BINS[kind]
+    size = "< %g" % low if param < low else ("< %g" % high if param < high else ">= %g" % high)
+    return f"{kind} {size} {unit}"
+
+
+def solvable_tiles(runs: dict) -> list[bool] | None:
+    """Per episode of a world: whether the oracle planner reached the goal (one try each), or None without
+    an oracle row. The oracle simulates every candidate with the real gait and physics, so a tile it does
+    not solve is taken as beyond the platform (a single try: an unlucky sample can misjudge a hard tile)."""
+    oracle = runs.get("oracle")
+    return None if oracle is None else list(oracle["success"])
+
+
+def _solvable_success(runs: dict, row: str) -> str:
+    """'k/n' successes of a row on the tiles the oracle solved ('-' without an oracle row)."""
+    solvable, episodes = solvable_tiles(runs), runs.get(row)
+    if solvable is None or episodes is None or len(episodes["success"]) != len(solvable):
+        return "-"
+    hits = [ok for ok, can in zip(episodes["success"], solvable) if can]
+    return f"{sum(hits)}/{len(hits)}"
+
+
 def report_table(metrics: dict) -> str:
-    """The paper's table (success %, MPL and MPT over successful and all episodes) as markdown."""
-    lines = ["| world | planner | episodes | success (%) [95 % Wilson] | paper (%) | MPL suc. (m) | MPL all (m) | "
-             "MPT suc. (s) | MPT all (s) |", "|---|---|---|---|---|---|---|---|---|"]
+    """The paper's table (success %, MPL and MPT over successful and all episodes) with failure and time-out
+    rates and success on the tiles the oracle solved, as markdown."""
+    lines = ["| world | planner | episodes | success (%) [95 % Wilson] | paper (%) | on solvable tiles | "
+             "failed (%) | timed out (%) | MPL suc. (m) | MPL all (m) | MPT suc. (s) | MPT all (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for world, planners in sorted(metrics["worlds"].items()):
+        runs = metrics.get("runs", {}).get(world, {})
         for planner, m in sorted(planners.items()):
             rate = None if m["success_rate"] is None else 100 * m["success_rate"]
             ci = m.get("success_ci95")
             interval = "" if not ci else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+            failed, timed_out = (None if m.get(k) is None else 100 * m[k] for k in ("failure_rate", "timeout_rate"))
             lines.append(f"| {world} | {planner} | {m['episodes']} | {_fmt(rate, 1)}{interval} | "
-                         f"{paper.success(world, planner)} | {_fmt(m['mpl_success'])} | "
+                         f"{paper.success(world, planner)} | {_solvable_success(runs, planner)} | "
+                         f"{_fmt(failed, 1)} | {_fmt(timed_out, 1)} | {_fmt(m['mpl_success'])} | "
                          f"{_fmt(m['mpl_all'])} | {_fmt(m['mpt_success'])} | {_fmt(m['mpt_all'])} |")
     return "\n".join(lines)
+
+
+def kind_table(metrics: dict) -> str:
+    """Successes per tile kind (stairs and ramps by size) and planner, 'k/n', per world, as markdown."""
+    tables = []
+    for world, runs in sorted(metrics.get("runs", {}).items()):
+        rows = sorted(r for r, run in runs.items() if "params" in run)
+        if not rows:
+            continue
+        counts: dict[str, dict[str, list[int]]] = {}
+        for row in rows:
+            run = runs[row]
+            for kind, param, ok in zip(run["kinds"], run["params"], run["success"]):
+                hits = counts.setdefault(tile_label(kind, param), {}).setdefault(row, [0, 0])
+                hits[0] += int(ok)
+                hits[1] += 1
+        lines = [f"| {world} tile | " + " | ".join(rows) + " |", "|---" * (len(rows) + 1) + "|"]
+        for label in sorted(counts):
+            cells = ["-" if r not in counts[label] else "%d/%d" % tuple(counts[label][r]) for r in rows]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        tables.append("\n".join(lines))
+    return "\n\n".join(tables)
 
 
 def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> dict:
     """Runs the benchmark (module docstring); writes and returns metrics.json's content."""
     check_args(args)
-    model, mppi_cfg, platform = load_planner(args.planner, args.run, args.platform)
+    platform = planner_platform(args.planner, args.run, args.platform)
     side = math.ceil(math.sqrt(args.episodes))
     world, tiles = build_nav_world(args.world, args.seed, WorldConfig(nav_tiles_per_side=side))
     n = args.episodes
     goals = jittered_goals(tiles.goal_xy[:n], np.random.default_rng(args.seed), cfg)
     sim = rollout.Simulator(platform, world, args.backend)
+    planner = load_planner(args.planner, args.run, sim)
+    model, mppi_cfg = planner.model, planner.mppi
+    replan_ticks = args.replan_ticks or planner.replan_ticks or cfg.replan_ticks
     base_key = jax.random.key(args.seed)
     keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.arange(n))
-    rows = {args.planner: mppi_cfg}
+    rows = {args.row or args.planner: mppi_cfg}
     if args.risk_ablation:
-        rows[args.planner + NO_RISK_SUFFIX] = without_risk(mppi_cfg)
+        rows[(args.row or args.planner) + NO_RISK_SUFFIX] = without_risk(mppi_cfg)
     out = pathlib.Path(args.out)
     metrics = read_metrics(out / "metrics.json")
     figures = []
     for row, row_cfg in rows.items():
-        loop = ClosedLoop(sim, planning_policy(model, row_cfg), cfg.replan_ticks)
+        loop = ClosedLoop(sim, planning_policy(model, row_cfg), replan_ticks, on_decide=planner.on_decide)
         started = time.perf_counter()
         parts, first = [], None
         with tqdm.tqdm(total=n * cfg.timeout_s, unit="sim-s", desc=f"navigate {args.world}/{row}",
@@ -149,14 +219,21 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
         metrics["worlds"].setdefault(args.world, {})[row] = benchmark_metrics(results)
         metrics["runs"].setdefault(args.world, {})[row] = {
             "platform": platform, "backend": sim.backend.name, "seed": args.seed, "wall_s": round(wall_s, 2),
+            "planner": args.planner, "population": row_cfg.population, "iterations": row_cfg.iterations,
+            "replan_ticks": replan_ticks,
             "run": None if args.run is None else str(args.run), "kinds": list(tiles.kind[:n]),
+            "params": [float(p) for p in tiles.param[:n]],
             "success": results.success.tolist(), "failed": results.failed.tolist()}
         for env in range(min(args.plot_episodes, len(first.records["pos_world"]))):
             figures.append(plot_episode(out, world, args.world, row, loop, model.params, first, keys, env,
-                                         goals[env], tiles.kind[env], results, cfg))
+                                         goals[env], tiles.kind[env], results, cfg,
+                                         candidates=planner.on_decide is None))
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "metrics.json", metrics)
-    report = ["# Navigation benchmark", "", report_table(metrics), ""] + [f"![{name}]({name})" for name in figures]
+    report = ["# Navigation benchmark", "", report_table(metrics), "", "## Success by tile kind", "",
+              kind_table(metrics), ""]
+    # Every planner's figures, this call's and earlier calls' (each call adds its rows to the same report).
+    report += [f"![{p.name}]({p.name})" for p in sorted(out.glob("episode_*.png"))]
     write_bytes_atomic(out / "report.md", ("\n".join(report) + "\n").encode())
     print(report_table(metrics))
     print(f"wrote {out / 'metrics.json'}, {out / 'report.md'} and {len(figures)} plots")

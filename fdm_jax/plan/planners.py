@@ -1,16 +1,33 @@
-"""The benchmark's planners by name: a planning model and its MPPI settings, from a trained run or built in."""
+"""The benchmark's planners by name: a planning model, its MPPI settings and its replanning rate, from a
+trained run (fdm, kim), built in (heuristic) or the simulator itself (oracle)."""
 
 from __future__ import annotations
 
 import dataclasses
 import pathlib
+from typing import Callable
 
-from fdm_jax.models.runs import load_model
+from fdm_jax.models.runs import load_model, read_run_meta
 from fdm_jax.plan import mppi
 from fdm_jax.plan.heuristic import heuristic_mppi_config, heuristic_model
 from fdm_jax.plan.model import PlanningModel, planning_model
+from fdm_jax.plan.oracle import ORACLE_REPLAN_TICKS, SimulatorOracle, oracle_mppi_config
+from fdm_jax.sim.rollout import Simulator
 
-PLANNERS = ("fdm", "kim", "heuristic")
+PLANNERS = ("fdm", "kim", "heuristic", "oracle")
+LEARNED = ("fdm", "kim")
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchmarkPlanner:
+    """model and mppi: what plans; replan_ticks: control ticks between planning events (None: the
+    benchmark's 10 Hz); on_decide: the hook `ClosedLoop` calls with the true states before each event (the
+    oracle's), or None."""
+
+    model: PlanningModel
+    mppi: mppi.MPPIConfig
+    replan_ticks: int | None = None
+    on_decide: Callable | None = None
 
 
 def kim_mppi_config(base: mppi.MPPIConfig) -> mppi.MPPIConfig:
@@ -25,23 +42,32 @@ def without_risk(cfg: mppi.MPPIConfig) -> mppi.MPPIConfig:
     return dataclasses.replace(cfg, rewards=dataclasses.replace(cfg.rewards, risk_weight=0.0))
 
 
-def load_planner(planner: str, run: pathlib.Path | None,
-                 platform: str | None = None) -> tuple[PlanningModel, mppi.MPPIConfig, str]:
-    """(planning model, MPPI config, platform) of a benchmark planner.
+def planner_platform(planner: str, run: pathlib.Path | None, platform: str | None = None) -> str:
+    """The platform a benchmark planner drives: a learned model's own (`platform`, if given, must match
+    it); `platform` or the quadruped for the heuristic and the oracle."""
+    if planner not in LEARNED:
+        return platform or "quadruped"
+    trained_for = read_run_meta(run)["platform"]
+    if platform is not None and trained_for != platform:
+        raise ValueError(f"--run {run} was trained on platform {trained_for!r}, not --platform {platform!r}")
+    return trained_for
 
-    heuristic: the constant-velocity traversability baseline on `platform` (default quadruped); fdm, kim:
-    the model of the training run `run` on the platform it was trained for (`platform`, if given, must
-    match it).
+
+def load_planner(planner: str, run: pathlib.Path | None, sim: Simulator) -> BenchmarkPlanner:
+    """The benchmark planner `planner` for the episodes of `sim` (its platform from `planner_platform`).
+
+    heuristic: constant velocity on a traversability map; fdm, kim: the model of the training run `run`;
+    oracle: MPPI over the simulator itself (`fdm_jax.plan.oracle`), replanning every 0.5 s.
     """
+    base = mppi.MPPIConfig.for_platform(sim.platform.name)
     if planner == "heuristic":
-        platform = platform or "quadruped"
-        return heuristic_model(), heuristic_mppi_config(mppi.MPPIConfig.for_platform(platform)), platform
-    trained = load_model(run)
+        return BenchmarkPlanner(heuristic_model(), heuristic_mppi_config(base))
+    if planner == "oracle":
+        oracle = SimulatorOracle(sim)
+        return BenchmarkPlanner(oracle.planning_model(), oracle_mppi_config(base), ORACLE_REPLAN_TICKS,
+                                oracle.set_truth)
+    trained = load_model(run, platform=sim.platform.name)
     if trained.family.name != planner:
         raise ValueError(f"--run {run} holds a {trained.family.name!r} model, not {planner!r}; "
                          f"pass --planner {trained.family.name} or a run of the {planner} model")
-    if platform is not None and trained.platform != platform:
-        raise ValueError(f"--run {run} was trained on platform {trained.platform!r}, not --platform {platform!r}")
-    platform = trained.platform
-    base = mppi.MPPIConfig.for_platform(platform)
-    return planning_model(trained), (base if planner == "fdm" else kim_mppi_config(base)), platform
+    return BenchmarkPlanner(planning_model(trained), base if planner == "fdm" else kim_mppi_config(base))
