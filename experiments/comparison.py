@@ -28,7 +28,9 @@ import tyro
 
 from fdm_jax.data.collect import CollectArgs, collect_main
 from fdm_jax.eval.report import EvalArgs, eval_main
-from fdm_jax.io import write_json_atomic
+from fdm_jax.eval.plots import training_curves_figure
+from fdm_jax.io import png_bytes, write_bytes_atomic, write_json_atomic
+from fdm_jax.models.runs import read_history
 from fdm_jax.train.cli import TrainArgs, train_main
 
 TEST_WORLDS = ("plane", "2d", "2d3d", "3d")
@@ -171,13 +173,15 @@ def scaling_curve(args: ComparisonArgs, scale: Scale, stages: Stages, training, 
                                for w in m["worlds"]}}
              for name, m in curve.items()}
     write_json_atomic(args.out / "report" / "scaling.json", table)
+    histories = {f"{row['training_windows']:,} windows": read_history(args.out / "runs" / name)
+                 for name, row in table.items()}
+    write_bytes_atomic(args.out / "report" / "scaling_curves.png", png_bytes(training_curves_figure(histories)))
     return table
 
 
 def _training_windows(run: pathlib.Path) -> int:
     """Training windows of a finished run (its last metrics line)."""
-    lines = (run / "metrics.jsonl").read_text().splitlines()
-    return int(json.loads(lines[-1])["train_windows"])
+    return int(read_history(run)[-1]["train_windows"])
 
 
 def run_comparison(args: ComparisonArgs) -> dict:

@@ -33,6 +33,7 @@ def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
     assert metrics["scaling"]["fdm_20_windows"]["training_windows"] < metrics["training_windows"]
     small = [json.loads(line) for line in (tmp_path / "runs" / "fdm_20_windows" / "metrics.jsonl").read_text().splitlines()]
     assert len(small) == comparison.scaling_schedule(tiny, 20)[1] == 3  # 6 steps of 8 on 20 windows: 3 epochs
+    assert (tmp_path / "report" / "scaling_curves.png").read_bytes()[:4] == b"\x89PNG"
     fdm = metrics["worlds"]["plane"]["fdm"]
     lo, hi = fdm["final_error_mean_ci95"]
     assert lo <= fdm["final_error_mean"] <= hi

@@ -92,6 +92,11 @@ def models(collections):
 def built_report(collections, models, tmp_path_factory):
     test_dirs, _ = collections
     runs = {tmp_path_factory.mktemp(f"run_{name}"): (name, model) for name, model in models.items()}
+    # The FDM run's log: two rounds of two epochs (the training curves figure).
+    fdm_run = next(path for path, (name, _) in runs.items() if name == "fdm")
+    lines = [{"epoch": e, "round": (e - 1) // 2, "train_loss": 5.0 / e, "val_loss": 6.0 / e, "val_f1": 0.5 + 0.1 * e,
+              "val_final_error_m": 1.0 / e, "val_const_vel_final_error_m": 1.4} for e in range(1, 5)]
+    (fdm_run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
     out = tmp_path_factory.mktemp("report")
     args = report.EvalArgs(run=tuple(runs), test=tuple(test_dirs), out=out, batch_size=BATCH_SIZE,
                            examples_per_world=3)
@@ -157,7 +162,8 @@ def test_report_md_has_both_paper_tables(built_report):
 def test_every_figure_is_a_readable_png(built_report):
     out, _ = built_report
     names = sorted(p.name for p in out.glob("*.png"))
-    assert names == ["final_error_split.png", "paths_2d.png", "paths_plane.png", "step_error.png"]
+    assert names == ["final_error_split.png", "paths_2d.png", "paths_plane.png", "step_error.png",
+                     "training_curves.png"]
     text = (out / "report.md").read_text()
     for name in names:
         path = out / name

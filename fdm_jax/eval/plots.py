@@ -52,24 +52,65 @@ def step_error_figure(errors: dict[str, dict[str, np.ndarray]], dt_s: float) -> 
       dt_s: seconds per prediction step.
 
     Returns:
-      a figure with the mean per step as a line and mean +- std (clipped at 0) as a band.
+      a figure with the median per step as a line and the interquartile range as a band (errors are
+      skewed by the few failing windows: a +- std band of every method overlaps the others').
     """
     fig, axes = _world_axes(len(errors))
     for ax, (world, per_method) in zip(axes, errors.items()):
         for method in _compared(per_method):
             err = np.asarray(per_method[method])
             t = dt_s * np.arange(1, err.shape[1] + 1)
-            mean, std = err.mean(axis=0), err.std(axis=0)
+            q1, median, q3 = np.percentile(err, [25, 50, 75], axis=0)
             color = METHOD_COLORS[method]
-            ax.plot(t, mean, marker="o", ms=3, color=color, label=METHOD_LABELS[method])
-            ax.fill_between(t, np.maximum(mean - std, 0.0), mean + std, color=color, alpha=0.2, lw=0)
+            ax.plot(t, median, marker="o", ms=3, color=color, label=METHOD_LABELS[method])
+            ax.fill_between(t, q1, q3, color=color, alpha=0.2, lw=0)
         ax.set_title(world)
         ax.set_xlabel("prediction time (s)")
         ax.set_ylabel("position error (m)")
         ax.set_ylim(bottom=0.0)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper left", fontsize="small")
-    fig.suptitle("Position error over the prediction horizon (line: mean, band: +- 1 std)")
+    fig.suptitle("Position error over the prediction horizon (line: median, band: interquartile range)")
+    return fig
+
+
+def training_curves_figure(histories: dict[str, list[dict]]) -> Figure:
+    """Per-epoch curves of training runs: loss (training solid, validation dashed), validation final-step
+    error (constant velocity dotted) and validation F1.
+
+    Args:
+      histories: run label -> its metrics.jsonl lines (`fdm_jax.models.runs.read_history`); lines without
+        a validation loss are drawn without it. Rounds of a collect-then-train run are marked by ticks.
+    """
+    fig = Figure(figsize=(13.0, 3.6), layout="constrained")
+    loss_ax, error_ax, f1_ax = fig.subplots(1, 3)
+    colors = iter(["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:gray"])
+    for label, lines in histories.items():
+        if not lines:
+            continue
+        color = METHOD_COLORS.get(label, None) or next(colors)
+        epochs = np.array([line["epoch"] for line in lines])
+
+        def series(key):
+            return np.array([line.get(key) for line in lines], float)  # a missing value (None) -> NaN, a gap
+
+        loss_ax.plot(epochs, series("train_loss"), color=color, label=f"{label} training")
+        loss_ax.plot(epochs, series("val_loss"), color=color, ls="--", label=f"{label} validation")
+        error_ax.plot(epochs, series("val_final_error_m"), color=color, marker="o", ms=2, label=label)
+        f1_ax.plot(epochs, series("val_f1"), color=color, marker="o", ms=2, label=label)
+        rounds = np.array([line.get("round", 0) for line in lines])
+        for epoch in epochs[1:][np.diff(rounds) > 0]:
+            for ax in (loss_ax, error_ax, f1_ax):
+                ax.axvline(epoch - 0.5, color=color, lw=0.5, alpha=0.4)
+    const_vel = [line.get("val_const_vel_final_error_m") for lines in histories.values() for line in lines[:1]]
+    if const_vel and const_vel[0] is not None:
+        error_ax.axhline(const_vel[0], color=METHOD_COLORS["const_vel"], ls=":", label="const vel")
+    for ax, title in ((loss_ax, "loss"), (error_ax, "validation final-step error (m)"), (f1_ax, "validation F1")):
+        ax.set_title(title, fontsize="medium")
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+    loss_ax.legend(fontsize="x-small")
+    error_ax.legend(fontsize="x-small")
     return fig
 
 

@@ -306,8 +306,10 @@ def write_figures(
     examples: dict[str, tuple[dict, dict]],
     out_dir: pathlib.Path,
     dt_s: float,
+    histories: Mapping[str, list[dict]] | None = None,
 ) -> list[str]:
-    """Writes the PNG figures; returns their file names (relative to out_dir)."""
+    """Writes the PNG figures (with the runs' training curves if `histories` has any); returns their file
+    names (relative to out_dir)."""
     figures = {
         "step_error.png": plots.step_error_figure({w: r.errors for w, r in results.items()}, dt_s),
         "final_error_split.png": plots.final_error_split_figure(
@@ -319,6 +321,8 @@ def write_figures(
         figures[f"paths_{_file_safe(world)}.png"] = plots.example_paths_figure(
             world, windows["height_scan"], windows["future_pose"], windows["future_failure"], predictions
         )
+    if histories and any(histories.values()):
+        figures["training_curves.png"] = plots.training_curves_figure(dict(histories))
     for name, fig in figures.items():
         write_bytes_atomic(out_dir / name, png_bytes(fig))
     return list(figures)
@@ -330,6 +334,7 @@ def evaluate(
     out_dir: str | pathlib.Path,
     config: EvalConfig = EvalConfig(),
     scale: Mapping | None = None,
+    histories: Mapping[str, list[dict]] | None = None,
 ) -> dict:
     """Evaluates every model on every test world and writes the report (see the module docstring).
 
@@ -340,6 +345,8 @@ def evaluate(
       config: batching and example choice.
       scale: what the models were trained at ({"name", "training_windows", "commit", ...}), stored as
         metrics["scale"] and stated at the top of the report.
+      histories: method -> its run's per-epoch log (`fdm_jax.models.runs.read_history`), drawn as
+        training curves.
 
     Returns:
       the metrics dict written to metrics.json.
@@ -358,7 +365,7 @@ def evaluate(
             examples[world] = (chosen, {m: model.predict(chosen) for m, model in models.items()})
     metrics = {"worlds": {world: world_metrics(r) for world, r in results.items()},
                **({"scale": dict(scale)} if scale else {})}
-    figures = write_figures(results, examples, out_dir, config.dt_s)
+    figures = write_figures(results, examples, out_dir, config.dt_s, histories)
     write_bytes_atomic(out_dir / "report.md", render_report(metrics, figures).encode())
     write_json_atomic(out_dir / "metrics.json", metrics)
     return metrics
@@ -413,13 +420,15 @@ def eval_main(args: EvalArgs, load_run: Callable[[pathlib.Path], tuple[str, Mode
     """The `eval` command. load_run: run directory -> (method name, model); scale: see `evaluate`."""
     from fdm_jax.data import open_dataset
     from fdm_jax.models.const_vel import ConstantVelocityModel
+    from fdm_jax.models.runs import read_history
 
-    models = {}
+    models, histories = {}, {}
     for run in args.run:
         method, model = load_run(run)
         if method in models:
             raise ValueError(f"two runs are both method {method!r} (the second is {run}): give one run per method")
         models[method] = model
+        histories[method] = read_history(run)
     if args.const_vel:
         models.setdefault("const_vel", ConstantVelocityModel())
     datasets = {}
@@ -430,6 +439,6 @@ def eval_main(args: EvalArgs, load_run: Callable[[pathlib.Path], tuple[str, Mode
             raise ValueError(f"two test sets are both world {world!r} (the second is {path}): give one per world")
         datasets[world] = windows
     config = EvalConfig(batch_size=args.batch_size, examples_per_world=args.examples_per_world, seed=args.seed)
-    metrics = evaluate(models, datasets, args.out, config, scale)
+    metrics = evaluate(models, datasets, args.out, config, scale, histories)
     print("\n".join(summary_lines(metrics) + [f"report: {args.out / 'report.md'}"]))
     return metrics

@@ -27,6 +27,7 @@ from fdm_jax.models.families import ModelFamily, check_window_shapes, get_family
 from fdm_jax.models.fdm import count_params
 
 RUN_FILE = "run.json"
+METRICS_FILE = "metrics.jsonl"
 CHECKPOINT_KINDS = ("best", "last")
 PREDICT_CHUNK = 2048
 
@@ -64,6 +65,17 @@ def read_run_meta(run_dir: pathlib.Path) -> dict:
         raise CheckpointError(f"{run_dir} is not a training run: {RUN_FILE} is missing (train with --out {run_dir})")
     try:
         return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise CheckpointError(f"{path} is corrupt ({err}); retrain or restore the run directory") from err
+
+
+def read_history(run_dir: pathlib.Path) -> list[dict]:
+    """The run's per-epoch log lines (metrics.jsonl), oldest first; empty before the first epoch."""
+    path = pathlib.Path(run_dir) / METRICS_FILE
+    if not path.exists():
+        return []
+    try:
+        return [json.loads(line) for line in path.read_text().splitlines() if line]
     except json.JSONDecodeError as err:
         raise CheckpointError(f"{path} is corrupt ({err}); retrain or restore the run directory") from err
 

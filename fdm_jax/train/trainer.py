@@ -33,7 +33,6 @@ from fdm_jax.train.loader import epoch_batches, padded_batches
 from fdm_jax.train.optim import OptimConfig, make_optimizer, make_plateau, step_plateau
 
 LABEL_FIELDS = ("future_pose", "future_failure")
-METRICS_FILE = "metrics.jsonl"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,13 +168,13 @@ def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
 
 
 def _append_metrics(run_dir: pathlib.Path, line: dict) -> None:
-    with open(run_dir / METRICS_FILE, "a") as f:
+    with open(run_dir / runs.METRICS_FILE, "a") as f:
         f.write(json.dumps(line) + "\n")
 
 
 def _truncate_metrics(run_dir: pathlib.Path, last_epoch: int) -> None:
     """Drops log lines of epochs after the checkpoint a run resumes from (they are trained again)."""
-    path = run_dir / METRICS_FILE
+    path = run_dir / runs.METRICS_FILE
     if path.exists():
         lines = [line for line in path.read_text().splitlines() if line and json.loads(line)["epoch"] <= last_epoch]
         path.write_text("".join(line + "\n" for line in lines))
