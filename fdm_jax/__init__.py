@@ -22,6 +22,7 @@ if not _jax.config.jax_compilation_cache_dir:
 
 # The public API, imported on first use so that `import fdm_jax` stays cheap for the CLI.
 _API = {
+    "load_exported": "fdm_jax.exported",
     "load_model": "fdm_jax.models.runs",
     "make_planner": "fdm_jax.plan",
     "open_dataset": "fdm_jax.data",

@@ -1,4 +1,4 @@
-"""Command line: python -m fdm_jax {collect,train,eval,navigate,bench} ... (each command's --help lists its fields).
+"""Command line: python -m fdm_jax {collect,train,eval,navigate,export,bench} ... (each command's --help lists its fields).
 
 Each command imports only the layers it needs (`docs/architecture.md`): `navigate`, `eval` and `collect`
 run without the training package.
@@ -48,6 +48,11 @@ def _navigate(args):
     return navigate_main(args)
 
 
+def _export(args):
+    from fdm_jax.plan.export import export_main
+    return export_main(args)
+
+
 _BENCHES = {"collect": "fdm_jax.data.bench:bench_collect", "train": "fdm_jax.train.bench:bench_train",
             "plan": "fdm_jax.plan.bench:bench_plan"}
 
@@ -66,6 +71,7 @@ COMMANDS = {
     "train": ("fdm_jax.train.cli:TrainArgs", _train, "train a forward dynamics model (fdm, kim, ablations)"),
     "eval": ("fdm_jax.eval.report:EvalArgs", _eval, "compare trained models and baselines on test sets"),
     "navigate": ("fdm_jax.plan.navigate:NavigateArgs", _navigate, "closed-loop navigation benchmark of a planner"),
+    "export": ("fdm_jax.plan.export:ExportArgs", _export, "a trained run's planner and model as jax.export files"),
     "bench": (f"{__name__}:BenchArgs", _bench, "throughput benchmarks against same-run baselines"),
 }
 

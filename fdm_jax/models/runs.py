@@ -13,6 +13,7 @@ and schedule state (what `--resume` also needs), "progress" the epoch counters a
 
 import contextlib
 import dataclasses
+import functools
 import json
 import pathlib
 import typing
@@ -174,6 +175,11 @@ class TrainedModel:
 
     def normalize(self, windows: dict) -> dict:
         return self.family.normalize(windows, self.normalizer)
+
+    def pure_predict(self):
+        """`predict` as a pure JAX function of raw windows {field: [N, ...]} -> (future_pose, failure_prob),
+        the weights and normalisation its constants (for jit and `jax.export`)."""
+        return functools.partial(_predict, self.family, self.module, self.variables, self.normalizer)
 
     def predict(self, windows: dict) -> tuple[np.ndarray, np.ndarray]:
         """windows: dict of [N, ...] arrays as `open_dataset` yields them (raw, not normalised).

@@ -1,0 +1,179 @@
+"""`python -m fdm_jax export`: a trained run's planner step and predict as serialized `jax.export` artifacts.
+
+The file's layout and the loader are in `fdm_jax.exported` (it runs them with JAX alone). The model's
+weights are constants of the exported programs; the batch of robots (planner) and of windows (predict) is
+a symbolic dimension. After writing, the command reloads the file, runs both programs on a sample and
+checks them against the jitted planner and model, and prints the latency of each planner.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import pathlib
+import statistics
+import time
+import zipfile
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fdm_jax import exported
+from fdm_jax.io import write_bytes_atomic
+from fdm_jax.models.runs import config_from_dict, config_to_dict, load_model
+from fdm_jax.plan import mppi
+from fdm_jax.plan.api import make_planner
+from fdm_jax.plan.planners import kim_mppi_config
+
+PLATFORM_CHOICES = ("cpu", "cuda")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExportArgs:
+    """Export a trained run's planner and model for deployment (JAX alone runs them: `fdm_jax.load_exported`)."""
+
+    run: pathlib.Path
+    """Training run directory of an fdm or kim model."""
+    out: pathlib.Path
+    """The file to write (a zip archive; e.g. planner.fdmx)."""
+    population: int | None = None
+    """MPPI candidates per iteration (default: the benchmark's, 512 for fdm, 256 for kim)."""
+    iterations: int | None = None
+    """MPPI iterations per call (default 2)."""
+    platforms: tuple[str, ...] = PLATFORM_CHOICES
+    """Platforms the file runs on (cpu, cuda)."""
+    check: bool = True
+    """Reload the file, compare it with the jitted planner and model, and time both."""
+
+
+def planner_step_function(planner):
+    """The exported planner step for a batch: (mean [B, T, 3], observation, goal [B, 2], key_data [B, 2])
+    -> (mean, command [B, 3], info dict). Keys travel as raw uint32 data: typed keys do not serialize."""
+    model, cfg = planner.model, planner.config
+
+    def one(mean, observation, goal_xy, key_data):
+        state, command, info = mppi.plan_step(model, cfg, model.params, mppi.PlannerState(mean), observation,
+                                              goal_xy, jax.random.wrap_key_data(key_data))
+        return state.mean, command, {"commands": info.commands, "pose": info.pose,
+                                     "failure_prob": info.failure_prob, "reward": info.rewards.reward}
+
+    return jax.vmap(one)
+
+
+def _specs(shapes: dict, batch) -> dict:
+    return {name: jax.ShapeDtypeStruct((batch,) + tuple(shape), jnp.float32) for name, shape in shapes.items()}
+
+
+def benchmark_config(trained, population: int | None = None, iterations: int | None = None) -> mppi.MPPIConfig:
+    """The MPPI config the navigation benchmark gives a trained model, with population / iterations replaced."""
+    base = mppi.MPPIConfig.for_platform(trained.platform)
+    cfg = base if trained.family.name == "fdm" else kim_mppi_config(base)
+    return dataclasses.replace(cfg, population=population or cfg.population, iterations=iterations or cfg.iterations)
+
+
+def export_run(run: pathlib.Path, out: pathlib.Path, population: int | None = None, iterations: int | None = None,
+               platforms: tuple[str, ...] = PLATFORM_CHOICES) -> dict:
+    """Writes the export file of `run` (module docstring) and returns its sidecar."""
+    bad = sorted(set(platforms) - set(PLATFORM_CHOICES))
+    if bad or not platforms:
+        raise ValueError(f"--platforms {list(platforms)}: choose from {', '.join(PLATFORM_CHOICES)}")
+    trained = load_model(run)
+    cfg = benchmark_config(trained, population, iterations)
+    planner = make_planner(trained, cfg)
+    batch, = jax.export.symbolic_shape("B")
+    windows, = jax.export.symbolic_shape("N")
+    observation = dict(planner.model.inputs)
+    step = jax.export.export(jax.jit(planner_step_function(planner)), platforms=platforms)(
+        jax.ShapeDtypeStruct((batch, cfg.horizon, 3), jnp.float32), _specs(observation, batch),
+        jax.ShapeDtypeStruct((batch, 2), jnp.float32), jax.ShapeDtypeStruct((batch, 2), jnp.uint32))
+    predict = jax.export.export(jax.jit(trained.pure_predict()), platforms=platforms)(
+        _specs(trained.input_shapes, windows))
+    meta = {
+        "format": exported.FORMAT_VERSION,
+        "run": str(run), "family": trained.family.name, "platform": trained.platform,
+        "jax_version": jax.__version__, "platforms": list(platforms),
+        "planner": {
+            "inputs": {"mean": ["B", cfg.horizon, 3], "observation": "observation fields", "goal_xy": ["B", 2],
+                       "key_data": ["B", 2, "uint32"]},
+            "observation": {name: ["B", *shape] for name, shape in observation.items()},
+            "outputs": {"mean": ["B", cfg.horizon, 3], "command": ["B", 3],
+                        "info": {"commands": ["B", cfg.population, cfg.horizon, 3],
+                                 "pose": ["B", cfg.population, cfg.horizon, 4],
+                                 "failure_prob": ["B", cfg.population, cfg.horizon],
+                                 "reward": ["B", cfg.population]}},
+            "dtype": "float32", "mppi": config_to_dict(cfg),
+            "initial_mean": np.asarray(mppi.initial_mean(cfg)).tolist(),
+        },
+        "predict": {"inputs": {name: ["N", *shape] for name, shape in trained.input_shapes.items()},
+                    "outputs": {"future_pose": ["N", cfg.horizon, 4], "failure_prob": ["N", cfg.horizon]},
+                    "dtype": "float32"},
+    }
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr(exported.SIDECAR, json.dumps(meta, indent=2))
+        archive.writestr(exported.PLANNER_FILE, bytes(step.serialize()))
+        archive.writestr(exported.PREDICT_FILE, bytes(predict.serialize()))
+    write_bytes_atomic(out, buffer.getvalue())
+    return meta
+
+
+def sample_inputs(shapes: dict, batch: int, seed: int = 0) -> dict:
+    """Random float32 inputs {field: [batch, ...]} in [-1, 1], for the check."""
+    rng = np.random.default_rng(seed)
+    return {name: rng.uniform(-1.0, 1.0, (batch,) + tuple(shape)).astype(np.float32) for name, shape in shapes.items()}
+
+
+def _median_ms(fn, calls: int = 10) -> float:
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(calls):
+        started = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(1e3 * (time.perf_counter() - started))
+    return statistics.median(times)
+
+
+def check_export(run: pathlib.Path, out: pathlib.Path) -> dict:
+    """Runs the file and the jitted planner / model on the same sample (3 robots, 8 windows): the largest
+    command and prediction differences, and the median latency of one planner call for one robot, ms."""
+    loaded = exported.load_exported(out)
+    trained = load_model(run)
+    cfg = config_from_dict(mppi.MPPIConfig, loaded.meta["planner"]["mppi"])
+    jitted = jax.jit(planner_step_function(make_planner(trained, cfg)))
+    fields = loaded.meta["planner"]["observation"]
+    observation = sample_inputs({name: shape[1:] for name, shape in fields.items()}, 3)
+    goal = np.array([[4.0, 0.0], [2.0, 1.0], [-1.0, 3.0]], np.float32)
+    key_data = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(0), 3)))
+    mean = loaded.init(3)
+    ours, reference = loaded.step(mean, observation, goal, key_data), jitted(mean, observation, goal, key_data)
+    windows = sample_inputs(trained.input_shapes, 8)
+    pose, prob = loaded.predict(windows)
+    want_pose, want_prob = trained.predict(windows)
+    one = ({k: v[:1] for k, v in observation.items()}, goal[:1], key_data[:1])
+    return {
+        "command_max_abs_diff": float(np.abs(np.asarray(ours[1]) - np.asarray(reference[1])).max()),
+        "predict_max_abs_diff": float(max(np.abs(np.asarray(pose) - want_pose).max(),
+                                          np.abs(np.asarray(prob) - want_prob).max())),
+        "exported_step_ms": _median_ms(lambda: loaded.step(mean[:1], *one)),
+        "jitted_step_ms": _median_ms(lambda: jitted(mean[:1], *one)),
+    }
+
+
+def export_main(args: ExportArgs) -> dict:
+    """The `export` command: writes the file, then (with --check) verifies and times it."""
+    for name in ("population", "iterations"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name} must be a positive integer, got {value}")
+    meta = export_run(args.run, args.out, args.population, args.iterations, tuple(args.platforms))
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB): the {meta['family']} planner of {args.run} "
+          f"for {', '.join(meta['platforms'])}, population {meta['planner']['mppi']['population']}")
+    if not args.check:
+        return meta
+    check = check_export(args.run, args.out)
+    print(f"checked: commands differ from the jitted planner's by at most {check['command_max_abs_diff']:.2g}, "
+          f"predictions by {check['predict_max_abs_diff']:.2g}; one call for one robot: exported "
+          f"{check['exported_step_ms']:.1f} ms, jitted {check['jitted_step_ms']:.1f} ms")
+    return {**meta, "check": check}
