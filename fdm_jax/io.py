@@ -30,12 +30,13 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
 
 
 def write_json_atomic(path: str | Path, obj) -> None:
-    write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+    """Strict JSON (a NaN or inf is an error, not the bare `NaN` other readers reject), written atomically."""
+    write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
 
 
 def emit_json(obj, path: str | Path | None = None) -> None:
-    """Prints obj as indented JSON and, given a path, also writes it there atomically."""
-    print(json.dumps(obj, indent=2))
+    """Prints obj as indented strict JSON and, given a path, also writes it there atomically."""
+    print(json.dumps(obj, indent=2, allow_nan=False))
     if path:
         write_json_atomic(path, obj)
 

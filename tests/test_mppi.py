@@ -277,6 +277,29 @@ def test_bad_observations_are_rejected(scan_planner, observation, message):
         scan_planner(state, observation, jnp.array([1.0, 0.0]), jax.random.key(0))
 
 
+def test_under_jit_a_nan_observation_gives_the_stop_command_and_is_flagged(scan_planner):
+    state = scan_planner.init(jax.random.key(0))
+    goal = np.array([2.0, 0.5], np.float32)  # a constant the jitted caller captures: checked, not traced
+
+    @jax.jit
+    def plan(scan):
+        return scan_planner(state, {"height_scan": scan}, goal, jax.random.key(1))
+
+    good_state, good, good_info = plan(jnp.zeros((60, 46)))
+    kept, stopped, info = plan(jnp.zeros((60, 46)).at[3, 4].set(jnp.nan))
+    assert bool(good_info.valid) and not bool(info.valid)
+    assert np.abs(np.asarray(good)).max() > 0 and np.all(np.asarray(stopped) == 0.0)
+    np.testing.assert_array_equal(np.asarray(kept.mean), np.asarray(state.mean))  # the warm start is kept
+
+
+def test_integer_observations_plan_as_their_float_values(scan_planner):
+    state, goal, key = scan_planner.init(jax.random.key(0)), jnp.array([2.0, 0.5]), jax.random.key(1)
+    _, as_int, _ = scan_planner(state, {"height_scan": np.ones((60, 46), np.int32)}, goal, key)
+    _, as_float, _ = scan_planner(state, {"height_scan": np.ones((60, 46), np.float32)}, goal, key)
+    np.testing.assert_array_equal(np.asarray(as_int), np.asarray(as_float))
+    assert np.abs(np.asarray(as_int)).max() > 0
+
+
 def test_a_batch_needs_a_batched_observation_and_state(scan_planner):
     goals = jnp.zeros((2, 2))
     with pytest.raises(ValueError, match="a batch of 2"):

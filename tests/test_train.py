@@ -17,7 +17,7 @@ from fdm_jax.train.families import get_training_family
 from fdm_jax.train.losses import FDMLossConfig
 from fdm_jax.train.optim import OptimConfig, make_optimizer, make_plateau
 from fdm_jax.train.synthetic import SMALL_FDM_CONFIG, InMemoryDataset, half_command_windows, wall_windows
-from fdm_jax.train.trainer import LABEL_FIELDS, NonFiniteLossError, TrainConfig, initial_state, fit, make_train_step
+from fdm_jax.train.trainer import LABEL_FIELDS, NonFiniteInputError, TrainConfig, initial_state, fit, make_train_step
 
 SMALL = SMALL_FDM_CONFIG
 
@@ -164,10 +164,24 @@ def with_nan_commands(ds: InMemoryDataset, row: int) -> InMemoryDataset:
     return InMemoryDataset(arrays, ds.metadata)
 
 
-def test_a_nan_batch_stops_training_with_a_clear_error(tmp_path):
+def test_nan_windows_are_refused_before_any_step_uses_them(tmp_path):
     train = with_nan_commands(half_command_windows(64, seed=0), row=5)
-    with pytest.raises(NonFiniteLossError, match="commands"):
+    with pytest.raises(NonFiniteInputError, match=r"training windows \[5\] .* NaN or inf in 'commands'"):
         run_fit(SMALL, train, half_command_windows(16, seed=1), tmp_path / "run", 1, 64)
+    # A NaN height scan too, although augmentation would replace it by the no-hit value.
+    arrays = {k: v.copy() for k, v in half_command_windows(64, seed=0).arrays.items()}
+    arrays["height_scan"][7, 3, 4] = np.inf
+    with pytest.raises(NonFiniteInputError, match=r"training windows \[7\]"):
+        run_fit(SMALL, InMemoryDataset(arrays, train.metadata), half_command_windows(16, seed=1), tmp_path / "run2", 1, 64)
+    # A NaN validation window is refused before the run directory is written.
+    val = with_nan_commands(half_command_windows(16, seed=1), row=2)
+    with pytest.raises(NonFiniteInputError, match=r"validation windows \[2\]"):
+        run_fit(SMALL, half_command_windows(64, seed=0), val, tmp_path / "run3", 1, 64)
+    assert not (tmp_path / "run3").exists()
+    # And a trained model refuses to predict from them.
+    run_fit(SMALL, half_command_windows(64, seed=0), half_command_windows(16, seed=1), tmp_path / "run4", 1, 64)
+    with pytest.raises(ValueError, match=r"windows \[2\] hold NaN or inf in 'commands'"):
+        runs.load_model(tmp_path / "run4").predict(val[np.arange(4)])
 
 
 def test_a_nan_batch_leaves_the_weights_untouched():

@@ -189,6 +189,11 @@ class TrainedModel:
         """
         check_window_shapes(windows, self.input_shapes, f"the {self.family.name} model of {self.run_dir}")
         inputs = {name: np.asarray(windows[name], np.float32) for name in self.input_shapes}
+        for name, value in inputs.items():
+            finite = np.isfinite(value.reshape(len(value), -1)).all(axis=1)
+            if not finite.all():
+                raise ValueError(f"windows {np.flatnonzero(~finite)[:5].tolist()} hold NaN or inf in {name!r}; "
+                                 "the model cannot predict from them (drop or repair those windows)")
         n = len(inputs[self.family.input_fields[0]])
         chunk = min(PREDICT_CHUNK, 1 << max(n - 1, 0).bit_length())  # one compiled size per power of two
         poses, probs = [], []

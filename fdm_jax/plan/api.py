@@ -12,6 +12,7 @@ from typing import Mapping
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from fdm_jax.plan import mppi
 from fdm_jax.plan.model import PlanningModel, planning_model
@@ -22,8 +23,10 @@ def _is_traced(x) -> bool:
 
 
 def _check_finite(name: str, value) -> None:
-    """Raises on NaN or inf where the value is concrete (inside jit/vmap it is a tracer and cannot be read)."""
-    if not _is_traced(value) and not bool(jnp.all(jnp.isfinite(value))):
+    """Raises on NaN or inf where the value is concrete (inside jit/vmap it is a tracer and cannot be read;
+    the planner's info.valid flags it there). numpy, not jnp: a constant captured by a jitted caller stays
+    concrete, while a jnp operation on it would be traced."""
+    if not _is_traced(value) and not np.all(np.isfinite(np.asarray(value, np.float64))):
         raise ValueError(f"{name} contains NaN or inf; pass finite values (check the sensor or goal source)")
 
 
@@ -67,7 +70,7 @@ def select_inputs(model: PlanningModel, observation, batch: tuple[int, ...]) -> 
                 f"per robot {tuple(per_robot)})"
             )
         _check_finite(f"observation[{name!r}]", value)
-        selected[name] = jnp.asarray(value)
+        selected[name] = jnp.asarray(value, jnp.float32)  # integer sensor data plans as its float value
     return selected
 
 

@@ -103,7 +103,8 @@ class PlanInfo:
     """The last iteration's population, for plotting and diagnostics (K candidates, T steps).
 
     commands [K, T, 3]; pose [K, T, 4] predicted (x, y, sin, cos), robot frame at t0; failure_prob [K, T];
-    rewards: Rewards with [K] fields; weights [K] (sum to 1); plan [T, 3] the executed sequence.
+    rewards: Rewards with [K] fields; weights [K] (sum to 1); plan [T, 3] the executed sequence; valid []
+    false if the observation or goal held NaN or inf (the command is then the stop command).
     """
 
     commands: jnp.ndarray
@@ -112,6 +113,7 @@ class PlanInfo:
     rewards: Rewards
     weights: jnp.ndarray
     plan: jnp.ndarray
+    valid: jnp.ndarray
 
 
 @struct.dataclass
@@ -290,7 +292,9 @@ def plan_step(
       key: PRNG key.
 
     Returns:
-      (next state (the executed plan shifted one step), command [3] to execute now, PlanInfo).
+      (next state (the executed plan shifted one step), command [3] to execute now, PlanInfo). On a NaN or
+      inf observation or goal (a sensor dropout) the command is the stop command (zero, clipped into the
+      ranges), the state is kept and `info.valid` is false: under jit nothing can raise, so it is flagged.
     """
     # Built outside the iterations so the shared encoding is computed once per call, not once per iteration.
     predict = make_predictor(model, params, observation, cfg.shared_encoding)
@@ -302,7 +306,10 @@ def plan_step(
 
     plan, last = optimize(evaluate, state.mean, key, cfg)
     pose, failure_prob, rewards = last.aux
-    info = PlanInfo(
-        commands=last.commands, pose=pose, failure_prob=failure_prob, rewards=rewards, weights=last.weights, plan=plan
-    )
-    return PlannerState(mean=shift_plan(plan)), plan[0], info
+    leaves = jax.tree_util.tree_leaves(observation) + [goal_xy]
+    valid = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+    info = PlanInfo(commands=last.commands, pose=pose, failure_prob=failure_prob, rewards=rewards,
+                    weights=last.weights, plan=plan, valid=valid)
+    stop = initial_mean(cfg)[0]
+    return (PlannerState(mean=jnp.where(valid, shift_plan(plan), state.mean)), jnp.where(valid, plan[0], stop),
+            info)

@@ -2,8 +2,10 @@
 after every epoch, reduce-on-plateau on the validation loss, best and last checkpoints, `--resume`.
 
 Host side: batches are read from the dataset while the previous step runs; every epoch appends one JSON line
-to RUN_DIR/metrics.jsonl. A batch that makes the loss or gradients non-finite leaves the weights untouched
-and stops training with `NonFiniteLossError` naming the fields that hold NaN or inf.
+to RUN_DIR/metrics.jsonl. Every training and validation batch is checked on the host before it is used
+(before augmentation, which would hide a NaN height scan behind the no-hit value): windows holding NaN or
+inf stop training with `NonFiniteInputError` naming the field and the windows. A batch that still makes the
+loss or gradients non-finite leaves the weights untouched and stops training with `NonFiniteLossError`.
 """
 
 import dataclasses
@@ -52,6 +54,10 @@ class NonFiniteLossError(RuntimeError):
     """A batch gave a NaN or inf loss or gradient; the weights were left as they were before it."""
 
 
+class NonFiniteInputError(ValueError):
+    """Windows holding NaN or inf reached training or validation; refused before any step used them."""
+
+
 @struct.dataclass
 class TrainState:
     variables: dict
@@ -60,9 +66,21 @@ class TrainState:
     step: jnp.ndarray
 
 
-def _device_fields(windows: dict, family: TrainingFamily) -> dict:
-    """The fields a step reads (inputs and labels), as numpy arrays; other fields stay on the host."""
-    return {name: np.asarray(windows[name]) for name in family.model.input_fields + LABEL_FIELDS}
+def _device_fields(windows: dict, family: TrainingFamily, indices: np.ndarray, what: str) -> dict:
+    """The fields a step reads (inputs and labels), as numpy arrays; other fields stay on the host.
+
+    Raises NonFiniteInputError if a float field holds NaN or inf, naming it and the windows (`indices`, the
+    batch's dataset indices) of the `what` set."""
+    fields = {name: np.asarray(windows[name]) for name in family.model.input_fields + LABEL_FIELDS}
+    for name, value in fields.items():
+        if np.issubdtype(value.dtype, np.floating):
+            finite = np.isfinite(value.reshape(len(value), -1)).all(axis=1)
+            if not finite.all():
+                bad = np.asarray(indices)[:len(value)][~finite]
+                raise NonFiniteInputError(
+                    f"{what} windows {bad[:5].tolist()}{' ...' if len(bad) > 5 else ''} ({len(bad)} in this batch) "
+                    f"hold NaN or inf in {name!r}; re-collect the data or drop those windows")
+    return fields
 
 
 def make_train_step(family: TrainingFamily, module, loss_config, optimizer, augment: AugmentConfig | None):
@@ -124,8 +142,9 @@ def evaluate(eval_step, variables, normalizer, dataset, indices: np.ndarray, bat
     """Validation metrics over dataset[indices]: weighted means of the loss terms, mean final-step position
     error of the model and of constant velocity (m), and window-level failure F1 ("any step > 0.5")."""
     totals, count, predicted, actual = {}, 0.0, [], []
-    for windows, weight in padded_batches(dataset, indices, batch_size):
-        fields = _device_fields(windows, family)
+    for start, (windows, weight) in zip(range(0, len(indices), batch_size),
+                                        padded_batches(dataset, indices, batch_size)):
+        fields = _device_fields(windows, family, indices[start:start + batch_size], "validation")
         sums, n, failing = eval_step(variables, normalizer, fields, weight)
         for key, value in sums.items():
             totals[key] = totals.get(key, 0.0) + float(value)
@@ -137,13 +156,6 @@ def evaluate(eval_step, variables, normalizer, dataset, indices: np.ndarray, bat
     scores = failure_scores(np.concatenate(predicted), np.concatenate(actual))
     metrics.update({k: scores[k] for k in ("f1", "precision", "recall", "accuracy")})
     return metrics
-
-
-def _nan_report(windows: dict) -> str:
-    bad = [name for name, value in windows.items() if np.issubdtype(value.dtype, np.floating) and not np.all(np.isfinite(value))]
-    if bad:
-        return f"the batch holds NaN or inf in {bad}; clean or re-collect those windows"
-    return "the inputs are finite, so training diverged; lower --lr"
 
 
 def _run_meta(family: TrainingFamily, model_config, loss_config, cfg: TrainConfig, platform: str, shapes: dict) -> dict:
@@ -169,7 +181,7 @@ def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
 
 def _append_metrics(run_dir: pathlib.Path, line: dict) -> None:
     with open(run_dir / runs.METRICS_FILE, "a") as f:
-        f.write(json.dumps(line) + "\n")
+        f.write(json.dumps(line, allow_nan=False) + "\n")
 
 
 def _truncate_metrics(run_dir: pathlib.Path, last_epoch: int) -> None:
@@ -216,6 +228,11 @@ def fit(
     probe = train_data[train_indices[:1]]
     shapes = window_shapes(probe, family.model.input_fields)
     check_window_shapes(val_data[val_indices[:1]], shapes, "the training data")
+    # The validation set is read once before anything is written: a NaN there would
+    # otherwise surface after a whole epoch, leaving a run without a checkpoint.
+    for start in range(0, len(val_indices), cfg.eval_batch_size):
+        chunk = np.asarray(val_indices[start:start + cfg.eval_batch_size])
+        _device_fields(val_data[chunk], family, chunk, "validation")
     module = family.model.build(model_config, shapes)
     optimizer = make_optimizer(cfg.optim)
     plateau = make_plateau(cfg.optim)
@@ -319,10 +336,11 @@ def _train_epoch(train_step, state, normalizer, dataset, indices, batch_size, rn
     sums, pending = {}, None
     bar = tqdm.tqdm(total=len(batches), desc=f"epoch {epoch}", disable=None if progress else True, leave=False)
 
-    def finish(metrics, windows):
+    def finish(metrics):
         metrics = jax.device_get(metrics)
         if not metrics.pop("finite"):
-            raise NonFiniteLossError(f"epoch {epoch}: a batch gave a non-finite loss; {_nan_report(windows)}")
+            raise NonFiniteLossError(f"epoch {epoch}: a batch of finite windows gave a non-finite loss, so "
+                                     "training diverged; lower --lr")
         for name, value in metrics.items():
             sums[name] = sums.get(name, 0.0) + float(value)
         bar.update(1)
@@ -330,10 +348,10 @@ def _train_epoch(train_step, state, normalizer, dataset, indices, batch_size, rn
 
     with bar:
         for idx in batches:
-            windows = _device_fields(dataset[idx], family)  # read while the previous step computes
+            windows = _device_fields(dataset[idx], family, idx, "training")  # read while the previous step computes
             if pending is not None:
-                finish(*pending)
+                finish(pending)
             state, metrics = train_step(state, normalizer, windows, key)
-            pending = (metrics, windows)
-        finish(*pending)
+            pending = metrics
+        finish(pending)
     return state, {name: value / len(batches) for name, value in sums.items()}
