@@ -33,7 +33,8 @@ def write_collection(path, world_name: str, windows: dict) -> None:
     world = World.from_heights(np.zeros((8, 8)), 0.1, name=world_name)
     root = storage.create_store(path, world)
     n = storage.append_windows(root, windows)
-    write_json_atomic(path / storage.METADATA_NAME, {"windows": n, "platform": "quadruped", "world": world_name})
+    write_json_atomic(path / storage.METADATA_NAME, {"windows": n, "platform": "quadruped", "world": world_name,
+                                                     **storage.window_record(root)})
 
 
 class SmallKim:

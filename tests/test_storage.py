@@ -1,6 +1,7 @@
 """Storage round trips (world, trajectories, windows) and the window dataset reader."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -36,7 +37,8 @@ def finished_collection(path, batches=(300, 0, 250)):
         storage.append_windows(root, w)
         parts.append(w)
     total = sum(batches)
-    write_json_atomic(path / storage.METADATA_NAME, {"platform": "quadruped", "windows": total})
+    write_json_atomic(path / storage.METADATA_NAME,
+                      {"platform": "quadruped", "windows": total, **storage.window_record(root)})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -120,7 +122,7 @@ def test_open_dataset_refuses_incomplete_and_empty_collections(tmp_path):
         open_dataset(tmp_path)
     empty = tmp_path / "empty"
     storage.create_store(empty, small_world())
-    write_json_atomic(empty / storage.METADATA_NAME, {"platform": "quadruped", "windows": 0})
+    write_json_atomic(empty / storage.METADATA_NAME, {"platform": "quadruped", "windows": 0, "fields": {}})
     with pytest.raises(ValueError, match="no windows"):
         open_dataset(empty)
 
@@ -131,3 +133,42 @@ def test_open_dataset_refuses_count_mismatch(tmp_path):
     write_json_atomic(tmp_path / storage.METADATA_NAME, {**meta, "windows": 551})
     with pytest.raises(ValueError, match="corrupt collection"):
         open_dataset(tmp_path)
+
+
+def _chunks(path, name):
+    return sorted(p for p in (path / storage.STORE_NAME / "windows" / name / "c").rglob("*") if p.is_file())
+
+
+def test_a_missing_chunk_or_array_is_named_not_read_as_zeros(tmp_path):
+    finished_collection(tmp_path / "a")
+    _chunks(tmp_path / "a", "height_scan")[1].unlink()
+    with pytest.raises(ValueError, match=r"windows/height_scan lacks 1 of its 3 chunk files"):
+        open_dataset(tmp_path / "a")
+    finished_collection(tmp_path / "b")
+    shutil.rmtree(tmp_path / "b" / storage.STORE_NAME / "windows" / "t0")
+    with pytest.raises(ValueError, match=r"window arrays \['t0'\] missing"):
+        open_dataset(tmp_path / "b")
+
+
+def test_a_damaged_chunk_is_found_by_verify_and_named(tmp_path):
+    expected = finished_collection(tmp_path)
+    open_dataset(tmp_path, verify=True)  # intact: passes
+    chunk = _chunks(tmp_path, "history_state")[0]
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    chunk.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"windows/history_state (cannot be read|differ)|values of .*history_state"):
+        open_dataset(tmp_path, verify=True)
+    assert expected["history_state"].shape == (550, 10, 5)
+
+
+def test_a_corrupt_metadata_file_or_a_training_run_is_named(tmp_path):
+    finished_collection(tmp_path)
+    (tmp_path / storage.METADATA_NAME).write_text("{not json")
+    with pytest.raises(ValueError, match="metadata.json is corrupt"):
+        open_dataset(tmp_path)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text("{}")
+    with pytest.raises(ValueError, match="is a training run, not a collection"):
+        open_dataset(run)

@@ -210,7 +210,8 @@ def write_collection(path, ds: InMemoryDataset):
 
     root = storage.create_store(path, World.from_heights(np.zeros((8, 8), np.float32), 0.1))
     storage.append_windows(root, ds[np.arange(len(ds))])
-    write_json_atomic(path / storage.METADATA_NAME, {"platform": ds.metadata["platform"], "windows": len(ds)})
+    write_json_atomic(path / storage.METADATA_NAME,
+                      {"platform": ds.metadata["platform"], "windows": len(ds), **storage.window_record(root)})
     return path
 
 

@@ -294,7 +294,7 @@ def collect_main(args: CollectArgs,
         "dt": cfg.dt,
         "history_stride": cfg.history_stride,
         "window_config": dataclasses.asdict(cfg),
-        "fields": {name: [list(a.shape[1:]), str(a.dtype)] for name, a in storage.window_arrays(root).items()},
+        **storage.window_record(root),
         "versions": package_versions(),
     }
     write_json_atomic(out / storage.METADATA_NAME, metadata)

@@ -21,20 +21,43 @@ class WindowDataset:
     `fdm_jax.data.windows.cut_windows` and `sense_windows` for the fields); with an int, one window.
     Datasets up to max_memory_bytes are read into memory when opened, larger ones are read from the
     store per call (indices sorted and deduplicated, so each chunk is decoded once per call).
+
+    Opening checks the store against metadata.json's integrity record (arrays, shapes, dtypes, chunk
+    files present); verify=True also recomputes every array's digest. Collections written before the
+    record existed are checked against metadata.json["fields"] only.
     """
 
-    def __init__(self, path: pathlib.Path, max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES):
+    def __init__(self, path: pathlib.Path, max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES, verify: bool = False):
         self.path = pathlib.Path(path)
         metadata_path = self.path / storage.METADATA_NAME
         if not self.path.is_dir():
             raise FileNotFoundError(f"no collection at {self.path}: run `python -m fdm_jax collect --out {self.path}`")
+        if not metadata_path.exists() and (self.path / "run.json").exists():
+            raise ValueError(f"{self.path} is a training run, not a collection: pass the --out of "
+                             "`python -m fdm_jax collect` (a run's data are listed in its run.json)")
         if not metadata_path.exists():
             raise ValueError(
                 f"incomplete collection at {self.path}: {storage.METADATA_NAME} is missing, so the run "
                 "was interrupted or is still going; rerun the same collect command with --resume")
-        self.metadata = storage.read_json(metadata_path)
-        self._root = storage.open_store(self.path)
+        try:
+            self.metadata = storage.read_json(metadata_path)
+        except ValueError as err:
+            raise ValueError(f"{metadata_path} is corrupt ({err}); collect {self.path} again") from err
+        if "windows" not in self.metadata or "fields" not in self.metadata:
+            raise ValueError(f"{metadata_path} is not a collection's metadata (no 'windows' or 'fields'): "
+                             "is this a training run? Pass the --out of `python -m fdm_jax collect`")
+        try:
+            self._root = storage.open_store(self.path)
+        except Exception as err:  # zarr raises its own errors for a missing or damaged zarr.json
+            raise ValueError(f"the store of {self.path} cannot be opened ({type(err).__name__}: {err}); "
+                             "collect it again") from err
         arrays = storage.window_arrays(self._root)
+        integrity = self.metadata.get("integrity")
+        if integrity:
+            storage.check_integrity(self._root, integrity, self.path)
+        elif set(arrays) != set(self.metadata["fields"]):
+            raise ValueError(f"corrupt collection at {self.path}: window arrays {sorted(arrays)}, metadata.json "
+                             f"lists {sorted(self.metadata['fields'])}; collect it again")
         self._len = storage.count_windows(self._root)
         if self._len == 0:
             raise ValueError(f"collection at {self.path} holds no windows: collect more envs or seconds")
@@ -42,9 +65,12 @@ class WindowDataset:
             raise ValueError(f"corrupt collection at {self.path}: {self._len} windows stored, "
                              f"metadata.json says {self.metadata['windows']}; collect it again")
         if sum(a.nbytes for a in arrays.values()) <= max_memory_bytes:
-            self._arrays = {name: a[...] for name, a in arrays.items()}
+            self._arrays = {name: _read(a, self.path / storage.STORE_NAME / "windows" / name)
+                            for name, a in arrays.items()}
         else:
             self._arrays = arrays
+        if verify and integrity:
+            storage.check_digests(self._arrays, integrity, self.path)
 
     @property
     def platform(self) -> str:
@@ -81,6 +107,15 @@ class WindowDataset:
                 for name, a in self._arrays.items()}
 
 
-def open_dataset(path, max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES) -> WindowDataset:
-    """The windows collected under path (the --out of `python -m fdm_jax collect`)."""
-    return WindowDataset(path, max_memory_bytes)
+def _read(array, file: pathlib.Path) -> np.ndarray:
+    try:
+        return array[...]
+    except Exception as err:  # a chunk that no longer decodes
+        raise ValueError(f"corrupt collection: {file} cannot be read ({type(err).__name__}: {err}); "
+                         f"{storage.CORRUPT_FIX}") from err
+
+
+def open_dataset(path, max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES, verify: bool = False) -> WindowDataset:
+    """The windows collected under path (the --out of `python -m fdm_jax collect`); verify: also check
+    every array's digest against the one recorded at collection time (reads everything once)."""
+    return WindowDataset(path, max_memory_bytes, verify)

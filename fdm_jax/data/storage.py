@@ -11,10 +11,14 @@
 
 Only JSON files are replaced atomically (temp file, then rename); zarr chunks written by an
 interrupted batch are simply rewritten (trajectories) or truncated away (windows) on resume.
+
+metadata.json["integrity"] records, per window array, its shape, dtype and a BLAKE2b digest of its
+values (`window_record`); `check_integrity` compares a store with it (`fdm_jax.data.open_dataset`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import pathlib
 
@@ -75,13 +79,17 @@ def write_trajectories(root: zarr.Group, batch: dict[str, np.ndarray], env_start
 
 
 def append_windows(root: zarr.Group, windows: dict[str, np.ndarray]) -> int:
-    """Appends windows (dict of [M, ...] arrays) along N; returns the number of windows stored."""
+    """Appends windows (dict of [M, ...] arrays) along N; returns the number of windows stored.
+
+    Every chunk is written, even one that holds only the fill value (zarr skips those by default), so a
+    chunk file that is missing later means damage, not zeros (`check_integrity`)."""
     group = root["windows"]
-    for name, values in windows.items():
-        if name not in group:
-            group.create_array(name, shape=(0,) + values.shape[1:], dtype=values.dtype,
-                               chunks=(WINDOW_CHUNK,) + values.shape[1:])
-        group[name].append(values)
+    with zarr.config.set({"array.write_empty_chunks": True}):
+        for name, values in windows.items():
+            if name not in group:
+                group.create_array(name, shape=(0,) + values.shape[1:], dtype=values.dtype,
+                                   chunks=(WINDOW_CHUNK,) + values.shape[1:])
+            group[name].append(values)
     return count_windows(root)
 
 
@@ -101,3 +109,62 @@ def truncate_windows(root: zarr.Group, n_windows: int) -> None:
 
 def window_arrays(root: zarr.Group) -> dict[str, zarr.Array]:
     return dict(root["windows"].arrays())
+
+
+def array_digest(array) -> str:
+    """BLAKE2b (128 bit) of an array's values in C order, read a few chunks at a time."""
+    digest = hashlib.blake2b(digest_size=16)
+    step = 16 * WINDOW_CHUNK
+    for start in range(0, array.shape[0], step):
+        digest.update(np.ascontiguousarray(array[start:start + step]).tobytes())
+    return digest.hexdigest()
+
+
+def window_record(root: zarr.Group) -> dict:
+    """What metadata.json records of the stored windows: "fields" (per window: shape, dtype name) and
+    "integrity" (per array: shape, dtype, digest)."""
+    arrays = window_arrays(root)
+    return {"fields": {name: [list(a.shape[1:]), str(a.dtype)] for name, a in arrays.items()},
+            "integrity": {name: {"shape": list(a.shape), "dtype": str(a.dtype), "digest": array_digest(a)}
+                          for name, a in arrays.items()}}
+
+
+def _array_file(where: pathlib.Path, name: str) -> pathlib.Path:
+    return pathlib.Path(where) / STORE_NAME / "windows" / name
+
+
+CORRUPT_FIX = "collect it again (or restore it from a copy)"
+
+
+def check_integrity(root: zarr.Group, expected: dict, where: pathlib.Path) -> None:
+    """Raises ValueError naming the array and its directory if the store's windows differ from `expected`
+    (metadata.json["integrity"]): an array missing or extra, a shape or dtype changed, or a chunk file gone
+    (zarr would read it back as zeros). Lists the store; reads no values."""
+    arrays = window_arrays(root)
+    missing, extra = sorted(set(expected) - set(arrays)), sorted(set(arrays) - set(expected))
+    if missing or extra:
+        raise ValueError(f"corrupt collection at {where}: window arrays {missing} missing, {extra} unexpected "
+                         f"(metadata.json lists {sorted(expected)}); {CORRUPT_FIX}")
+    for name, array in arrays.items():
+        want = expected[name]
+        if list(array.shape) != list(want["shape"]) or str(array.dtype) != want["dtype"]:
+            raise ValueError(f"corrupt collection: {_array_file(where, name)} is {list(array.shape)} {array.dtype}, "
+                             f"metadata.json says {want['shape']} {want['dtype']}; {CORRUPT_FIX}")
+        if array.nchunks_initialized < array.nchunks:
+            raise ValueError(f"corrupt collection: {_array_file(where, name)} lacks "
+                             f"{array.nchunks - array.nchunks_initialized} of its {array.nchunks} chunk files; "
+                             f"{CORRUPT_FIX}")
+
+
+def check_digests(arrays: dict, expected: dict, where: pathlib.Path) -> None:
+    """Raises ValueError naming the array if its values (numpy or zarr arrays) no longer have the digest
+    recorded at collection time: a damaged chunk is found even where it still decodes."""
+    for name, array in arrays.items():
+        try:
+            digest = array_digest(array)
+        except Exception as err:  # a chunk that no longer decodes: zstd, blosc or shape errors
+            raise ValueError(f"corrupt collection: {_array_file(where, name)} cannot be read "
+                             f"({type(err).__name__}: {err}); {CORRUPT_FIX}") from err
+        if digest != expected[name]["digest"]:
+            raise ValueError(f"corrupt collection: the values of {_array_file(where, name)} differ from those "
+                             f"collected (digest {digest}, recorded {expected[name]['digest']}); {CORRUPT_FIX}")

@@ -127,7 +127,7 @@ def _train_config(args: TrainArgs, family, epochs: int) -> TrainConfig:
 def _open(paths) -> ConcatDataset:
     from fdm_jax.data import open_dataset
 
-    return ConcatDataset([open_dataset(p) for p in paths])
+    return ConcatDataset([open_dataset(p, verify=True) for p in paths])  # never train on a damaged chunk
 
 
 def _splits(train_data, val_paths, val_fraction: float, seed: int):
