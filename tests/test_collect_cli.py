@@ -182,3 +182,17 @@ def test_overwrite_clears_an_old_collection_first(tmp_path, complete):
                        rollout_for=lambda args, world: simulate_nothing)
     assert not (out / storage.METADATA_NAME).exists()
     assert storage.read_json(out / storage.PROGRESS_NAME)["batches_done"] == 0
+
+
+def test_a_bad_planner_run_fails_before_overwrite_deletes_anything(tmp_path, complete):
+    from fdm_jax.plan.driven import collection_rollout
+
+    out = tmp_path / "old"
+    shutil.copytree(complete[0], out)
+    args = dataclasses.replace(tiny_args(out), overwrite=True, planner_share=0.5, planner_run=tmp_path / "no_run")
+    with pytest.raises(ValueError, match="not a training run"):
+        C.collect_main(args, rollout_for=collection_rollout)
+    assert (out / storage.METADATA_NAME).exists()  # the old collection is untouched
+    with pytest.raises(ValueError, match="not a training run"):
+        C.collect_main(dataclasses.replace(args, out=tmp_path / "new"), rollout_for=collection_rollout)
+    assert not (tmp_path / "new").exists()  # and no half-made output for the corrected command to refuse

@@ -109,8 +109,35 @@ def test_resume_continues_as_if_uninterrupted(small_run, tmp_path):
 
 def test_an_existing_run_is_not_overwritten(small_run):
     run_dir, _ = small_run
-    with pytest.raises(runs.CheckpointError, match="--resume"):
+    with pytest.raises(runs.CheckpointError, match="--resume to continue it, --overwrite"):
         run_fit(SMALL, half_command_windows(64, seed=0), half_command_windows(16, seed=1), run_dir, 1, 32)
+
+
+def test_a_run_stopped_in_its_first_epoch_leaves_nothing_to_resume_and_resume_starts_it(tmp_path):
+    train, val = half_command_windows(64, seed=0), half_command_windows(16, seed=1)
+    broken = with_nan_commands(train, row=40)  # stops the first epoch part way, as a crash would
+    with pytest.raises(NonFiniteInputError):
+        run_fit(SMALL, broken, val, tmp_path / "run", 1, 16)
+    assert not (tmp_path / "run" / runs.RUN_FILE).exists()  # written with the first checkpoint only
+    run_fit(SMALL, train, val, tmp_path / "run", 1, 16, resume=True)  # resumes from nothing: a fresh run
+    assert runs.load_model(tmp_path / "run").num_params > 0
+
+
+def test_overwrite_replaces_a_run_after_the_inputs_are_checked(small_run, tmp_path):
+    run_dir, _ = small_run
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    cfg = TrainConfig(epochs=1, batch_size=32, progress=False)
+    train, val = half_command_windows(64, seed=0), with_nan_commands(half_command_windows(16, seed=1), row=0)
+    with pytest.raises(NonFiniteInputError):  # a bad input: the old run stays as it was
+        fit("fdm", SMALL, FDMLossConfig(), cfg, train, np.arange(64), val, np.arange(16), copy, overwrite=True)
+    assert len((copy / "metrics.jsonl").read_text().splitlines()) == 2
+    val = half_command_windows(16, seed=1)
+    fit("fdm", SMALL, FDMLossConfig(), cfg, train, np.arange(64), val, np.arange(16), copy, overwrite=True)
+    assert len((copy / "metrics.jsonl").read_text().splitlines()) == 1
+    with pytest.raises(ValueError, match="give one of them"):
+        fit("fdm", SMALL, FDMLossConfig(), cfg, train, np.arange(64), val, np.arange(16), copy, resume=True,
+            overwrite=True)
 
 
 def test_refuses_another_platform(small_run):

@@ -245,10 +245,11 @@ def collect_main(args: CollectArgs,
     cfg = window_config(args)
     sensing = windows_lib.SensingConfig()
     if progress is None:
+        world = build_world(args.world, args.seed)
+        simulate = rollout_for(args, world)  # loads a --planner-run: a bad one fails before --overwrite deletes
         if out.exists():
             shutil.rmtree(out)
         out.mkdir(parents=True)
-        world = build_world(args.world, args.seed)
         root = storage.create_store(out, world)
         progress = {"run": run_identity(args), "batches_done": 0, "windows": 0,
                     **dict.fromkeys(EPISODE_COUNTS, 0)}
@@ -257,7 +258,7 @@ def collect_main(args: CollectArgs,
         root = storage.open_store(out, mode="r+")
         world = storage.read_world(root)
         storage.truncate_windows(root, progress["windows"])
-    simulate = rollout_for(args, world)
+        simulate = rollout_for(args, world)
 
     n_batches = -(-args.envs // args.batch_envs)
     started = time.perf_counter()

@@ -5,15 +5,28 @@ leaves the previous checkpoint intact.
 """
 
 import pathlib
+import shutil
 
 import orbax.checkpoint as ocp
 
 from fdm_jax.io import write_json_atomic
-from fdm_jax.models.runs import RUN_FILE, checkpoint_manager
+from fdm_jax.models.runs import CHECKPOINT_KINDS, METRICS_FILE, RUN_FILE, checkpoint_manager
+
+SUMMARY_FILE = "metrics.json"
 
 
 def write_run_meta(run_dir: pathlib.Path, meta: dict) -> None:
     write_json_atomic(pathlib.Path(run_dir) / RUN_FILE, meta)
+
+
+def clear_run(run_dir: pathlib.Path) -> None:
+    """Removes a run's own files (run.json, the logs, the summary, its checkpoints) from run_dir; anything
+    else there, such as the collections of a rounds run, stays."""
+    run_dir = pathlib.Path(run_dir)
+    for name in (RUN_FILE, METRICS_FILE, SUMMARY_FILE):
+        (run_dir / name).unlink(missing_ok=True)
+    for kind in CHECKPOINT_KINDS:
+        shutil.rmtree(run_dir / "checkpoints" / kind, ignore_errors=True)
 
 
 def save_checkpoint(run_dir: pathlib.Path, kind: str, epoch: int, model: dict, train: dict, progress: dict) -> None:

@@ -11,6 +11,7 @@ partly trained network, and the later rounds' proprioception comes from the same
 import dataclasses
 import json
 import pathlib
+import shutil
 import time
 from typing import Annotated, Literal
 
@@ -20,6 +21,7 @@ import tyro
 from fdm_jax.io import write_json_atomic
 from fdm_jax.models.fdm import ABLATIONS
 from fdm_jax.train.augment import AugmentConfig
+from fdm_jax.train.checkpoint import clear_run
 from fdm_jax.train.families import get_training_family
 from fdm_jax.train.loader import ConcatDataset, holdout_split
 from fdm_jax.train.optim import OptimConfig
@@ -50,7 +52,7 @@ class TrainArgs:
     """Train a forward dynamics model; writes RUN_DIR (run.json, metrics.jsonl, checkpoints, metrics.json)."""
 
     out: pathlib.Path
-    """Run directory; refused if it holds a run, unless --resume."""
+    """Run directory; refused if it holds a run, unless --resume or --overwrite."""
     data: Paths = ()
     """Training collection directories (repeat --data for several); excludes --rounds."""
     val: Paths = ()
@@ -89,7 +91,10 @@ class TrainArgs:
     linearly from 0 in the first round, as in the paper)."""
     seed: int = 0
     resume: bool = False
-    """Continue the run in --out from its last checkpoint."""
+    """Continue the run in --out from its last checkpoint (a run stopped before its first checkpoint
+    starts afresh)."""
+    overwrite: bool = False
+    """Replace the run in --out (with --rounds, its collections too), once the inputs are checked."""
     progress: bool = True
 
 
@@ -159,7 +164,7 @@ def _train_on_data(args: TrainArgs, family, model_config) -> dict:
     if args.max_windows is not None:
         train_idx = _subset(train_data, train_idx, args.max_windows, args.seed)
     return fit(family.name, model_config, family.loss_config_type(), cfg, train_data, train_idx, val_data, val_idx,
-               args.out, resume=args.resume)
+               args.out, resume=args.resume, overwrite=args.overwrite)
 
 
 def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict:
@@ -175,6 +180,11 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict
         ), rollout_for=collection_rollout)
 
     rounds_dir = args.out / "rounds"
+    per_round = _given(args.epochs, PRESETS[args.preset].epochs)
+    _train_config(args, family, per_round)  # refuses a bad flag before anything is collected or deleted
+    if args.overwrite:  # the collections were made with the replaced run's planner: they go too
+        shutil.rmtree(rounds_dir, ignore_errors=True)
+        clear_run(args.out)
     if args.val:
         val_data = _open(args.val)
     else:
@@ -184,7 +194,6 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict
         collect(rounds_dir / "validation", args.seed + VALIDATION_SEED_OFFSET,
                 max(1, round(args.val_fraction * envs)), 0.0)
         val_data = _open([rounds_dir / "validation"])
-    per_round = _given(args.epochs, PRESETS[args.preset].epochs)
     summary = None
     for round_index in range(rounds):
         share = args.planner_share * round_index / max(rounds - 1, 1)
@@ -207,6 +216,8 @@ def train_main(args: TrainArgs) -> dict:
         raise ValueError(f"--rounds must be >= 0, got {rounds}")
     if bool(rounds) == bool(args.data):
         raise ValueError("give either --data DIR (train on collected windows) or --rounds R (collect and train)")
+    if args.resume and args.overwrite:
+        raise ValueError("--resume continues the run in --out and --overwrite replaces it: give one of them")
     finished = pathlib.Path(args.out) / "metrics.json"
     if args.resume and finished.exists():
         # The run is complete: resuming changes nothing (its summary stays the one of the real training).

@@ -204,8 +204,13 @@ def fit(
     run_dir,
     resume: bool = False,
     log_extra: dict | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """Trains until `cfg.epochs` epochs are done in `run_dir` (a resumed run continues from its last epoch).
+
+    run.json is written together with the first epoch's checkpoints, so a run stopped before them left
+    nothing to resume: `resume` then starts it afresh. `overwrite` replaces a run already in `run_dir`,
+    once every input has been checked.
 
     Args:
       train_data, val_data: datasets (`len`, `ds[int array] -> dict`, `ds.metadata["platform"]`).
@@ -239,16 +244,20 @@ def fit(
     meta = _run_meta(family, model_config, loss_config, cfg, platform, shapes)
     init_key, step_key = jax.random.split(jax.random.key(cfg.seed))
 
+    if resume and overwrite:
+        raise ValueError("--resume continues the run in --out and --overwrite replaces it: give one of them")
+    resume = resume and (run_dir / runs.RUN_FILE).exists()
     if resume:
         _check_resumable(runs.read_run_meta(run_dir), meta, run_dir)
         template = initial_state(family, module, runs.example_windows(shapes), optimizer, plateau, init_key, abstract=True)
         state, normalizer, progress = _restore_last(run_dir, template, family.model.normalizer_template(shapes))
         _truncate_metrics(run_dir, progress["epoch"])
     else:
-        if (run_dir / runs.RUN_FILE).exists():
-            raise runs.CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it or use a new --out")
+        if (run_dir / runs.RUN_FILE).exists() and not overwrite:
+            raise runs.CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it, --overwrite "
+                                       "to replace it, or use a new --out")
+        ckpt.clear_run(run_dir)  # a replaced run, or what a run stopped in its first epoch left
         run_dir.mkdir(parents=True, exist_ok=True)
-        ckpt.write_run_meta(run_dir, meta)
         normalizer = family.fit_normalizer(train_data, train_indices)
         state = initial_state(family, module, probe, optimizer, plateau, init_key)
         progress = {"epoch": 0, "best_epoch": None, "best_val_loss": None}
@@ -274,6 +283,8 @@ def fit(
         if improved:
             ckpt.save_checkpoint(run_dir, "best", epoch, model_tree, train_tree, progress)
         ckpt.save_checkpoint(run_dir, "last", epoch, model_tree, train_tree, progress)
+        if not (run_dir / runs.RUN_FILE).exists():
+            ckpt.write_run_meta(run_dir, meta)
         last_line = {
             "epoch": epoch,
             **(log_extra or {}),
