@@ -211,4 +211,11 @@ def test_bad_inputs_fail_early_with_their_names(collections, tmp_path):
     args = report.EvalArgs(run=(tmp_path / "a", tmp_path / "b"), test=tuple(test_dirs), out=tmp_path)
     with pytest.raises(ValueError, match="both method 'fdm'"):
         report.eval_main(args, load_run=lambda run: ("fdm", ConstantVelocityModel()))
+
+    class WheeledModel(ConstantVelocityModel):
+        platform = "wheeled"
+
+    one = report.EvalArgs(run=(tmp_path / "a",), test=tuple(test_dirs), out=tmp_path)
+    with pytest.raises(ValueError, match="trained on platform 'wheeled' but --test .* holds 'quadruped'"):
+        report.eval_main(one, load_run=lambda run: ("fdm", WheeledModel()))
     assert not (tmp_path / "metrics.json").exists()

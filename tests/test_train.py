@@ -257,6 +257,12 @@ def test_train_cli_on_collected_windows(tmp_path):
     before = (out / "metrics.json").read_bytes()
     again = train_main(TrainArgs(out=out, data=(data,), epochs=1, batch_size=64, progress=False, resume=True))
     assert (out / "metrics.json").read_bytes() == before and again["wall_s"] == summary["wall_s"]
+    # Continuing it for more epochs on other data is refused; on the same data it goes on.
+    other = write_collection(tmp_path / "other_data", half_command_windows(128, seed=3))
+    (out / "metrics.json").unlink()
+    with pytest.raises(runs.CheckpointError, match="cannot resume .* its data"):
+        train_main(TrainArgs(out=out, data=(other,), epochs=2, batch_size=64, progress=False, resume=True))
+    assert train_main(TrainArgs(out=out, data=(data,), epochs=2, batch_size=64, progress=False, resume=True))["epochs"] == 2
 
 
 def test_train_cli_needs_data_or_rounds(tmp_path):

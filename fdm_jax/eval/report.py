@@ -438,6 +438,11 @@ def eval_main(args: EvalArgs, load_run: Callable[[pathlib.Path], tuple[str, Mode
         if world in datasets:
             raise ValueError(f"two test sets are both world {world!r} (the second is {path}): give one per world")
         datasets[world] = windows
+        for method, model in models.items():
+            trained_for = getattr(model, "platform", None)
+            if trained_for is not None and trained_for != windows.platform:
+                raise ValueError(f"--run of {method} was trained on platform {trained_for!r} but --test {path} holds "
+                                 f"{windows.platform!r} windows; evaluate each platform's runs on its own test sets")
     config = EvalConfig(batch_size=args.batch_size, examples_per_world=args.examples_per_world, seed=args.seed)
     metrics = evaluate(models, datasets, args.out, config, scale, histories)
     print("\n".join(summary_lines(metrics) + [f"report: {args.out / 'report.md'}"]))

@@ -129,6 +129,11 @@ def _train_config(args: TrainArgs, family, epochs: int) -> TrainConfig:
     )
 
 
+def _resolved(paths) -> list[str]:
+    """Absolute collection paths, as run.json records the data a run trains on."""
+    return [str(pathlib.Path(p).resolve()) for p in paths]
+
+
 def _open(paths) -> ConcatDataset:
     from fdm_jax.data import open_dataset
 
@@ -164,7 +169,9 @@ def _train_on_data(args: TrainArgs, family, model_config) -> dict:
     if args.max_windows is not None:
         train_idx = _subset(train_data, train_idx, args.max_windows, args.seed)
     return fit(family.name, model_config, family.loss_config_type(), cfg, train_data, train_idx, val_data, val_idx,
-               args.out, resume=args.resume, overwrite=args.overwrite)
+               args.out, resume=args.resume, overwrite=args.overwrite,
+               data_id={"data": _resolved(args.data), "val": _resolved(args.val), "val_fraction": args.val_fraction,
+                        "max_windows": args.max_windows})
 
 
 def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict:
@@ -203,7 +210,7 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict
         continuing = round_index > 0 or args.resume
         summary = fit(family.name, model_config, family.loss_config_type(), cfg, train_data,
                       np.arange(len(train_data)), val_data, np.arange(len(val_data)), args.out, resume=continuing,
-                      log_extra={"round": round_index})
+                      log_extra={"round": round_index}, data_id={"val": _resolved(args.val)})
     return {**summary, "rounds": rounds, "training_windows": len(train_data)}
 
 

@@ -171,7 +171,9 @@ def _run_meta(family: TrainingFamily, model_config, loss_config, cfg: TrainConfi
 
 def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
     expected = json.loads(json.dumps(expected))  # compare as stored: tuples become lists
-    for key in ("family", "platform", "input_shapes", "model_config", "loss_config"):
+    for key in ("family", "platform", "input_shapes", "model_config", "loss_config", "data"):
+        if key == "data" and (meta.get(key) is None or expected[key] is None):
+            continue  # a run written before data were recorded, or a caller that names none
         if meta.get(key) != expected[key]:
             raise runs.CheckpointError(
                 f"cannot resume {run_dir}: its {key} is {meta.get(key)!r}, this run's is {expected[key]!r}; "
@@ -205,6 +207,7 @@ def fit(
     resume: bool = False,
     log_extra: dict | None = None,
     overwrite: bool = False,
+    data_id: dict | None = None,
 ) -> dict:
     """Trains until `cfg.epochs` epochs are done in `run_dir` (a resumed run continues from its last epoch).
 
@@ -216,6 +219,8 @@ def fit(
       train_data, val_data: datasets (`len`, `ds[int array] -> dict`, `ds.metadata["platform"]`).
       train_indices, val_indices: windows of each to use.
       log_extra: fields added to every metrics line (e.g. the round).
+      data_id: what identifies the data (e.g. the collection paths), stored in run.json; resuming with
+        other data is refused.
 
     Returns:
       summary: run_dir, epochs, best_epoch, best_val_loss, last (the last epoch's metrics line), num_params.
@@ -241,7 +246,7 @@ def fit(
     module = family.model.build(model_config, shapes)
     optimizer = make_optimizer(cfg.optim)
     plateau = make_plateau(cfg.optim)
-    meta = _run_meta(family, model_config, loss_config, cfg, platform, shapes)
+    meta = {**_run_meta(family, model_config, loss_config, cfg, platform, shapes), "data": data_id}
     init_key, step_key = jax.random.split(jax.random.key(cfg.seed))
 
     if resume and overwrite:
