@@ -29,7 +29,7 @@ def tiny_args(out, **overrides):
     ("platform", "hexapod", "unknown platform 'hexapod'; valid platforms: " + ", ".join(PLATFORM_NAMES)),
     ("world", "moon", "unknown world 'moon'; valid worlds: " + ", ".join(WORLD_NAMES)),
     ("backend", "gpu", "unknown backend 'gpu'"),
-    ("envs", 0, "--envs must be positive, got 0"),
+    ("envs", 0, "--envs must be positive and finite, got 0"),
     ("seconds", -1.0, "--seconds must be positive"),
     ("batch_envs", 0, "--batch-envs must be positive"),
     ("windows_per_env_s", -0.1, "--windows-per-env-s must be >= 0"),

@@ -123,15 +123,15 @@ def resolve_args(args: CollectArgs) -> CollectArgs:
     seconds = preset.seconds if args.seconds is None else args.seconds
     batch_envs = preset.batch_envs if args.batch_envs is None else args.batch_envs
     for name, value in (("envs", envs), ("seconds", seconds), ("batch_envs", batch_envs)):
-        if not value > 0:
-            raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+        if not 0 < value < float("inf"):
+            raise ValueError(f"--{name.replace('_', '-')} must be positive and finite, got {value}")
     if args.planner_population < 2:
         raise ValueError(f"--planner-population must be at least 2, got {args.planner_population}")
     if not 0.0 <= args.planner_share <= 1.0:
         raise ValueError(f"--planner-share must be in [0, 1], got {args.planner_share}")
     if args.planner_share > 0 and args.planner_run is None:
         raise ValueError("--planner-share > 0 needs --planner-run RUN_DIR (the model the planner plans with)")
-    if args.windows_per_env_s < 0:
+    if not 0 <= args.windows_per_env_s < float("inf"):
         raise ValueError(f"--windows-per-env-s must be >= 0, got {args.windows_per_env_s}")
     cfg = window_config(args)
     if n_records(seconds, cfg) < cfg.min_records:
