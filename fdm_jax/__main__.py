@@ -110,6 +110,12 @@ def main(argv: list[str] | None = None) -> None:
     args = tyro.cli(_load(target), args=argv[1:], prog=f"{PROG} {argv[0]}", description=text)
     try:
         run(args)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print(f"{PROG} {argv[0]}: interrupted; what was finished is kept (collect and train continue with "
+              "--resume)", file=sys.stderr)
+        raise SystemExit(130) from None
     except USER_ERRORS as err:
         if debug:
             raise
