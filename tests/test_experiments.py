@@ -1,10 +1,13 @@
 """The medium-scale comparison end to end at a tiny size: rounds, Kim et al., the scaling curve, the
-report's scale line, intervals and the stage timings; rerunning continues instead of redoing."""
+report's scale line, intervals and the stage timings; rerunning continues instead of redoing; publishing
+copies the reports and a loadable model."""
 
 import importlib.util
 import json
 import pathlib
 import sys
+
+import fdm_jax
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -44,3 +47,9 @@ def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
     again = comparison.run_comparison(args)  # everything complete: evaluated again, nothing retrained
     assert json.loads((tmp_path / "report" / "stages.json").read_text())["train kim"] == stages["train kim"]
     assert again["training_windows"] == metrics["training_windows"]
+    publish = load_experiment("publish")
+    publish.publish(publish.PublishArgs(out=tmp_path, to=tmp_path / "published"))
+    assert (tmp_path / "published" / "report" / "report.md").read_text() == report
+    published = fdm_jax.load_model(tmp_path / "published" / "model")  # without its optimiser state
+    assert published.num_params == fdm_jax.load_model(tmp_path / "runs" / "fdm").num_params
+    assert not list((tmp_path / "published").rglob("train"))

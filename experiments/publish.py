@@ -1,0 +1,69 @@
+"""Copies the small results of a long run into the repository: reports, JSON, PNGs and the trained FDM.
+
+    python experiments/publish.py --out out/medium --to experiments/results/medium
+
+From OUT (what experiments/comparison.py and navigation.py wrote): report/ (report.md, metrics.json,
+scaling.json, stages.json, PNGs), navigation/ (report.md, metrics.json, PNGs) and runs/fdm as a loadable
+model (run.json, its logs and the best checkpoint's model item, without the optimiser state:
+`fdm_jax.load_model(TO / "model")` reads it). Collections and the other runs stay where they are.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import shutil
+
+import tyro
+
+REPORT_SUFFIXES = (".md", ".json", ".png")
+# A checkpoint step without its "train" item (the optimiser state, twice the model's size).
+CHECKPOINT_KEEP = ("model", "progress", "_CHECKPOINT_METADATA", "commit_success.txt")
+
+
+@dataclasses.dataclass(frozen=True)
+class PublishArgs:
+    out: pathlib.Path
+    """The --out of the experiments."""
+    to: pathlib.Path
+    """Where the results go in the repository, e.g. experiments/results/medium."""
+
+
+def _copy_reports(source: pathlib.Path, target: pathlib.Path) -> list[pathlib.Path]:
+    copied = []
+    for path in sorted(source.rglob("*")):
+        if path.is_file() and path.suffix in REPORT_SUFFIXES:
+            dest = target / path.relative_to(source)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, dest)
+            copied.append(dest)
+    return copied
+
+
+def copy_model(run: pathlib.Path, target: pathlib.Path) -> None:
+    """run.json, metrics.jsonl, metrics.json and the best checkpoint's model item of `run` into target."""
+    if target.exists():
+        shutil.rmtree(target)
+    target.mkdir(parents=True)
+    for name in ("run.json", "metrics.jsonl", "metrics.json"):
+        if (run / name).exists():  # metrics.json only once the run has finished
+            shutil.copy2(run / name, target / name)
+    for step in (run / "checkpoints" / "best").iterdir():
+        for item in CHECKPOINT_KEEP:
+            source, dest = step / item, target / "checkpoints" / "best" / step.name / item
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            (shutil.copytree if source.is_dir() else shutil.copy2)(source, dest)
+
+
+def publish(args: PublishArgs) -> None:
+    copied = []
+    for part in ("report", "navigation"):
+        if (args.out / part).is_dir():
+            copied += _copy_reports(args.out / part, args.to / part)
+    copy_model(args.out / "runs" / "fdm", args.to / "model")
+    size = sum(p.stat().st_size for p in args.to.rglob("*") if p.is_file())
+    print(f"copied {len(copied)} report files and the model to {args.to} ({size / 1e6:.1f} MB in all)")
+
+
+if __name__ == "__main__":
+    publish(tyro.cli(PublishArgs))
