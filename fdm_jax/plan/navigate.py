@@ -13,6 +13,7 @@ coloured by reward over the height map.
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
 import math
 import pathlib
@@ -199,8 +200,8 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
     if args.risk_ablation:
         rows[(args.row or args.planner) + NO_RISK_SUFFIX] = without_risk(mppi_cfg)
     out = pathlib.Path(args.out)
-    metrics = read_metrics(out / "metrics.json")
-    figures = []
+    read_metrics(out / "metrics.json")  # a corrupt file is refused before any episode runs
+    rows_done, runs_done, figures = {}, {}, []
     for row, row_cfg in rows.items():
         loop = ClosedLoop(sim, planning_policy(model, row_cfg), replan_ticks, on_decide=planner.on_decide)
         started = time.perf_counter()
@@ -216,8 +217,8 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
                 first = loop_result if first is None else first
         wall_s = time.perf_counter() - started
         results = EpisodeResults.concatenate(parts)
-        metrics["worlds"].setdefault(args.world, {})[row] = benchmark_metrics(results)
-        metrics["runs"].setdefault(args.world, {})[row] = {
+        rows_done[row] = benchmark_metrics(results)
+        runs_done[row] = {
             "platform": platform, "backend": sim.backend.name, "seed": args.seed, "wall_s": round(wall_s, 2),
             "planner": args.planner, "population": row_cfg.population, "iterations": row_cfg.iterations,
             "replan_ticks": replan_ticks,
@@ -229,12 +230,19 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
                                          goals[env], tiles.kind[env], results, cfg,
                                          candidates=planner.on_decide is None))
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "metrics.json", metrics)
-    report = ["# Navigation benchmark", "", report_table(metrics), "", "## Success by tile kind", "",
-              kind_table(metrics), ""]
-    # Every planner's figures, this call's and earlier calls' (each call adds its rows to the same report).
-    report += [f"![{p.name}]({p.name})" for p in sorted(out.glob("episode_*.png"))]
-    write_bytes_atomic(out / "report.md", ("\n".join(report) + "\n").encode())
+    # Calls for other worlds or planners may run at the same time into the same --out: the rows are merged
+    # into the file as it is now, under a lock, never into the copy read when this call began.
+    with open(out / ".metrics.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        metrics = read_metrics(out / "metrics.json")
+        metrics["worlds"].setdefault(args.world, {}).update(rows_done)
+        metrics["runs"].setdefault(args.world, {}).update(runs_done)
+        write_json_atomic(out / "metrics.json", metrics)
+        report = ["# Navigation benchmark", "", report_table(metrics), "", "## Success by tile kind", "",
+                  kind_table(metrics), ""]
+        # Every planner's figures, this call's and earlier calls' (each call adds its rows to the same report).
+        report += [f"![{p.name}]({p.name})" for p in sorted(out.glob("episode_*.png"))]
+        write_bytes_atomic(out / "report.md", ("\n".join(report) + "\n").encode())
     print(report_table(metrics))
     print(f"wrote {out / 'metrics.json'}, {out / 'report.md'} and {len(figures)} plots")
     return metrics
