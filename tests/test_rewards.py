@@ -128,3 +128,17 @@ def test_blockwise_smallest_per_row_equals_top_k_including_ties():
     want_values, want_index = jax.lax.top_k(-values, 4)
     np.testing.assert_array_equal(got_values, want_values)
     np.testing.assert_array_equal(got_index, want_index)
+
+
+def test_the_path_term_prefers_the_candidate_that_gets_close_early():
+    early, late = np.zeros((10, 4), np.float32), np.zeros((10, 4), np.float32)
+    early[:, 0] = 3.0  # at the goal from the first step on
+    late[:, 0] = np.linspace(0.3, 3.0, 10)  # arrives at the last step
+    pose = jnp.asarray(np.stack([early, late, late, late, late]))
+    goal, prob = jnp.array([3.0, 0.0]), jnp.zeros((5, 10))
+    terminal_only = np.asarray(candidate_rewards(pose, prob, goal, CFG).reward)
+    assert terminal_only[0] == terminal_only[1]  # the paper's reward cannot tell them apart
+    with_path = np.asarray(candidate_rewards(pose, prob, goal, RewardConfig(path_weight=1.0)).reward)
+    # late's distance to the goal over the steps: 2.7 m falling to 0, a mean of 1.35 m
+    np.testing.assert_allclose(terminal_only[1] - with_path[1], np.mean(3.0 - late[:, 0]), rtol=1e-5)
+    assert with_path[0] > with_path[1]

@@ -18,6 +18,7 @@ import json
 import math
 import pathlib
 import time
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -70,6 +71,11 @@ class NavigateArgs:
     """Control ticks (20 ms) between planning events; default 5 (10 Hz), the oracle 25 (2 Hz)."""
     row: str | None = None
     """Name of the planner's row in metrics.json (default: the planner's name)."""
+    execute: Literal["best", "mean"] | None = None
+    """Execute the best candidate seen (the paper, the default) or the final MPPI mean."""
+    path_weight: float = 0.0
+    """Cost per metre of the mean distance to the goal over all steps, beside the terminal term (0: the
+    paper's terminal-only goal term)."""
     plot_episodes: int = 3
     """Episodes drawn as PNGs (with candidates at a few planning events)."""
     progress: bool = True
@@ -193,6 +199,8 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
     sim = rollout.Simulator(platform, world, args.backend)
     planner = load_planner(args.planner, args.run, sim)
     model, mppi_cfg = planner.model, planner.mppi
+    mppi_cfg = dataclasses.replace(mppi_cfg, execute=args.execute or mppi_cfg.execute,
+                                   rewards=dataclasses.replace(mppi_cfg.rewards, path_weight=args.path_weight))
     replan_ticks = args.replan_ticks or planner.replan_ticks or cfg.replan_ticks
     base_key = jax.random.key(args.seed)
     keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.arange(n))
@@ -221,7 +229,7 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
         runs_done[row] = {
             "platform": platform, "backend": sim.backend.name, "seed": args.seed, "wall_s": round(wall_s, 2),
             "planner": args.planner, "population": row_cfg.population, "iterations": row_cfg.iterations,
-            "replan_ticks": replan_ticks,
+            "replan_ticks": replan_ticks, "execute": row_cfg.execute, "path_weight": row_cfg.rewards.path_weight,
             "run": None if args.run is None else str(args.run), "kinds": list(tiles.kind[:n]),
             "params": [float(p) for p in tiles.param[:n]],
             "success": results.success.tolist(), "failed": results.failed.tolist()}

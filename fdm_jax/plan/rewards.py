@@ -2,7 +2,7 @@
 
 reward = -(pose_cost + risk_cost + neighbour_cost), per candidate command sequence:
 - pose_cost = lambda_pose * ||p_T - g||, times lambda_pull when closer than delta_pose (a pull towards the
-  goal once it is within reach);
+  goal once it is within reach), plus optionally lambda_path * mean_t ||p_t - g|| (not in the paper);
 - risk_cost = lambda_risk if the predicted failure probability of any step exceeds delta_risk;
 - neighbour_cost = sum over the q candidates whose predicted paths (all steps' xy, flattened) lie nearest
   of their risk_cost divided by their distance: a candidate beside risky ones is distrusted too, which
@@ -27,6 +27,9 @@ class RewardConfig:
       the heuristic baseline).
     neighbour_distance_floor: m; neighbour distances are clipped below at this, so near-duplicates of a
       risky path cost a bounded amount instead of dividing by zero.
+    path_weight: cost per metre of the mean distance to the goal over all steps, beside the terminal term
+      (0, the paper's: terminal only). It prefers candidates that get close early, against plans that
+      stall while their terminal point already lies within reach.
     """
 
     pose_weight: float = 10.0
@@ -36,9 +39,11 @@ class RewardConfig:
     risk_threshold: float = 0.5
     neighbours: int = 3
     neighbour_distance_floor: float = 0.1
+    path_weight: float = 0.0
 
     def __post_init__(self):
-        for name in ("pose_weight", "pull_distance", "pull_factor", "risk_weight", "neighbour_distance_floor"):
+        for name in ("pose_weight", "pull_distance", "pull_factor", "risk_weight", "neighbour_distance_floor",
+                     "path_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"RewardConfig.{name} = {getattr(self, name)}: must not be negative")
         if not 0.0 <= self.risk_threshold < 1.0:
@@ -136,6 +141,8 @@ def candidate_rewards(
         )
     path_xy = pose[..., :2]
     goal = pose_cost(path_xy[:, -1], goal_xy, cfg)
+    if cfg.path_weight:
+        goal = goal + cfg.path_weight * jnp.mean(jnp.linalg.norm(path_xy - goal_xy, axis=-1), axis=-1)
     risk = risk_cost(failure_prob, cfg)
     neighbours = neighbour_cost(path_xy, risk, cfg)
     return Rewards(reward=-(goal + risk + neighbours), pose_cost=goal, risk_cost=risk, neighbour_cost=neighbours)
