@@ -114,22 +114,29 @@ def test_leaving_the_world_ends_an_env_without_failure():
     assert not rec["valid"][0, -1] and not rec["failed"][0].any()
 
 
-def test_mjx_and_mujoco_backends_agree_over_one_second():
+AGREE_XY = np.array([[0.0, 0.0], [1.0, 1.0]])
+AGREE_COMMAND = np.array([[0.6, 0.2, 0.3], [0.4, -0.2, -0.5]], np.float32)
+
+
+@pytest.fixture(scope="module")
+def flat_sims():
+    """Both backends on 8 m of flat ground (one MJX compile shared by the tests that use it)."""
+    world = World.from_heights(_flat(8.0), RES)
+    return {backend: Simulator("quadruped", world, backend=backend) for backend in ("mujoco", "mjx")}
+
+
+def test_mjx_and_mujoco_backends_agree_over_one_second(flat_sims):
     """Same model, controller and commands on both engines for 1 s (50 ticks).
 
     MJX runs float32 and MuJoCo C float64, and contact solving is iterative, so trajectories drift apart
     slowly; on flat ground over 1 s a few centimetres is the expected size of that drift (prototype: about
     1 cm), while a frame, sign or timing bug would show up as decimetres or radians.
     """
-    world = World.from_heights(_flat(8.0), RES)
-    xy = np.array([[0.0, 0.0], [1.0, 1.0]])
     yaw = np.array([0.0, 0.7])
-    command = np.array([[0.6, 0.2, 0.3], [0.4, -0.2, -0.5]], np.float32)
     runs = {}
-    for backend in ("mujoco", "mjx"):
-        sim = Simulator("quadruped", world, backend=backend)
-        qpos, qvel = sim.standing(xy, yaw)
-        runs[backend] = sim.run(qpos, qvel, lambda t: command, 50)
+    for backend, sim in flat_sims.items():
+        qpos, qvel = sim.standing(AGREE_XY, yaw)
+        runs[backend] = sim.run(qpos, qvel, lambda t: AGREE_COMMAND, 50)
     c, j = runs["mujoco"], runs["mjx"]
     assert np.abs(c["pos_world"] - j["pos_world"]).max() < 0.03
     dyaw = np.angle(np.exp(1j * (c["yaw"] - j["yaw"])))
@@ -137,6 +144,19 @@ def test_mjx_and_mujoco_backends_agree_over_one_second():
     # Both walked (from standing, under the gait's acceleration limit, 1 s covers about 0.1-0.2 m):
     # agreement is not just two robots standing still.
     assert np.linalg.norm(c["pos_world"][:, -1, :2] - c["pos_world"][:, 0, :2], axis=-1).min() > 0.08
+    assert not c["unstable"].any() and not j["unstable"].any()
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
+def test_a_physics_blow_up_ends_the_env_and_is_labelled(flat_sims, backend):
+    """A NaN velocity: MJX carries the NaN on, MuJoCo C resets the diverged env to the model's default pose
+    (a jump); either way the env ends there, unstable, while its neighbour walks on."""
+    sim = flat_sims[backend]
+    qpos, qvel = sim.standing(AGREE_XY, np.zeros(2))
+    qvel[1, 0] = np.nan
+    rec = sim.run(qpos, qvel, lambda t: AGREE_COMMAND, 50)
+    assert rec["unstable"][1, 1] and not rec["valid"][1, -1] and not rec["failed"][1].any()
+    assert not rec["unstable"][0].any() and rec["valid"][0].all()
 
 
 def test_wheeled_pressed_against_a_wall_fails_by_stalling():

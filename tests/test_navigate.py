@@ -185,7 +185,7 @@ def test_goal_jitter_stays_in_the_paper_box_and_is_seeded():
 
 def test_planner_commands_rollout_gives_collection_records(sim):
     records = D.planner_commands_rollout(sim, heuristic_model(), MPPI, jax.random.key(1), n_envs=2, seconds=1.0)
-    expected = {"pos_world", "yaw", "proprio", "collision", "failed", "valid", "energy", "base_vel", "command",
+    expected = {"pos_world", "yaw", "proprio", "collision", "failed", "valid", "unstable", "energy", "base_vel", "command",
                 "episode"}
     assert set(records) == expected
     assert all(v.shape[:2] == (2, 51) for v in records.values())

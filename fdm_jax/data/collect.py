@@ -37,7 +37,7 @@ from fdm_jax.terrain.grid import World
 MAX_CHUNK_ENVS = 64
 VERSIONED_PACKAGES = ("fdm_jax", "jax", "mujoco", "mujoco-mjx", "numpy", "zarr")
 # progress.json / metadata.json counters (`windows.episode_counts`).
-EPISODE_COUNTS = ("episodes", "failed_episodes", "ended_episodes")
+EPISODE_COUNTS = ("episodes", "failed_episodes", "ended_episodes", "unstable_episodes")
 
 # simulate(platform, world, backend, key, n_envs, seconds, progress=callback(ticks_done)) -> records,
 # the dict of [N, T, ...] arrays of `Simulator.run`
@@ -280,7 +280,8 @@ def collect_main(args: CollectArgs,
                 **progress,
                 "batches_done": b + 1,
                 "windows": storage.append_windows(root, windows),
-                **{name: progress[name] + count for name, count in windows_lib.episode_counts(traj).items()},
+                # .get: a progress file written before a counter existed resumes from 0 for it
+                **{name: progress.get(name, 0) + count for name, count in windows_lib.episode_counts(traj).items()},
             }
             write_json_atomic(out / storage.PROGRESS_NAME, progress)
             bar.set_postfix(windows=progress["windows"])
@@ -289,7 +290,7 @@ def collect_main(args: CollectArgs,
     metadata = {
         **run_identity(args),
         "windows": progress["windows"],
-        **{name: progress[name] for name in EPISODE_COUNTS},
+        **{name: progress.get(name, 0) for name in EPISODE_COUNTS},
         "records_per_env": int(traj_group["failed"].shape[1]),
         "proprio_dim": int(traj_group["proprio"].shape[2]),
         "dt": cfg.dt,
@@ -309,6 +310,8 @@ def format_summary(metadata: dict, out: pathlib.Path, wall_s: float) -> str:
         f"collected {m['platform']} on {m['world']} (seed {m['seed']}, backend {m['backend']}): "
         f"{m['envs']} envs x {m['seconds']:g} s in {wall_s:.1f} s",
         f"  windows      {m['windows']}",
-        f"  episodes     {m['episodes']}: {m['failed_episodes']} failed, {m['ended_episodes']} left the world",
+        f"  episodes     {m['episodes']}: {m['failed_episodes']} failed, {m['ended_episodes']} left the world"
+        + (f" (WARNING: the physics of {m['unstable_episodes']} blew up; they ended there, no window spans it)"
+           if m.get("unstable_episodes") else ""),
         f"  stored in    {out}  (open with fdm_jax.data.open_dataset)",
     ])

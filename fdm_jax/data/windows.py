@@ -100,15 +100,16 @@ def episode_failure_tick(failed: np.ndarray, episode: np.ndarray) -> np.ndarray:
 
 def episode_counts(traj: Mapping[str, np.ndarray]) -> dict[str, int]:
     """How the episodes in a batch's records ended: {"episodes", "failed_episodes", "ended_episodes" (left
-    the world)}.
+    the world or blew up), "unstable_episodes" (of those, the physics blew up)}.
 
     An episode that runs to the end of the rollout counts as neither failed nor ended.
     """
     failed, valid, episode = traj["failed"], traj["valid"], episodes_of(traj)
     last = np.ones(failed.shape, bool)
     last[:, :-1] = episode[:, 1:] != episode[:, :-1]
+    ended = last & ~failed & ~valid
     return {"episodes": int(last.sum()), "failed_episodes": int((last & failed).sum()),
-            "ended_episodes": int((last & ~failed & ~valid).sum())}
+            "ended_episodes": int(ended.sum()), "unstable_episodes": int((ended & traj["unstable"]).sum())}
 
 
 def eligible_starts(failed: np.ndarray, valid: np.ndarray, episode: np.ndarray, cfg: WindowConfig) -> np.ndarray:

@@ -26,6 +26,9 @@ from fdm_jax.terrain.grid import HeightGrid, height_at
 
 CONTROL_DT = 0.02
 PHYSICS_STEPS_PER_TICK = 4
+# Base travel in one tick beyond which the physics has blown up: 0.5 m in 20 ms is 25 m/s. MuJoCo C resets
+# a diverged simulation to the model's default pose, which shows as such a jump; MJX gives NaN instead.
+MAX_TICK_TRAVEL_M = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,8 +76,10 @@ class TickRecord:
 
     pos_world [3] m; yaw [] rad; proprio [P] (its command part is the one of the tick just run);
     collision [] base-terrain contact now; failed [] true since the first failure; valid [] false once the
-    env ended without failure; energy [] sum(torque^2) * 1e-3; base_vel [6] linear (m/s) and angular
-    (rad/s) velocity in the base frame. Commands are inputs, not observations: the runner records them.
+    env ended without failure (it left the world, or its physics blew up); unstable [] true if it ended
+    because its physics blew up (a NaN state, or a jump of more than MAX_TICK_TRAVEL_M); energy []
+    sum(torque^2) * 1e-3; base_vel [6] linear (m/s) and angular (rad/s) velocity in the base frame.
+    Commands are inputs, not observations: the runner records them.
     """
 
     pos_world: jnp.ndarray
@@ -83,6 +88,7 @@ class TickRecord:
     collision: jnp.ndarray
     failed: jnp.ndarray
     valid: jnp.ndarray
+    unstable: jnp.ndarray
     energy: jnp.ndarray
     base_vel: jnp.ndarray
 
@@ -113,9 +119,13 @@ def _inside_world(grid: HeightGrid, xy: jnp.ndarray, margin: float) -> jnp.ndarr
 
 
 def _sense(platform: Platform, terrain: Terrain, cfg: EnvConfig, qpos, qvel, command, last_action,
-           prev_action, failure: failure_lib.FailureState, was_valid):
-    """Sensors and labels of one env at one tick. Returns (record, failure state)."""
+           prev_action, failure: failure_lib.FailureState, was_valid, previous_pos=None):
+    """Sensors and labels of one env at one tick. previous_pos [3]: the base position a tick earlier (None:
+    the first tick). Returns (record, failure state)."""
     base = sensors.base_kinematics(qpos, qvel)
+    previous_pos = base.pos_world if previous_pos is None else previous_pos
+    unstable = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))
+                 & (jnp.linalg.norm(base.pos_world - previous_pos) < MAX_TICK_TRAVEL_M))
     proprio = sensors.proprioception(base, platform.joint_positions(qpos), platform.joint_velocities(qvel),
                                      command, last_action, prev_action)
     failure, flags = failure_lib.failure_step(failure, terrain.grid, base, command, terrain.colliders,
@@ -127,7 +137,8 @@ def _sense(platform: Platform, terrain: Terrain, cfg: EnvConfig, qpos, qvel, com
         proprio=proprio,
         collision=flags.contact,
         failed=failure.failed,
-        valid=was_valid & _inside_world(terrain.grid, base.pos_world[:2], cfg.edge_margin),
+        valid=was_valid & _inside_world(terrain.grid, base.pos_world[:2], cfg.edge_margin) & ~unstable,
+        unstable=unstable,
         energy=sensors.energy(torque, cfg.energy),
         base_vel=jnp.concatenate([base.lin_vel_base, base.ang_vel_base]),
     )
@@ -165,7 +176,7 @@ def observe(platform: Platform, terrain: Terrain, cfg: EnvConfig, before: EnvSta
     ctrl, command: what the tick applied.
     """
     record, failure = _sense(platform, terrain, cfg, qpos, qvel, command, ctrl,
-                             before.last_action, before.failure, before.record.valid)
+                             before.last_action, before.failure, before.record.valid, before.record.pos_world)
     stepped = after.replace(last_action=ctrl, prev_action=before.last_action, failure=failure,
                             record=record)
     return jax.tree.map(lambda old, new: jnp.where(before.frozen, old, new), before, stepped)
