@@ -163,6 +163,9 @@ def test_episode_results_and_metrics_on_constructed_episodes():
     metrics = E.benchmark_metrics(results)
     assert metrics["episodes"] == 4 and metrics["success_rate"] == 0.25
     assert metrics["failure_rate"] == 0.5 and metrics["timeout_rate"] == 0.25
+    # The time-out (episode 2) stood still 2 m from its goal: not near it, speed 0.
+    assert metrics["timeout_near_goal_rate"] == 0.0 and metrics["timeout_mean_speed"] == 0.0
+    np.testing.assert_allclose(results.final_distance[[0, 2]], [0.48, 2.0], atol=1e-5)
     assert metrics["mpl_success"] == pytest.approx(1.52) and metrics["mpt_success"] == pytest.approx(1.52)
     assert metrics["mpl_all"] == pytest.approx((1.52 + 0.8 + 0.0 + 1.52) / 4)
     assert metrics["mpt_all"] == pytest.approx((1.52 + 0.8 + 20.0 + 1.52) / 4)
@@ -170,7 +173,7 @@ def test_episode_results_and_metrics_on_constructed_episodes():
 
 
 def test_metrics_without_success_report_none():
-    results = E.EpisodeResults(np.zeros(2, bool), np.ones(2, bool), np.ones(2), np.full(2, 3.0))
+    results = E.EpisodeResults(np.zeros(2, bool), np.ones(2, bool), np.ones(2), np.full(2, 3.0), np.ones(2))
     metrics = E.benchmark_metrics(results)
     assert metrics["success_rate"] == 0.0 and metrics["mpl_success"] is None and metrics["mpt_success"] is None
     assert metrics["mpl_all"] == 1.0 and metrics["mpt_all"] == 3.0
@@ -285,6 +288,6 @@ def test_report_counts_success_by_tile_kind_and_on_the_tiles_the_oracle_solved()
                "runs": {"nav3d": {"fdm": episodes | {"success": [True, False, True]},
                                   "oracle": episodes | {"success": [True, True, False]}}}}
     table = N.report_table(metrics)
-    assert "| nav3d | fdm | 3 | 50.0 | 73.8 | 1/2 | 50.0 | 50.0 |" in table  # 1 of the oracle's 2 tiles
+    assert "| nav3d | fdm | 3 | 50.0 | 73.8 | 1/2 | 50.0 | 50.0 | 50 | 0.50 |" in table  # 1 of the oracle's 2 tiles
     kinds = N.kind_table(metrics)
     assert "| stairs >= 0.3 m | 0/1 | 1/1 |" in kinds and "| ramp < 25 deg | 1/1 | 0/1 |" in kinds

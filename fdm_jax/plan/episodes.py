@@ -22,6 +22,9 @@ from fdm_jax.plan.model import PlanningModel
 from fdm_jax.sim import env as env_lib
 
 
+NEAR_GOAL_M = 1.0  # a time-out closer than this to its goal stalled at the goal, not on the way
+
+
 @dataclasses.dataclass(frozen=True)
 class BenchmarkConfig:
     """The episodes (docs/reference.md, Planner (MPPI): Benchmark).
@@ -54,12 +57,13 @@ def _first_true(mask: np.ndarray) -> np.ndarray:
 @dataclasses.dataclass(frozen=True)
 class EpisodeResults:
     """Per episode [N]: success, failure (base contact or left the world), path length m and time s up to
-    the episode's end (arrival, failure or time-out)."""
+    the episode's end (arrival, failure or time-out), and the distance to the goal there, m."""
 
     success: np.ndarray
     failed: np.ndarray
     path_length: np.ndarray
     path_time: np.ndarray
+    final_distance: np.ndarray
 
     @staticmethod
     def concatenate(parts: list["EpisodeResults"]) -> "EpisodeResults":
@@ -79,23 +83,29 @@ def episode_results(records: dict[str, np.ndarray], goal_world: np.ndarray, cfg:
     end = np.minimum(np.minimum(arrived, failed), min(cfg.timeout_ticks, xy.shape[1] - 1))
     steps = np.linalg.norm(np.diff(xy, axis=1), axis=-1)
     before_end = np.arange(steps.shape[1])[None, :] < end[:, None]
+    final_xy = np.take_along_axis(xy, end[:, None, None], axis=1)[:, 0]
     return EpisodeResults(success=arrived < np.minimum(failed, cfg.timeout_ticks + 1), failed=failed <= end,
-                          path_length=np.sum(steps * before_end, axis=1), path_time=end * env_lib.CONTROL_DT)
+                          path_length=np.sum(steps * before_end, axis=1), path_time=end * env_lib.CONTROL_DT,
+                          final_distance=np.linalg.norm(final_xy - goal_world, axis=-1))
 
 
 def benchmark_metrics(results: EpisodeResults) -> dict:
-    """Success rate (with its 95 % Wilson interval), failure and time-out rates, and mean path length (m) /
-    time (s) over successful and over all episodes (the paper's MPL and MPT); None where there is no
-    successful episode."""
+    """Success rate (with its 95 % Wilson interval), failure and time-out rates, the share of time-outs that
+    ended within NEAR_GOAL_M of the goal and their mean speed (m/s), and mean path length (m) / time (s)
+    over successful and over all episodes (the paper's MPL and MPT); None where there is nothing to average."""
     def mean(values):
         return float(np.mean(values)) if len(values) else None
 
     ok = results.success
+    timed_out = ~ok & ~results.failed
     return {
         "success_rate": mean(ok.astype(float)),
         "success_ci95": wilson_interval(int(ok.sum()), int(len(ok))),
         "failure_rate": mean(results.failed.astype(float)),
-        "timeout_rate": mean((~ok & ~results.failed).astype(float)),
+        "timeout_rate": mean(timed_out.astype(float)),
+        # What a time-out looks like: stalled near the goal, or slow all the way.
+        "timeout_near_goal_rate": mean((results.final_distance[timed_out] < NEAR_GOAL_M).astype(float)),
+        "timeout_mean_speed": mean(results.path_length[timed_out] / np.maximum(results.path_time[timed_out], 1e-9)),
         "mpl_success": mean(results.path_length[ok]),
         "mpl_all": mean(results.path_length),
         "mpt_success": mean(results.path_time[ok]),

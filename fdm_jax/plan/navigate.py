@@ -38,8 +38,8 @@ from fdm_jax.terrain import WorldConfig, build_nav_world
 from fdm_jax.terrain.worlds import NAV_KINDS
 
 NO_RISK_SUFFIX = "_no_risk"
-METRIC_KEYS = ("success_rate", "success_ci95", "failure_rate", "timeout_rate", "mpl_success", "mpl_all",
-               "mpt_success", "mpt_all", "episodes")
+METRIC_KEYS = ("success_rate", "success_ci95", "failure_rate", "timeout_rate", "timeout_near_goal_rate",
+               "timeout_mean_speed", "mpl_success", "mpl_all", "mpt_success", "mpt_all", "episodes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,18 +150,20 @@ def report_table(metrics: dict) -> str:
     """The paper's table (success %, MPL and MPT over successful and all episodes) with failure and time-out
     rates and success on the tiles the oracle solved, as markdown."""
     lines = ["| world | planner | episodes | success (%) [95 % Wilson] | paper (%) | on solvable tiles | "
-             "failed (%) | timed out (%) | MPL suc. (m) | MPL all (m) | MPT suc. (s) | MPT all (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "failed (%) | timed out (%) | of those near the goal (%) | their speed (m/s) | MPL suc. (m) | "
+             "MPL all (m) | MPT suc. (s) | MPT all (s) |", "|---" * 14 + "|"]
     for world, planners in sorted(metrics["worlds"].items()):
         runs = metrics.get("runs", {}).get(world, {})
         for planner, m in sorted(planners.items()):
             rate = None if m["success_rate"] is None else 100 * m["success_rate"]
             ci = m.get("success_ci95")
             interval = "" if not ci else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
-            failed, timed_out = (None if m.get(k) is None else 100 * m[k] for k in ("failure_rate", "timeout_rate"))
+            failed, timed_out, near = (None if m.get(k) is None else 100 * m[k]
+                                       for k in ("failure_rate", "timeout_rate", "timeout_near_goal_rate"))
             lines.append(f"| {world} | {planner} | {m['episodes']} | {_fmt(rate, 1)}{interval} | "
                          f"{paper.success(world, planner)} | {_solvable_success(runs, planner)} | "
-                         f"{_fmt(failed, 1)} | {_fmt(timed_out, 1)} | {_fmt(m['mpl_success'])} | "
+                         f"{_fmt(failed, 1)} | {_fmt(timed_out, 1)} | {_fmt(near, 0)} | "
+                         f"{_fmt(m.get('timeout_mean_speed'))} | {_fmt(m['mpl_success'])} | "
                          f"{_fmt(m['mpl_all'])} | {_fmt(m['mpt_success'])} | {_fmt(m['mpt_all'])} |")
     return "\n".join(lines)
 
@@ -232,7 +234,9 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
             "replan_ticks": replan_ticks, "execute": row_cfg.execute, "path_weight": row_cfg.rewards.path_weight,
             "run": None if args.run is None else str(args.run), "kinds": list(tiles.kind[:n]),
             "params": [float(p) for p in tiles.param[:n]],
-            "success": results.success.tolist(), "failed": results.failed.tolist()}
+            "success": results.success.tolist(), "failed": results.failed.tolist(),
+            "final_distance": np.round(results.final_distance, 3).tolist(),
+            "path_time": np.round(results.path_time, 2).tolist()}
         for env in range(min(args.plot_episodes, len(first.records["pos_world"]))):
             figures.append(plot_episode(out, world, args.world, row, loop, model.params, first, keys, env,
                                          goals[env], tiles.kind[env], results, cfg,
