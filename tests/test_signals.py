@@ -11,6 +11,7 @@ import time
 
 import jax
 import numpy as np
+import pytest
 
 from fdm_jax.data import open_dataset, storage
 from fdm_jax.models.runs import load_model
@@ -49,7 +50,13 @@ def _batches_done(out: pathlib.Path) -> int:
         return 0
 
 
-def test_sigint_stops_a_collection_and_resume_gives_the_uninterrupted_windows(tmp_path):
+@pytest.fixture(scope="module")
+def tmp(tmp_path_factory):
+    return tmp_path_factory.mktemp("signals")
+
+
+def test_sigint_stops_a_collection_and_resume_gives_the_uninterrupted_windows(tmp):
+    tmp_path = tmp
     stopped = stop_when(COLLECT + ["--out", tmp_path / "stopped"], lambda: _batches_done(tmp_path / "stopped") >= 1,
                         signal.SIGINT)
     assert stopped.returncode == 130 and "interrupted" in stopped.stderr and "Traceback" not in stopped.stderr
@@ -63,9 +70,10 @@ def test_sigint_stops_a_collection_and_resume_gives_the_uninterrupted_windows(tm
         np.testing.assert_array_equal(a[every][name], values, err_msg=name)
 
 
-def test_sigterm_stops_a_training_and_resume_gives_the_uninterrupted_weights(tmp_path):
-    assert cli(*COLLECT, "--out", tmp_path / "data").returncode == 0
-    train = ["train", "--data", tmp_path / "data", "--epochs", "2", "--batch-size", "8", "--no-progress"]
+def test_sigterm_stops_a_training_and_resume_gives_the_uninterrupted_weights(tmp, tmp_path):
+    if not (tmp / "straight" / storage.METADATA_NAME).exists():
+        assert cli(*COLLECT, "--out", tmp / "straight").returncode == 0
+    train = ["train", "--data", tmp / "straight", "--epochs", "2", "--batch-size", "8", "--no-progress"]
     log = tmp_path / "stopped" / "metrics.jsonl"
     stopped = stop_when(train + ["--out", tmp_path / "stopped"], lambda: log.exists() and log.read_text().strip(),
                         signal.SIGTERM)
