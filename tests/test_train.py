@@ -242,17 +242,40 @@ def write_collection(path, ds: InMemoryDataset):
     return path
 
 
+def tensorboard_scalars(logdir) -> dict[str, list[tuple[int, float]]]:
+    """tag -> [(step, value)] of the event files in logdir, read with tensorboardX's own protobufs."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    scalars = {}
+    for path in sorted(logdir.glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        offset = 0
+        while offset < len(data):  # TFRecord: uint64 length, uint32 crc, payload, uint32 crc
+            (length,) = struct.unpack("<Q", data[offset:offset + 8])
+            event = event_pb2.Event.FromString(data[offset + 12:offset + 12 + length])
+            offset += 16 + length
+            for value in event.summary.value:
+                scalars.setdefault(value.tag, []).append((event.step, value.simple_value))
+    return scalars
+
+
 def test_train_cli_on_collected_windows(tmp_path):
     from fdm_jax.train.cli import TrainArgs, train_main
 
     data = write_collection(tmp_path / "train_data", half_command_windows(128, seed=0))
     out = tmp_path / "run"
-    summary = train_main(TrainArgs(out=out, data=(data,), epochs=1, batch_size=64, progress=False))
+    summary = train_main(TrainArgs(out=out, data=(data,), epochs=1, batch_size=64, progress=False,
+                                   tensorboard=tmp_path / "tb"))
     assert summary["epochs"] == 1 and summary["num_params"] == 1_076_172
     assert json.loads((out / "metrics.json").read_text())["best_epoch"] == 1
     model = runs.load_model(out)
     pose, _ = model.predict(half_command_windows(3, seed=5)[np.arange(3)])
     assert pose.shape == (3, 10, 4) and np.all(np.isfinite(pose))
+    # --tensorboard: the epoch's scalars as TensorBoard events.
+    events = tensorboard_scalars(tmp_path / "tb")
+    assert {"train/loss", "val/loss", "val/f1", "learning_rate"} <= set(events) and events["val/loss"][0][0] == 1
     # Resuming a finished run is a no-op: the summary of the real training stays.
     before = (out / "metrics.json").read_bytes()
     again = train_main(TrainArgs(out=out, data=(data,), epochs=1, batch_size=64, progress=False, resume=True))

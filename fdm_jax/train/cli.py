@@ -95,6 +95,9 @@ class TrainArgs:
     starts afresh)."""
     overwrite: bool = False
     """Replace the run in --out (with --rounds, its collections too), once the inputs are checked."""
+    tensorboard: pathlib.Path | None = None
+    """Also write the per-epoch scalars (losses, validation error, F1, learning rate) as TensorBoard
+    events to this directory."""
     progress: bool = True
 
 
@@ -129,6 +132,26 @@ def _train_config(args: TrainArgs, family, epochs: int) -> TrainConfig:
     )
 
 
+class TensorBoardWriter:
+    """An `on_epoch` callback writing a metrics line's numbers as TensorBoard scalars (train_loss as
+    train/loss, val_f1 as val/f1, ...) at step = epoch. tensorboardX writes from a thread, flushing every
+    few seconds for a live view; `close` writes what is still queued."""
+
+    def __init__(self, logdir: pathlib.Path):
+        from tensorboardX import SummaryWriter
+
+        self.writer = SummaryWriter(str(logdir), flush_secs=5)
+
+    def __call__(self, line: dict) -> None:
+        for key, value in line.items():
+            if key != "epoch" and isinstance(value, (int, float)) and not isinstance(value, bool):
+                tag = key.replace("_", "/", 1) if key.startswith(("train_", "val_")) else key
+                self.writer.add_scalar(tag, value, line["epoch"])
+
+    def close(self) -> None:
+        self.writer.close()
+
+
 def _resolved(paths) -> list[str]:
     """Absolute collection paths, as run.json records the data a run trains on."""
     return [str(pathlib.Path(p).resolve()) for p in paths]
@@ -161,7 +184,7 @@ def _subset(train_data, train_idx: np.ndarray, max_windows: int, seed: int) -> n
     return train_idx[picked]
 
 
-def _train_on_data(args: TrainArgs, family, model_config) -> dict:
+def _train_on_data(args: TrainArgs, family, model_config, on_epoch) -> dict:
     epochs = _given(args.epochs, PRESETS[args.preset].epochs)
     cfg = _train_config(args, family, epochs)
     train_data = _open(args.data)
@@ -171,10 +194,11 @@ def _train_on_data(args: TrainArgs, family, model_config) -> dict:
     return fit(family.name, model_config, family.loss_config_type(), cfg, train_data, train_idx, val_data, val_idx,
                args.out, resume=args.resume, overwrite=args.overwrite,
                data_id={"data": _resolved(args.data), "val": _resolved(args.val), "val_fraction": args.val_fraction,
-                        "max_windows": args.max_windows})
+                        "max_windows": args.max_windows},
+               on_epoch=on_epoch)
 
 
-def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict:
+def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int, on_epoch) -> dict:
     from fdm_jax.data.collect import PRESETS as COLLECT_PRESETS
     from fdm_jax.data.collect import CollectArgs, collect_main
     from fdm_jax.plan.driven import collection_rollout
@@ -210,7 +234,8 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int) -> dict
         continuing = round_index > 0 or args.resume
         summary = fit(family.name, model_config, family.loss_config_type(), cfg, train_data,
                       np.arange(len(train_data)), val_data, np.arange(len(val_data)), args.out, resume=continuing,
-                      log_extra={"round": round_index}, data_id={"val": _resolved(args.val)})
+                      log_extra={"round": round_index}, data_id={"val": _resolved(args.val)},
+                      on_epoch=on_epoch)
     return {**summary, "rounds": rounds, "training_windows": len(train_data)}
 
 
@@ -232,10 +257,15 @@ def train_main(args: TrainArgs) -> dict:
         print(f"{args.out} is already trained ({summary['epochs']} epochs); nothing to resume")
         return summary
     started = time.perf_counter()
-    if rounds:
-        summary = _train_in_rounds(args, family, model_config, rounds)
-    else:
-        summary = _train_on_data(args, family, model_config)
+    on_epoch = None if args.tensorboard is None else TensorBoardWriter(args.tensorboard)
+    try:
+        if rounds:
+            summary = _train_in_rounds(args, family, model_config, rounds, on_epoch)
+        else:
+            summary = _train_on_data(args, family, model_config, on_epoch)
+    finally:
+        if on_epoch is not None:
+            on_epoch.close()
     summary = {**summary, "model": family.name, "ablation": args.ablation, "wall_s": time.perf_counter() - started}
     write_json_atomic(pathlib.Path(args.out) / "metrics.json", summary)
     _print_summary(summary)

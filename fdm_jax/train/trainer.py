@@ -13,7 +13,7 @@ import functools
 import json
 import pathlib
 import time
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -208,6 +208,7 @@ def fit(
     log_extra: dict | None = None,
     overwrite: bool = False,
     data_id: dict | None = None,
+    on_epoch: Callable[[dict], None] | None = None,
 ) -> dict:
     """Trains until `cfg.epochs` epochs are done in `run_dir` (a resumed run continues from its last epoch).
 
@@ -221,6 +222,7 @@ def fit(
       log_extra: fields added to every metrics line (e.g. the round).
       data_id: what identifies the data (e.g. the collection paths), stored in run.json; resuming with
         other data is refused.
+      on_epoch: called with each epoch's metrics line once it is logged (e.g. a TensorBoard writer).
 
     Returns:
       summary: run_dir, epochs, best_epoch, best_val_loss, last (the last epoch's metrics line), num_params.
@@ -302,6 +304,8 @@ def fit(
             "train_samples_per_s": (len(train_indices) // batch_size) * batch_size / seconds,
         }
         _append_metrics(run_dir, last_line)
+        if on_epoch is not None:
+            on_epoch(last_line)
         if cfg.progress:
             tqdm.tqdm.write(
                 f"epoch {epoch}: train loss {train_metrics['loss']:.4f}, val loss {val['loss']:.4f}, final error "
