@@ -14,16 +14,17 @@ from fdm_jax.sim import env as env_lib
 from fdm_jax.terrain.grid import World
 
 
-def episode_figure(world: World, xy: np.ndarray, goal_xy: np.ndarray, events: list[tuple[np.ndarray, np.ndarray]],
-                   title: str, success_radius_m: float):
+def episode_figure(world: World, xy: np.ndarray, goal_xy: np.ndarray,
+                   events: list[tuple[np.ndarray, np.ndarray, np.ndarray]], title: str, success_radius_m: float):
     """One episode over the height map: the executed path xy [T, 2], the goal [2], and per shown planning
-    event its candidates (paths [K, T+1, 2] world m, rewards [K]) coloured by reward."""
+    event its candidates (paths [K, T+1, 2] world m, rewards [K], risk [K] = the highest predicted failure
+    probability over the horizon) coloured by risk, the highest-reward one drawn on top."""
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
 
-    points = np.concatenate([xy, goal_xy[None]] + [paths.reshape(-1, 2) for paths, _ in events])
+    points = np.concatenate([xy, goal_xy[None]] + [paths.reshape(-1, 2) for paths, *_ in events])
     lo, hi = points.min(axis=0) - 0.5, points.max(axis=0) + 0.5
     res, origin = world.resolution, np.asarray(world.origin)
     c0, r0 = np.maximum(((lo - origin) / res).astype(int), 0)
@@ -35,15 +36,15 @@ def episode_figure(world: World, xy: np.ndarray, goal_xy: np.ndarray, events: li
                               origin[1] + res * (r0 - 0.5), origin[1] + res * (r1 - 0.5)))
     fig.colorbar(image, ax=ax, label="terrain height (m)", shrink=0.8)
     lines = None
-    for paths, rewards in events:
-        # The risk penalty puts risky candidates far below the rest: clipping at the 10th percentile keeps
-        # the spread of the safe ones visible.
-        norm = Normalize(vmin=np.percentile(rewards, 10), vmax=rewards.max())
-        lines = LineCollection(paths, array=rewards, cmap="viridis", norm=norm, linewidths=0.6, alpha=0.5)
+    for i, (paths, rewards, risk) in enumerate(events):
+        # Thin and faint, so the terrain stays readable under a few hundred candidates.
+        lines = LineCollection(paths, array=risk, cmap="RdYlGn_r", norm=Normalize(0.0, 1.0), linewidths=0.4,
+                               alpha=0.25)
         ax.add_collection(lines)
-        ax.plot(*paths[np.argmax(rewards)].T, color="tab:red", lw=1.5)
+        ax.plot(*paths[np.argmax(rewards)].T, color="tab:blue", lw=1.8,
+                label="best candidate at a planning event" if i == 0 else None)
     if lines is not None:
-        fig.colorbar(lines, ax=ax, label="candidate reward (clipped below)", shrink=0.8)
+        fig.colorbar(lines, ax=ax, label="candidate's predicted failure probability (max over 5 s)", shrink=0.8)
     ax.plot(*xy.T, color="black", lw=2.0, label="executed path")
     ax.plot(*xy[0], marker="o", color="black", ls="none", label="start")
     ax.add_patch(Circle(tuple(goal_xy), success_radius_m, fill=False, color="tab:green", lw=2.0))
@@ -85,7 +86,7 @@ def plot_episode(out: pathlib.Path, world: World, world_name: str, row: str, loo
         _, info = loop.replay(params, loop_result, keys, env, event)
         tick = event * loop.replan_ticks
         paths = candidate_paths_world(info, xy[tick], float(records["yaw"][env, tick]))
-        events.append((paths, np.asarray(info.rewards.reward)))
+        events.append((paths, np.asarray(info.rewards.reward), np.asarray(info.failure_prob).max(axis=-1)))
     outcome = "success" if results.success[env] else ("failure" if results.failed[env] else "time-out")
     fig = episode_figure(world, xy[:end + 1], goal, events,
                          f"{world_name} / {row}: episode {env} ({kind}), {outcome} after {results.path_time[env]:.1f} s",

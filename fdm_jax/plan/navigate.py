@@ -7,7 +7,7 @@ episodes}}}, "runs": {W: {ROW: per-episode tile kinds, sizes and outcomes, setti
 calls with other worlds or planners are kept), report.md (the table, with success on the tiles the oracle
 solved where an oracle row exists, and successes by tile kind), and PNGs of a few episodes
 (`fdm_jax.plan.figures`): the executed path and, at a few planning events, the sampled candidates
-coloured by reward over the height map.
+coloured by their predicted failure probability over the height map.
 """
 
 from __future__ import annotations
