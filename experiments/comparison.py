@@ -91,20 +91,36 @@ def _preset(args: ComparisonArgs) -> str:
 
 
 class Stages:
-    """Wall-clock seconds per stage, kept in OUT/report/stages.json across sittings (a stage skipped as
-    complete keeps the time it took when it ran)."""
+    """Wall-clock seconds and the commits that ran each stage, kept in OUT/report/stages.json across
+    sittings ({"seconds": {stage: s}, "commits": {stage: [commit, ...]}}; a stage skipped as complete keeps
+    what it had when it ran; a stage continued in a later sitting adds that sitting's time and commit)."""
 
     def __init__(self, path: pathlib.Path):
         self.path = path
-        self.seconds = json.loads(path.read_text()) if path.exists() else {}
+        stored = json.loads(path.read_text()) if path.exists() else {}
+        if stored and "seconds" not in stored:  # the first format: seconds only
+            stored = {"seconds": stored, "commits": {}}
+        self.seconds = stored.get("seconds", {})
+        self.commits = stored.get("commits", {})
+
+    def record(self, name: str, seconds: float) -> None:
+        self.seconds[name] = round(seconds + self.seconds.get(name, 0.0), 1)
+        commits = self.commits.setdefault(name, [])
+        if _commit() not in commits:
+            commits.append(_commit())
+        write_json_atomic(self.path, {"seconds": self.seconds, "commits": self.commits})
 
     def run(self, name: str, done: bool, fn) -> None:
         if done:
             return
         started = time.perf_counter()
         fn()
-        self.seconds[name] = round(time.perf_counter() - started + self.seconds.get(name, 0.0), 1)
-        write_json_atomic(self.path, self.seconds)
+        self.record(name, time.perf_counter() - started)
+
+    def all_commits(self) -> str:
+        """Every commit that ran a stage, in the order they first did."""
+        seen = dict.fromkeys(c for commits in self.commits.values() for c in commits)
+        return ", ".join(seen) or _commit()
 
 
 def collect(args: ComparisonArgs, stages: Stages, world: str, out: pathlib.Path, envs: int, seconds: float,
@@ -141,9 +157,12 @@ def train_data(args: ComparisonArgs, scale: Scale, stages: Stages) -> tuple[path
 
 
 def _commit() -> str:
+    """The checkout's commit, marked +dirty where tracked files differ from it."""
+    def git(*args):
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=pathlib.Path(__file__).parent,
+                              check=True).stdout.strip()
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=pathlib.Path(__file__).parent, check=True).stdout.strip()
+        return git("rev-parse", "--short", "HEAD") + ("+dirty" if git("status", "--porcelain", "-uno") else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -201,11 +220,12 @@ def run_comparison(args: ComparisonArgs) -> dict:
         if run_dirs[-1] != runs / "fdm" or not scale.rounds:
             train(args, scale, stages, run_dirs[-1], training, model, ablation)
     context = {"name": args.scale, "training_windows": _training_windows(runs / "fdm"),
-               "rounds": scale.rounds, "commit": _commit(), "stage_wall_s": stages.seconds}
+               "rounds": scale.rounds, "commit": stages.all_commits(), "stage_wall_s": stages.seconds}
     started = time.perf_counter()
     metrics = eval_main(EvalArgs(run=tuple(run_dirs), test=tuple(tests), out=args.out / "report"), scale=context)
-    stages.seconds["eval"] = round(time.perf_counter() - started, 1)
-    write_json_atomic(stages.path, stages.seconds)
+    stages.seconds.pop("eval", None)  # the evaluation runs again at every call: its time is the last one's
+    stages.commits.pop("eval", None)
+    stages.record("eval", time.perf_counter() - started)
     if scale.scaling:
         metrics["scaling"] = scaling_curve(args, scale, stages, training, tuple(tests), metrics)
     metrics.update(training_windows=context["training_windows"], rounds=scale.rounds, commit=context["commit"],

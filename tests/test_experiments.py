@@ -42,10 +42,10 @@ def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
     assert lo <= fdm["final_error_mean"] <= hi
     report = (tmp_path / "report" / "report.md").read_text()
     assert "Scale: medium" in report and "Paper (m)" in report
-    stages = json.loads((tmp_path / "report" / "stages.json").read_text())
+    stages = json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"]
     assert any(name.startswith("train kim") for name in stages) and "eval" in stages
     again = comparison.run_comparison(args)  # everything complete: evaluated again, nothing retrained
-    assert json.loads((tmp_path / "report" / "stages.json").read_text())["train kim"] == stages["train kim"]
+    assert json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"]["train kim"] == stages["train kim"]
     assert again["training_windows"] == metrics["training_windows"]
     publish = load_experiment("publish")
     publish.publish(publish.PublishArgs(out=tmp_path, to=tmp_path / "published"))

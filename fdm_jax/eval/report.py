@@ -256,7 +256,7 @@ def render_report(metrics: dict, figures: list[str]) -> str:
     windows = ", ".join(f"{w}: {next(iter(pm.values()))['windows']}" for w, pm in worlds.items())
     scale = metrics.get("scale")
     scale_line = ([f"Scale: {scale['name']}; {scale['training_windows']:,} training windows "
-                   f"(the paper: about 1.2 M); commit {scale.get('commit', '?')}.", ""] if scale else [])
+                   f"(the paper: about 1.2 M); code at commit(s) {scale.get('commit', '?')}.", ""] if scale else [])
     parts = [
         "# Prediction evaluation",
         "",
