@@ -43,7 +43,7 @@ def test_records_have_documented_shapes_and_no_nans(wall_run):
     n, t = 3, 201
     p = proprio_dim(get_platform("quadruped").n_joints)
     expected = {"pos_world": (n, t, 3), "yaw": (n, t), "proprio": (n, t, p), "command": (n, t, 3),
-                "collision": (n, t), "failed": (n, t), "valid": (n, t), "energy": (n, t), "base_vel": (n, t, 6),
+                "collision": (n, t), "failed": (n, t), "valid": (n, t), "unstable": (n, t), "energy": (n, t), "base_vel": (n, t, 6),
                 "episode": (n, t)}
     assert {k: v.shape for k, v in wall_run.items()} == expected
     for name, values in wall_run.items():
