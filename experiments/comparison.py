@@ -119,8 +119,10 @@ class Stages:
 
     def all_commits(self) -> str:
         """Every commit that ran a stage, in the order they first did."""
-        seen = dict.fromkeys(c for commits in self.commits.values() for c in commits)
-        return ", ".join(seen) or _commit()
+        seen = ", ".join(dict.fromkeys(c for commits in self.commits.values() for c in commits)) or _commit()
+        unrecorded = [name for name in self.seconds if not self.commits.get(name)]
+        return seen + (f" (and unrecorded ones for {len(unrecorded)} stages run before commits were kept)"
+                       if unrecorded else "")
 
 
 def collect(args: ComparisonArgs, stages: Stages, world: str, out: pathlib.Path, envs: int, seconds: float,
