@@ -30,6 +30,9 @@ def made(tmp_path_factory):
     shutil.copytree(root / "run", root / "bad_run")
     (root / "bad_run" / "run.json").write_text("{not json")
     (root / "not_export.fdmx").write_text("no zip")
+    shutil.copytree(root / "data", root / "bad_progress")
+    (root / "bad_progress" / storage.METADATA_NAME).unlink()  # an interrupted collection, its progress damaged
+    (root / "bad_progress" / storage.PROGRESS_NAME).write_text("{\"batches")
     return root
 
 
@@ -81,6 +84,7 @@ ROWS = [
     (["train", "--data", "{d}/no_chunk", "--out", "{d}/x"], 2, "lacks 1 of its"),
     (["train", "--data", "{d}/bad_meta", "--out", "{d}/x"], 2, "metadata.json is corrupt"),
     (["eval", "--run", "{d}/bad_run", "--test", "{d}/data", "--out", "{d}/x"], 2, "run.json is corrupt"),
+    (COLLECT + ["--out", "{d}/bad_progress", "--resume"], 2, "progress.json is corrupt"),
     # work that must not be lost
     (COLLECT + ["--out", "{d}/data"], 2, "pass --overwrite to replace it or --resume"),
     (COLLECT + ["--out", "{d}/run", "--overwrite"], 2, "is not a fdm_jax collection; refusing to delete it"),

@@ -39,10 +39,7 @@ class WindowDataset:
             raise ValueError(
                 f"incomplete collection at {self.path}: {storage.METADATA_NAME} is missing, so the run "
                 "was interrupted or is still going; rerun the same collect command with --resume")
-        try:
-            self.metadata = storage.read_json(metadata_path)
-        except ValueError as err:
-            raise ValueError(f"{metadata_path} is corrupt ({err}); collect {self.path} again") from err
+        self.metadata = storage.read_json(metadata_path)
         if "windows" not in self.metadata or "fields" not in self.metadata:
             raise ValueError(f"{metadata_path} is not a collection's metadata (no 'windows' or 'fields'): "
                              "is this a training run? Pass the --out of `python -m fdm_jax collect`")

@@ -34,7 +34,11 @@ WINDOW_CHUNK = 256
 
 
 def read_json(path: pathlib.Path) -> dict:
-    return json.loads(pathlib.Path(path).read_text())
+    """A collection's JSON file; a damaged one is a ValueError naming it."""
+    try:
+        return json.loads(pathlib.Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is corrupt ({err}); collect again (--overwrite) or restore it from a copy") from err
 
 
 def create_store(out_dir: pathlib.Path, world: World) -> zarr.Group:
