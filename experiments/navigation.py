@@ -1,6 +1,7 @@
 """The paper's planning benchmark (table "planning_performance"): three planners on nav2d and nav3d,
-plus the risk-term ablation of our planner and, from medium scale on, the oracle planner (the simulator as
-the model: the benchmark's upper bound, and which tiles the platform can solve at all).
+plus the risk-term ablation of our planner, our planner with a per-step goal term beside the paper's
+terminal one (row fdm_path_term) and, from medium scale on, the oracle planner (the simulator as the
+model: the benchmark's upper bound, and which tiles the platform can solve at all).
 
     python experiments/navigation.py --scale demo   --out out          # after experiments/comparison.py (make navigate)
     python experiments/navigation.py --scale medium --out out/medium   # 32 episodes per planner and world
@@ -27,6 +28,10 @@ PLANNERS = ("fdm", "kim", "heuristic")
 EPISODES = {"demo": 6, "medium": 32, "paper": 80}
 # The oracle simulates every candidate: about 20 CPU-minutes per 32 episodes, too slow for the demo.
 WITH_ORACLE = {"demo": False, "medium": True, "paper": True}
+# Our planner with a per-step goal term beside the paper's terminal one (RewardConfig.path_weight): at
+# medium scale it lifts nav2d success from 9 to 78 % (experiments/results/medium); the paper's reward
+# stays the default row.
+PATH_TERM_ROW, PATH_WEIGHT = "fdm_path_term", 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +56,11 @@ def run_navigation(args: NavigationArgs) -> dict:
                                        batch_envs=episodes,
                                        backend="mujoco" if planner == "oracle" else args.backend, seed=args.seed,
                                        risk_ablation=planner == "fdm", progress=False))
+        if PATH_TERM_ROW not in read_metrics(out / "metrics.json").get("worlds", {}).get(world, {}):
+            navigate_main(NavigateArgs(world=world, planner="fdm", out=out, run=args.out / "runs" / "fdm",
+                                       episodes=episodes, batch_envs=episodes, backend=args.backend, seed=args.seed,
+                                       path_weight=PATH_WEIGHT, row=PATH_TERM_ROW, plot_episodes=1,
+                                       progress=False))
     metrics = read_metrics(out / "metrics.json")
     print(report_table(metrics))
     print(kind_table(metrics))
