@@ -28,8 +28,11 @@ def cli(*args) -> subprocess.CompletedProcess:
 
 def stop_when(args, ready, sig) -> subprocess.CompletedProcess:
     """Starts the CLI with args, sends `sig` once ready() holds, and waits for it to end."""
+    # A shell starts background jobs with SIGINT ignored, and Python then installs no KeyboardInterrupt
+    # handler: the child gets the default disposition back, as a process started from a terminal has.
     process = subprocess.Popen([sys.executable, "-m", "fdm_jax", *map(str, args)], cwd=ROOT,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 300
     while not ready() and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
