@@ -74,12 +74,13 @@ def benchmark_config(trained, population: int | None = None, iterations: int | N
 
 
 def export_run(run: pathlib.Path, out: pathlib.Path, population: int | None = None, iterations: int | None = None,
-               platforms: tuple[str, ...] = PLATFORM_CHOICES) -> dict:
-    """Writes the export file of `run` (module docstring) and returns its sidecar."""
+               platforms: tuple[str, ...] = PLATFORM_CHOICES, trained=None) -> dict:
+    """Writes the export file of `run` (module docstring) and returns its sidecar. trained: the run's
+    model if the caller has loaded it already."""
     bad = sorted(set(platforms) - set(PLATFORM_CHOICES))
     if bad or not platforms:
         raise ValueError(f"--platforms {list(platforms)}: choose from {', '.join(PLATFORM_CHOICES)}")
-    trained = load_model(run)
+    trained = trained or load_model(run)
     cfg = benchmark_config(trained, population, iterations)
     planner = make_planner(trained, cfg)
     batch, = jax.export.symbolic_shape("B")
@@ -135,11 +136,10 @@ def _median_ms(fn, calls: int = 10) -> float:
     return statistics.median(times)
 
 
-def check_export(run: pathlib.Path, out: pathlib.Path) -> dict:
-    """Runs the file and the jitted planner / model on the same sample (3 robots, 8 windows): the largest
+def check_export(trained, out: pathlib.Path) -> dict:
+    """Runs the file and the jitted planner / model of `trained` on the same sample (3 robots, 8 windows): the largest
     command and prediction differences, and the median latency of one planner call for one robot, ms."""
     loaded = exported.load_exported(out)
-    trained = load_model(run)
     cfg = config_from_dict(mppi.MPPIConfig, loaded.meta["planner"]["mppi"])
     jitted = jax.jit(planner_step_function(make_planner(trained, cfg)))
     fields = loaded.meta["planner"]["observation"]
@@ -167,12 +167,13 @@ def export_main(args: ExportArgs) -> dict:
         value = getattr(args, name)
         if value is not None and value < 1:
             raise ValueError(f"--{name} must be a positive integer, got {value}")
-    meta = export_run(args.run, args.out, args.population, args.iterations, tuple(args.platforms))
+    trained = load_model(args.run)  # loaded once for the export and its check
+    meta = export_run(args.run, args.out, args.population, args.iterations, tuple(args.platforms), trained)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB): the {meta['family']} planner of {args.run} "
           f"for {', '.join(meta['platforms'])}, population {meta['planner']['mppi']['population']}")
     if not args.check:
         return meta
-    check = check_export(args.run, args.out)
+    check = check_export(trained, args.out)
     print(f"checked: commands differ from the jitted planner's by at most {check['command_max_abs_diff']:.2g}, "
           f"predictions by {check['predict_max_abs_diff']:.2g}; one call for one robot: exported "
           f"{check['exported_step_ms']:.1f} ms, jitted {check['jitted_step_ms']:.1f} ms")
