@@ -137,8 +137,9 @@ def _median_ms(fn, calls: int = 10) -> float:
 
 
 def check_export(trained, out: pathlib.Path) -> dict:
-    """Runs the file and the jitted planner / model of `trained` on the same sample (3 robots, 8 windows): the largest
-    command and prediction differences, and the median latency of one planner call for one robot, ms."""
+    """Runs the file and the jitted planner / model of `trained` on the same sample (3 robots, 8 windows):
+    the largest command and prediction differences, and the median latency of one planner call for one
+    robot, ms."""
     loaded = exported.load_exported(out)
     cfg = config_from_dict(mppi.MPPIConfig, loaded.meta["planner"]["mppi"])
     jitted = jax.jit(planner_step_function(make_planner(trained, cfg)))
