@@ -1,7 +1,8 @@
 """The paper's planning benchmark (table "planning_performance"): three planners on nav2d and nav3d,
-plus the risk-term ablation of our planner, our planner with a per-step goal term beside the paper's
-terminal one (row fdm_path_term) and, from medium scale on, the oracle planner (the simulator as the
-model: the benchmark's upper bound, and which tiles the platform can solve at all).
+plus the risk-term ablation of our planner, the planners with a per-step goal term beside the paper's
+terminal one (rows PLANNER_path_term: ours at every scale, the baselines from medium scale on) and, from
+medium scale on, the oracle planner (the simulator as the model: the benchmark's upper bound, and which
+tiles the platform can solve at all).
 
     python experiments/navigation.py --scale demo   --out out          # after experiments/comparison.py (make navigate)
     python experiments/navigation.py --scale medium --out out/medium   # 32 episodes per planner and world
@@ -28,10 +29,11 @@ PLANNERS = ("fdm", "kim", "heuristic")
 EPISODES = {"demo": 6, "medium": 32, "paper": 80}
 # The oracle simulates every candidate: about 20 CPU-minutes per 32 episodes, too slow for the demo.
 WITH_ORACLE = {"demo": False, "medium": True, "paper": True}
-# Our planner with a per-step goal term beside the paper's terminal one (RewardConfig.path_weight): at
-# medium scale it lifts nav2d success from 9 to 78 % (experiments/results/medium); the paper's reward
-# stays the default row.
-PATH_TERM_ROW, PATH_WEIGHT = "fdm_path_term", 1.0
+# The per-step goal term beside the paper's terminal one (RewardConfig.path_weight): at medium scale it
+# lifts our nav2d success from 9 to 78 % (experiments/results/medium); the paper's reward stays the
+# default row. The baselines get the same term from medium scale on, so the rows compare like with like.
+PATH_TERM_SUFFIX, PATH_WEIGHT = "_path_term", 1.0
+PATH_TERM_PLANNERS = {"demo": ("fdm",), "medium": PLANNERS, "paper": PLANNERS}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,25 +44,25 @@ class NavigationArgs:
     seed: int = 0
 
 
+def benchmark_rows(scale: str) -> list[tuple[str, str, float]]:
+    """(planner, row name, path_weight) of every row at this scale, the slow oracle last."""
+    rows = [(p, p, 0.0) for p in PLANNERS] + [(p, p + PATH_TERM_SUFFIX, PATH_WEIGHT) for p in PATH_TERM_PLANNERS[scale]]
+    return rows + ([("oracle", "oracle", 0.0)] if WITH_ORACLE[scale] else [])
+
+
 def run_navigation(args: NavigationArgs) -> dict:
     out = args.out / "navigation"
     episodes = EPISODES[args.scale]
-    planners = PLANNERS + (("oracle",) if WITH_ORACLE[args.scale] else ())
     for world in WORLDS:
-        for planner in planners:
-            done = read_metrics(out / "metrics.json").get("worlds", {}).get(world, {})
-            if planner in done:
+        for planner, row, path_weight in benchmark_rows(args.scale):
+            if row in read_metrics(out / "metrics.json").get("worlds", {}).get(world, {}):
                 continue
             run = args.out / "runs" / planner if planner in LEARNED else None
             navigate_main(NavigateArgs(world=world, planner=planner, out=out, run=run, episodes=episodes,
                                        batch_envs=episodes,
                                        backend="mujoco" if planner == "oracle" else args.backend, seed=args.seed,
-                                       risk_ablation=planner == "fdm", progress=False))
-        if PATH_TERM_ROW not in read_metrics(out / "metrics.json").get("worlds", {}).get(world, {}):
-            navigate_main(NavigateArgs(world=world, planner="fdm", out=out, run=args.out / "runs" / "fdm",
-                                       episodes=episodes, batch_envs=episodes, backend=args.backend, seed=args.seed,
-                                       path_weight=PATH_WEIGHT, row=PATH_TERM_ROW, plot_episodes=1,
-                                       progress=False))
+                                       risk_ablation=row == "fdm", path_weight=path_weight, row=row,
+                                       plot_episodes=1 if path_weight else 3, progress=False))
     metrics = read_metrics(out / "metrics.json")
     print(report_table(metrics))
     print(kind_table(metrics))

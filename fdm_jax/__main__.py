@@ -1,4 +1,4 @@
-"""Command line: python -m fdm_jax {collect,train,eval,navigate,export,bench} ... (each command's --help lists its fields).
+"""Command line: python -m fdm_jax {collect,train,eval,navigate,view,export,bench} ... (each command's --help lists its fields).
 
 Each command imports only the layers it needs (`docs/architecture.md`): `navigate`, `eval` and `collect`
 run without the training package.
@@ -48,6 +48,11 @@ def _navigate(args):
     return navigate_main(args)
 
 
+def _view(args):
+    from fdm_jax.eval.view import view_main
+    return view_main(args)
+
+
 def _export(args):
     from fdm_jax.plan.export import export_main
     return export_main(args)
@@ -71,6 +76,7 @@ COMMANDS = {
     "train": ("fdm_jax.train.cli:TrainArgs", _train, "train a forward dynamics model (fdm, kim, ablations)"),
     "eval": ("fdm_jax.eval.report:EvalArgs", _eval, "compare trained models and baselines on test sets"),
     "navigate": ("fdm_jax.plan.navigate:NavigateArgs", _navigate, "closed-loop navigation benchmark of a planner"),
+    "view": ("fdm_jax.eval.view:ViewArgs", _view, "a rerun recording (.rrd) of a world, robot paths and candidates"),
     "export": ("fdm_jax.plan.export:ExportArgs", _export, "a trained run's planner and model as jax.export files"),
     "bench": (f"{__name__}:BenchArgs", _bench, "throughput benchmarks against same-run baselines"),
 }

@@ -53,3 +53,12 @@ def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
     published = fdm_jax.load_model(tmp_path / "published" / "model")  # without its optimiser state
     assert published.num_params == fdm_jax.load_model(tmp_path / "runs" / "fdm").num_params
     assert not list((tmp_path / "published").rglob("train"))
+
+
+def test_navigation_rows_per_scale():
+    navigation = load_experiment("navigation")
+    demo, medium = navigation.benchmark_rows("demo"), navigation.benchmark_rows("medium")
+    assert [row for _, row, _ in demo] == ["fdm", "kim", "heuristic", "fdm_path_term"]
+    assert {row for _, row, w in medium if w > 0} == {"fdm_path_term", "kim_path_term", "heuristic_path_term"}
+    assert medium[-1] == ("oracle", "oracle", 0.0), "the slow oracle runs last"
+    assert all(w == 0.0 for _, row, w in medium if not row.endswith("_path_term")), "the paper's reward by default"

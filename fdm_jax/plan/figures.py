@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 
 import numpy as np
@@ -14,17 +15,32 @@ from fdm_jax.sim import env as env_lib
 from fdm_jax.terrain.grid import World
 
 
-def episode_figure(world: World, xy: np.ndarray, goal_xy: np.ndarray,
-                   events: list[tuple[np.ndarray, np.ndarray, np.ndarray]], title: str, success_radius_m: float):
+# Candidates by predicted failure probability, green (safe) to red, in every figure and view.
+RISK_CMAP = "RdYlGn_r"
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanningEvent:
+    """One replayed planning event of an episode: at control tick `tick`, the candidates' predicted paths
+    [K, T+1, 2] world m (from the robot's position), rewards [K] and risk [K] (the highest predicted
+    failure probability over the horizon)."""
+
+    tick: int
+    paths: np.ndarray
+    rewards: np.ndarray
+    risk: np.ndarray
+
+
+def episode_figure(world: World, xy: np.ndarray, goal_xy: np.ndarray, events: list[PlanningEvent], title: str,
+                   success_radius_m: float):
     """One episode over the height map: the executed path xy [T, 2], the goal [2], and per shown planning
-    event its candidates (paths [K, T+1, 2] world m, rewards [K], risk [K] = the highest predicted failure
-    probability over the horizon) coloured by risk, the highest-reward one drawn on top."""
+    event its candidates coloured by risk, the highest-reward one drawn on top."""
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
 
-    points = np.concatenate([xy, goal_xy[None]] + [paths.reshape(-1, 2) for paths, *_ in events])
+    points = np.concatenate([xy, goal_xy[None]] + [e.paths.reshape(-1, 2) for e in events])
     lo, hi = points.min(axis=0) - 0.5, points.max(axis=0) + 0.5
     res, origin = world.resolution, np.asarray(world.origin)
     c0, r0 = np.maximum(((lo - origin) / res).astype(int), 0)
@@ -36,12 +52,12 @@ def episode_figure(world: World, xy: np.ndarray, goal_xy: np.ndarray,
                               origin[1] + res * (r0 - 0.5), origin[1] + res * (r1 - 0.5)))
     fig.colorbar(image, ax=ax, label="terrain height (m)", shrink=0.8)
     lines = None
-    for i, (paths, rewards, risk) in enumerate(events):
+    for i, event in enumerate(events):
         # Thin and faint, so the terrain stays readable under a few hundred candidates.
-        lines = LineCollection(paths, array=risk, cmap="RdYlGn_r", norm=Normalize(0.0, 1.0), linewidths=0.4,
-                               alpha=0.25)
+        lines = LineCollection(event.paths, array=event.risk, cmap=RISK_CMAP, norm=Normalize(0.0, 1.0),
+                               linewidths=0.4, alpha=0.25)
         ax.add_collection(lines)
-        ax.plot(*paths[np.argmax(rewards)].T, color="tab:blue", lw=1.8,
+        ax.plot(*event.paths[np.argmax(event.rewards)].T, color="tab:blue", lw=1.8,
                 label="best candidate at a planning event" if i == 0 else None)
     if lines is not None:
         fig.colorbar(lines, ax=ax, label="candidate's predicted failure probability (max over 5 s)", shrink=0.8)
@@ -71,6 +87,18 @@ def plot_events(n_ticks: int, replan_ticks: int, count: int = 3) -> list[int]:
     return sorted({int(e) for e in np.linspace(0, n_events - 1, count + 1)[:-1]})
 
 
+def episode_events(loop, params, loop_result, keys, env: int, end_tick: int, count: int = 3) -> list[PlanningEvent]:
+    """`count` planning events of episode `env` before end_tick, replayed from the records."""
+    records, events = loop_result.records, []
+    for event in plot_events(end_tick, loop.replan_ticks, count):
+        _, info = loop.replay(params, loop_result, keys, env, event)
+        tick = event * loop.replan_ticks
+        paths = candidate_paths_world(info, records["pos_world"][env, tick, :2], float(records["yaw"][env, tick]))
+        events.append(PlanningEvent(tick, paths, np.asarray(info.rewards.reward),
+                                    np.asarray(info.failure_prob).max(axis=-1)))
+    return events
+
+
 def plot_episode(out: pathlib.Path, world: World, world_name: str, row: str, loop, params, loop_result, keys,
                  env: int, goal: np.ndarray, kind: str, results: EpisodeResults, cfg: BenchmarkConfig,
                  candidates: bool = True) -> str:
@@ -78,15 +106,9 @@ def plot_episode(out: pathlib.Path, world: World, world_name: str, row: str, loo
 
     candidates: also draw the candidates of a few planning events, replayed from the records (a planner
     that plans from the true simulator state, the oracle, cannot be replayed: its path only)."""
-    records = loop_result.records
-    xy = records["pos_world"][env, :, :2]
+    xy = loop_result.records["pos_world"][env, :, :2]
     end = int(round(results.path_time[env] / env_lib.CONTROL_DT))
-    events = []
-    for event in plot_events(end, loop.replan_ticks) if candidates else ():
-        _, info = loop.replay(params, loop_result, keys, env, event)
-        tick = event * loop.replan_ticks
-        paths = candidate_paths_world(info, xy[tick], float(records["yaw"][env, tick]))
-        events.append((paths, np.asarray(info.rewards.reward), np.asarray(info.failure_prob).max(axis=-1)))
+    events = episode_events(loop, params, loop_result, keys, env, end) if candidates else []
     outcome = "success" if results.success[env] else ("failure" if results.failed[env] else "time-out")
     fig = episode_figure(world, xy[:end + 1], goal, events,
                          f"{world_name} / {row}: episode {env} ({kind}), {outcome} after {results.path_time[env]:.1f} s",

@@ -30,12 +30,13 @@ from fdm_jax.io import write_bytes_atomic, write_json_atomic
 from fdm_jax.plan.closed_loop import ClosedLoop, planning_policy
 from fdm_jax.plan.episodes import BenchmarkConfig, EpisodeResults, benchmark_metrics, jittered_goals, run_episodes
 from fdm_jax.plan.figures import plot_episode
-from fdm_jax.plan.planners import LEARNED, PLANNERS, load_planner, planner_platform, without_risk
+from fdm_jax.plan.planners import LEARNED, PLANNERS, BenchmarkPlanner, load_planner, planner_platform, without_risk
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.sim import rollout
 from fdm_jax.sim.backends import BACKEND_NAMES
 from fdm_jax.terrain import WorldConfig, build_nav_world
-from fdm_jax.terrain.worlds import NAV_KINDS
+from fdm_jax.terrain.grid import World
+from fdm_jax.terrain.worlds import NAV_KINDS, NavTiles
 
 NO_RISK_SUFFIX = "_no_risk"
 METRIC_KEYS = ("success_rate", "success_ci95", "failure_rate", "timeout_rate", "timeout_near_goal_rate",
@@ -190,38 +191,73 @@ def kind_table(metrics: dict) -> str:
     return "\n\n".join(tables)
 
 
-def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> dict:
-    """Runs the benchmark (module docstring); writes and returns metrics.json's content."""
+@dataclasses.dataclass(frozen=True)
+class Benchmark:
+    """What one navigate call runs: the episodes' world, tiles and goals, the simulator and the planner.
+
+    goals: [n, 2] world m, the tiles' goals with the benchmark's jitter; keys: [n] one planner key per
+    episode; rows: row name -> MPPI config (the planner's, and its no-risk ablation where asked)."""
+
+    world: World
+    tiles: NavTiles
+    goals: np.ndarray
+    sim: rollout.Simulator
+    planner: BenchmarkPlanner
+    rows: dict
+    replan_ticks: int
+    keys: jax.Array
+
+    def loop(self, row: str) -> ClosedLoop:
+        return ClosedLoop(self.sim, planning_policy(self.planner.model, self.rows[row]), self.replan_ticks,
+                          on_decide=self.planner.on_decide)
+
+    def run(self, loop: ClosedLoop, row: str, lo: int, hi: int, cfg: BenchmarkConfig):
+        """Episodes [lo, hi) of a row: (EpisodeResults, LoopResult)."""
+        return run_episodes(loop, self.planner.model, self.rows[row], self.tiles.start_xy[lo:hi],
+                            self.tiles.start_yaw[lo:hi], self.goals[lo:hi], self.keys[lo:hi], cfg)
+
+
+def benchmark_world(name: str, seed: int, episodes: int) -> tuple[World, NavTiles]:
+    """The planning world of `navigate --world name --seed seed --episodes episodes`: ceil(sqrt(episodes))^2
+    tiles, one episode each."""
+    return build_nav_world(name, seed, WorldConfig(nav_tiles_per_side=math.ceil(math.sqrt(episodes))))
+
+
+def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> Benchmark:
+    """Builds the world, goals, simulator and planner of a navigate call (the same for every caller)."""
     check_args(args)
     platform = planner_platform(args.planner, args.run, args.platform)
-    side = math.ceil(math.sqrt(args.episodes))
-    world, tiles = build_nav_world(args.world, args.seed, WorldConfig(nav_tiles_per_side=side))
-    n = args.episodes
-    goals = jittered_goals(tiles.goal_xy[:n], np.random.default_rng(args.seed), cfg)
+    world, tiles = benchmark_world(args.world, args.seed, args.episodes)
+    goals = jittered_goals(tiles.goal_xy[:args.episodes], np.random.default_rng(args.seed), cfg)
     sim = rollout.Simulator(platform, world, args.backend)
     planner = load_planner(args.planner, args.run, sim)
-    model, mppi_cfg = planner.model, planner.mppi
-    mppi_cfg = dataclasses.replace(mppi_cfg, execute=args.execute or mppi_cfg.execute,
-                                   rewards=dataclasses.replace(mppi_cfg.rewards, path_weight=args.path_weight))
-    replan_ticks = args.replan_ticks or planner.replan_ticks or cfg.replan_ticks
+    mppi_cfg = dataclasses.replace(planner.mppi, execute=args.execute or planner.mppi.execute,
+                                   rewards=dataclasses.replace(planner.mppi.rewards, path_weight=args.path_weight))
     base_key = jax.random.key(args.seed)
-    keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.arange(n))
+    keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.arange(args.episodes))
     rows = {args.row or args.planner: mppi_cfg}
     if args.risk_ablation:
         rows[(args.row or args.planner) + NO_RISK_SUFFIX] = without_risk(mppi_cfg)
+    return Benchmark(world, tiles, goals, sim, planner, rows,
+                     args.replan_ticks or planner.replan_ticks or cfg.replan_ticks, keys)
+
+
+def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> dict:
+    """Runs the benchmark (module docstring); writes and returns metrics.json's content."""
+    bench, n = setup_benchmark(args, cfg), args.episodes
+    tiles, planner = bench.tiles, bench.planner
     out = pathlib.Path(args.out)
     read_metrics(out / "metrics.json")  # a corrupt file is refused before any episode runs
     rows_done, runs_done, figures = {}, {}, []
-    for row, row_cfg in rows.items():
-        loop = ClosedLoop(sim, planning_policy(model, row_cfg), replan_ticks, on_decide=planner.on_decide)
+    for row, row_cfg in bench.rows.items():
+        loop = bench.loop(row)
         started = time.perf_counter()
         parts, first = [], None
         with tqdm.tqdm(total=n * cfg.timeout_s, unit="sim-s", desc=f"navigate {args.world}/{row}",
                        disable=None if args.progress else True, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s") as bar:
             for lo in range(0, n, args.batch_envs):
                 hi = min(lo + args.batch_envs, n)
-                results, loop_result = run_episodes(loop, model, row_cfg, tiles.start_xy[lo:hi],
-                                                    tiles.start_yaw[lo:hi], goals[lo:hi], keys[lo:hi], cfg)
+                results, loop_result = bench.run(loop, row, lo, hi, cfg)
                 bar.update((hi - lo) * cfg.timeout_s)
                 parts.append(results)
                 first = loop_result if first is None else first
@@ -229,17 +265,18 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
         results = EpisodeResults.concatenate(parts)
         rows_done[row] = benchmark_metrics(results)
         runs_done[row] = {
-            "platform": platform, "backend": sim.backend.name, "seed": args.seed, "wall_s": round(wall_s, 2),
+            "platform": bench.sim.platform.name, "backend": bench.sim.backend.name, "seed": args.seed,
+            "wall_s": round(wall_s, 2),
             "planner": args.planner, "population": row_cfg.population, "iterations": row_cfg.iterations,
-            "replan_ticks": replan_ticks, "execute": row_cfg.execute, "path_weight": row_cfg.rewards.path_weight,
+            "replan_ticks": bench.replan_ticks, "execute": row_cfg.execute, "path_weight": row_cfg.rewards.path_weight,
             "run": None if args.run is None else str(args.run), "kinds": list(tiles.kind[:n]),
             "params": [float(p) for p in tiles.param[:n]],
             "success": results.success.tolist(), "failed": results.failed.tolist(),
             "final_distance": np.round(results.final_distance, 3).tolist(),
             "path_time": np.round(results.path_time, 2).tolist()}
         for env in range(min(args.plot_episodes, len(first.records["pos_world"]))):
-            figures.append(plot_episode(out, world, args.world, row, loop, model.params, first, keys, env,
-                                         goals[env], tiles.kind[env], results, cfg,
+            figures.append(plot_episode(out, bench.world, args.world, row, loop, planner.model.params, first,
+                                         bench.keys, env, bench.goals[env], tiles.kind[env], results, cfg,
                                          candidates=planner.on_decide is None))
     out.mkdir(parents=True, exist_ok=True)
     # Calls for other worlds or planners may run at the same time into the same --out: the rows are merged

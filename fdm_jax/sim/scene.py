@@ -20,7 +20,13 @@ _MIN_ELEVATION_RANGE = 1e-3
 
 
 def build_model(mjcf_path: str | Path, world: World) -> mujoco.MjModel:
-    """Compile the robot MJCF at ``mjcf_path`` with ``world`` as its terrain.
+    """Compile the robot MJCF at ``mjcf_path`` with ``world`` as its terrain (`build_spec`)."""
+    return build_spec(mjcf_path, world).compile()
+
+
+def build_spec(mjcf_path: str | Path, world: World) -> mujoco.MjSpec:
+    """The robot MJCF at ``mjcf_path`` with ``world`` as its terrain, as an editable spec (its `to_xml()`,
+    after a compile, is the scene as one MJCF file with the heights inline).
 
     The hfield's vertices coincide with the grid's (MuJoCo places nrow x ncol vertices evenly over
     [-size_x, size_x] x [-size_y, size_y], row 0 at -size_y), so physics and the JAX height grid agree
@@ -42,4 +48,4 @@ def build_model(mjcf_path: str | Path, world: World) -> mujoco.MjModel:
         pos=[world.origin[0] + half_x, world.origin[1] + half_y, z_min],
         rgba=[0.55, 0.55, 0.5, 1.0],
     )
-    return spec.compile()
+    return spec
