@@ -133,3 +133,27 @@ def test_window_kinds_split_by_command_change_turning_and_speed():
     errors = np.tile(np.arange(4.0)[:, None], (1, 10))
     m = metrics.method_metrics(errors, np.zeros((4, 10)), np.zeros((4, 10), bool), kinds)
     assert m["breakdown"]["slow"] == {"mean": 2.0, "std": 1.0, "q95": pytest.approx(2.9), "windows": 2}
+
+
+def test_precision_recall_curve_and_average_precision_on_a_worked_example():
+    curve = metrics.precision_recall_curve(np.array([0.9, 0.8, 0.7, 0.6]), np.array([True, False, True, False]))
+    assert curve["threshold"] == [0.9, 0.8, 0.7, 0.6]
+    assert curve["precision"] == pytest.approx([1.0, 0.5, 2 / 3, 0.5])
+    assert curve["recall"] == pytest.approx([0.5, 0.5, 1.0, 1.0])
+    assert curve["average_precision"] == pytest.approx(0.5 * 1.0 + 0.5 * 2 / 3)  # scikit-learn's value
+    tied = metrics.precision_recall_curve(np.array([0.5, 0.5]), np.array([True, False]))
+    assert tied["precision"] == [0.5] and tied["recall"] == [1.0], "tied scores are one threshold"
+    assert metrics.precision_recall_curve(np.array([0.3]), np.array([False]))["average_precision"] is None
+
+
+def test_calibration_bins_and_expected_calibration_error():
+    score = np.array([0.05, 0.05, 0.95, 0.95, 0.95, 1.0])
+    actual = np.array([False, False, True, True, False, True])
+    cal = metrics.calibration(score, actual, bins=10)
+    assert cal["windows"][0] == 2 and cal["windows"][9] == 4 and sum(cal["windows"]) == 6
+    assert cal["predicted"][0] == pytest.approx(0.05) and cal["observed"][0] == 0.0
+    assert cal["predicted"][9] == pytest.approx(0.9625) and cal["observed"][9] == 0.75
+    assert cal["predicted"][5] is None, "an empty bin has no means"
+    assert cal["expected_calibration_error"] == pytest.approx((2 * 0.05 + 4 * 0.2125) / 6)
+    perfect = metrics.calibration(np.array([0.0, 1.0]), np.array([False, True]))
+    assert perfect["expected_calibration_error"] == 0.0

@@ -163,8 +163,8 @@ def test_report_md_has_both_paper_tables(built_report):
 def test_every_figure_is_a_readable_png(built_report):
     out, _ = built_report
     names = sorted(p.name for p in out.glob("*.png"))
-    assert names == ["final_error_split.png", "paths_2d.png", "paths_plane.png", "step_error.png",
-                     "training_curves.png"]
+    assert names == ["failure_prediction.png", "final_error_split.png", "paths_2d.png", "paths_plane.png",
+                     "step_error.png", "training_curves.png"]
     text = (out / "report.md").read_text()
     for name in names:
         path = out / name

@@ -33,6 +33,49 @@ def truly_failing(future_failure: np.ndarray) -> np.ndarray:
     return np.any(np.asarray(future_failure, bool), axis=-1)
 
 
+def window_failure_score(failure_prob: np.ndarray) -> np.ndarray:
+    """failure_prob [N, T] -> [N]: the window's highest step probability (what `predicted_failing` thresholds)."""
+    return np.max(np.asarray(failure_prob, np.float64), axis=-1)
+
+
+def precision_recall_curve(score: np.ndarray, actual: np.ndarray) -> dict:
+    """The precision-recall curve of window scores [N] against true labels [N] bool, one point per distinct
+    score taken as the threshold (a window is predicted failing at score >= threshold), from the highest:
+    {"threshold", "precision", "recall"} lists, and "average_precision" (the step-wise area, as
+    scikit-learn computes it; None without a failing window)."""
+    score, actual = np.asarray(score, np.float64), np.asarray(actual, bool)
+    order = np.argsort(-score, kind="stable")
+    score, actual = score[order], actual[order]
+    last = np.r_[np.flatnonzero(np.diff(score)), score.size - 1]  # the last window of each distinct score
+    true_pos = np.cumsum(actual)[last]
+    precision = true_pos / (last + 1)
+    positives = int(actual.sum())
+    recall = true_pos / positives if positives else np.zeros_like(precision)
+    ap = float(np.sum(np.diff(np.r_[0.0, recall]) * precision)) if positives else None
+    return {"threshold": score[last].tolist(), "precision": precision.tolist(), "recall": recall.tolist(),
+            "average_precision": ap}
+
+
+CALIBRATION_BINS = 10
+
+
+def calibration(score: np.ndarray, actual: np.ndarray, bins: int = CALIBRATION_BINS) -> dict:
+    """Reliability of window scores [N] as probabilities of the true labels [N] bool, in `bins` equal-width
+    bins of [0, 1]: per bin "predicted" (mean score), "observed" (failing share) and "windows" (None for
+    an empty bin's means), and "expected_calibration_error", the window-weighted mean |predicted - observed|."""
+    score, actual = np.asarray(score, np.float64), np.asarray(actual, bool)
+    which = np.minimum((score * bins).astype(int), bins - 1)
+    counts = np.bincount(which, minlength=bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        predicted = np.bincount(which, score, bins) / counts
+        observed = np.bincount(which, actual.astype(float), bins) / counts
+    filled = counts > 0
+    ece = float(np.sum(counts[filled] * np.abs(predicted[filled] - observed[filled])) / max(score.size, 1))
+    return {"predicted": [float(v) if f else None for v, f in zip(predicted, filled)],
+            "observed": [float(v) if f else None for v, f in zip(observed, filled)],
+            "windows": counts.tolist(), "expected_calibration_error": ece}
+
+
 def error_summary(errors: np.ndarray, quantile: float = FINAL_QUANTILE) -> dict:
     """errors [N] m -> mean, std (population) and the `quantile` quantile in m, and windows = N.
 
@@ -83,7 +126,8 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
 
     Returns:
       dict with final_error_mean, final_error_std, final_error_q95 (m, last step), step_error_mean and
-      step_error_std ([T] m), precision, recall, accuracy, f1 (see `failure_scores`), the 95 % bootstrap
+      step_error_std ([T] m), precision, recall, accuracy, f1 (see `failure_scores`), average_precision
+      (`precision_recall_curve`) and calibration_error (`calibration`, expected), the 95 % bootstrap
       intervals final_error_mean_ci95 and f1_ci95 ([lo, hi] or None), windows (N), and
       split: {"failing": ..., "not_failing": ...} final-error summaries (`error_summary`) of the windows
       that truly fail and that do not; with `kinds` (`window_kinds`) also breakdown: {kind: summary} over
@@ -102,6 +146,7 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
     summary = error_summary(final)
     predicted = predicted_failing(failure_prob)
     scores = failure_scores(predicted, failing)
+    window_score = window_failure_score(failure_prob)
     n = errors.shape[0]
     return {
         "final_error_mean": summary["mean"],
@@ -112,6 +157,8 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
         "step_error_mean": np.mean(errors, axis=0).tolist(),
         "step_error_std": np.std(errors, axis=0).tolist(),
         **{name: scores[name] for name in ("precision", "recall", "accuracy", "f1")},
+        "average_precision": precision_recall_curve(window_score, failing)["average_precision"],
+        "calibration_error": calibration(window_score, failing)["expected_calibration_error"],
         "windows": int(errors.shape[0]),
         "split": {
             "failing": error_summary(final[failing]),

@@ -1,5 +1,6 @@
 """Figures of the prediction evaluation (paper: error over the prediction steps, final-step error split
-by failing and non-failing windows, predicted paths over the height scan), rendered off-screen to PNG.
+by failing and non-failing windows, predicted paths over the height scan; beyond it: failure
+precision-recall and calibration, training curves), rendered off-screen to PNG.
 
 Figures are built on `matplotlib.figure.Figure` with the Agg canvas directly, so no pyplot state or
 global backend is touched. Colours are the paper's (`\\definecolor` in the tex source).
@@ -111,6 +112,53 @@ def training_curves_figure(histories: dict[str, list[dict]]) -> Figure:
         ax.grid(alpha=0.3)
     loss_ax.legend(fontsize="x-small")
     error_ax.legend(fontsize="x-small")
+    return fig
+
+
+def failure_prediction_figure(scores: dict[str, dict[str, np.ndarray]], failing: dict[str, np.ndarray]) -> Figure:
+    """Failure prediction per world: precision-recall curves (top, the operating point at FAILURE_THRESHOLD
+    marked) and reliability diagrams (bottom: failing share against the mean predicted probability per
+    bin, marker area by windows; the diagonal is perfect calibration).
+
+    Args:
+      scores: world -> method -> [N] window failure score (`metrics.window_failure_score`); methods that
+        predict no failures are left out by the caller.
+      failing: world -> [N] bool, the window truly fails.
+    """
+    from fdm_jax.eval.metrics import calibration, precision_recall_curve
+
+    fig = Figure(figsize=(4.2 * len(scores), 6.8), layout="constrained")
+    grid = np.atleast_2d(fig.subplots(2, len(scores), squeeze=False))
+    for (pr_ax, cal_ax), (world, per_method) in zip(grid.T, scores.items()):
+        actual = failing[world]
+        pr_ax.axhline(actual.mean(), color="gray", ls=":", lw=1, label=f"failing share {actual.mean():.2f}")
+        for method in [m for m in METHOD_LABELS if m in per_method]:
+            score, color = per_method[method], METHOD_COLORS[method]
+            curve = precision_recall_curve(score, actual)
+            ap = curve["average_precision"]
+            label = METHOD_LABELS[method] + ("" if ap is None else f" (AP {ap:.2f})")
+            pr_ax.step(curve["recall"], curve["precision"], where="post", color=color, label=label)
+            at = score > FAILURE_THRESHOLD
+            if at.any() and actual.any():
+                pr_ax.plot((at & actual).sum() / actual.sum(), (at & actual).sum() / at.sum(), marker="o",
+                           color=color, ms=6, mec="black")
+            reliability = calibration(score, actual)
+            filled = [i for i, n in enumerate(reliability["windows"]) if n]
+            cal_ax.plot([reliability["predicted"][i] for i in filled], [reliability["observed"][i] for i in filled],
+                        color=color, marker="o", ms=3,
+                        label=f"{METHOD_LABELS[method]} (ECE {reliability['expected_calibration_error']:.2f})")
+        cal_ax.plot([0, 1], [0, 1], color="gray", ls=":", lw=1)
+        pr_ax.set_title(world)
+        pr_ax.set_xlabel("recall")
+        pr_ax.set_ylabel("precision")
+        cal_ax.set_xlabel("predicted failure probability (window max)")
+        cal_ax.set_ylabel("failing share of windows")
+        for ax in (pr_ax, cal_ax):
+            ax.set_xlim(0, 1)
+            ax.set_ylim(0, 1.02)
+            ax.grid(alpha=0.3)
+            ax.legend(loc="lower left", fontsize="x-small")
+    fig.suptitle(f"Failure prediction: precision-recall (dot: threshold {FAILURE_THRESHOLD}) and calibration")
     return fig
 
 

@@ -11,6 +11,7 @@ REPORT_DIR/
   report.md             the paper's tables methods_env and model_ablations, and the error split
   step_error.png        error over the prediction steps per world
   final_error_split.png final-step error distributions per world, failing / not failing
+  failure_prediction.png failure precision-recall curves and reliability diagrams per world
   paths_<world>.png     predicted and true paths over the height scan for a few windows
 """
 
@@ -317,6 +318,11 @@ def write_figures(
             {w: metrics_lib.truly_failing(r.future_failure) for w, r in results.items()},
         ),
     }
+    figures["failure_prediction.png"] = plots.failure_prediction_figure(
+        {w: {m: metrics_lib.window_failure_score(p) for m, p in r.failure_prob.items()
+             if m not in NO_FAILURE_PREDICTION} for w, r in results.items()},
+        {w: metrics_lib.truly_failing(r.future_failure) for w, r in results.items()},
+    )
     for world, (windows, predictions) in examples.items():
         figures[f"paths_{_file_safe(world)}.png"] = plots.example_paths_figure(
             world, windows["height_scan"], windows["future_pose"], windows["future_failure"], predictions
