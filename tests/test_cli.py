@@ -16,7 +16,7 @@ def cli(*args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("args,phrase", [
-    (("collect", "--platform", "hexapod", "--world", "plane", "--out", "{tmp}/d"), "unknown platform 'hexapod'"),
+    (("collect", "--platform", "quadruped", "--world", "plane", "--out", "{tmp}/d", "--envs", "0"), "--envs must be"),
     (("train", "--data", "{tmp}/nowhere", "--out", "{tmp}/run"), "no collection at"),
     (("eval", "--run", "{tmp}/nowhere", "--test", "{tmp}/t", "--out", "{tmp}/r"), "is not a training run"),
     (("train", "--data", "{tmp}/d", "--out", "{tmp}/run", "--epochs", "0"), "--epochs must be positive, got 0"),

@@ -28,7 +28,7 @@ from fdm_jax.io import write_json_atomic
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.sim import env as env_lib
 from fdm_jax.sim import rollout
-from fdm_jax.sim.backends import resolve_backend
+from fdm_jax.sim.backends import BACKEND_NAMES, resolve_backend
 from fdm_jax.terrain import WORLD_NAMES, build_world
 from fdm_jax.terrain.grid import World
 
@@ -65,17 +65,17 @@ PRESETS = {
 class CollectArgs:
     """Simulate envs on a world and store their trajectories and training windows under --out."""
 
-    platform: str
-    """Robot platform (fdm_jax.robots.PLATFORM_NAMES)."""
-    world: str
-    """World to collect in (fdm_jax.terrain.WORLD_NAMES); built from --seed."""
+    platform: Literal[PLATFORM_NAMES]
+    """Robot platform."""
+    world: Literal[WORLD_NAMES]
+    """World to collect in; built from --seed."""
     out: pathlib.Path
     """Collection directory; refused if it exists, unless --overwrite or --resume."""
     envs: int | None = None
     """Envs in all (default: from --preset)."""
     seconds: float | None = None
     """Simulated seconds per env (default: from --preset)."""
-    backend: Literal["auto", "mjx", "mujoco"] = "auto"
+    backend: Literal[BACKEND_NAMES] = "auto"
     """Physics backend; auto: mjx on an accelerator, mujoco on a CPU."""
     seed: int = 0
     """Seeds the world, spawns, commands and window selection."""

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import pathlib
+from typing import Literal
 
 import numpy as np
 
@@ -30,6 +31,7 @@ from fdm_jax.plan.navigate import Benchmark, NavigateArgs, benchmark_world, setu
 from fdm_jax.plan.planners import PLANNERS
 from fdm_jax.robots import PLATFORM_NAMES, get_platform
 from fdm_jax.sim import env as env_lib
+from fdm_jax.sim.backends import BACKEND_NAMES
 from fdm_jax.sim.scene import build_spec
 from fdm_jax.terrain import WORLD_NAMES, build_world
 from fdm_jax.terrain.grid import World, height_at
@@ -52,9 +54,9 @@ class ViewArgs:
     """The .rrd file to write."""
     data: pathlib.Path | None = None
     """A collection directory: its world and its robots' paths."""
-    world: str | None = None
+    world: Literal[WORLD_NAMES] | None = None
     """A world to build (with --seed) when there is no --data: a training or test world, or nav2d / nav3d."""
-    planner: str | None = None
+    planner: Literal[PLANNERS] | None = None
     """Run navigation episodes with this planner (fdm, kim, heuristic, oracle) on --world nav2d or nav3d."""
     run: pathlib.Path | None = None
     """Training run of the fdm or kim planner."""
@@ -64,9 +66,9 @@ class ViewArgs:
     """Env slots of the collection drawn."""
     seed: int = 0
     """Seeds the world and the navigation episodes (as `navigate --seed`)."""
-    platform: str | None = None
+    platform: Literal[PLATFORM_NAMES] | None = None
     """Robot of --save-xml and of the heuristic or oracle (default: the collection's or run's, else quadruped)."""
-    backend: str = "auto"
+    backend: Literal[BACKEND_NAMES] = "auto"
     """Physics backend of the navigation episodes."""
     path_weight: float = 0.0
     """The planner's per-step goal term (as `navigate --path-weight`)."""

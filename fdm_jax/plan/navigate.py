@@ -47,9 +47,9 @@ METRIC_KEYS = ("success_rate", "success_ci95", "failure_rate", "timeout_rate", "
 class NavigateArgs:
     """Closed-loop navigation benchmark: planner + simulated robot on a planning world."""
 
-    world: str
+    world: Literal[tuple(NAV_KINDS)]
     """Planning world: nav2d (pillars, box, cylinder, wall, cross) or nav3d (ramps, stairs)."""
-    planner: str
+    planner: Literal[PLANNERS]
     """fdm or kim (the model of --run), heuristic (constant velocity on a traversability map) or oracle (the
     simulator itself as the model: the benchmark's upper bound; mujoco backend)."""
     out: pathlib.Path
@@ -60,9 +60,9 @@ class NavigateArgs:
     """Episodes, one tile each (the world gets ceil(sqrt(episodes))^2 tiles)."""
     batch_envs: int = 16
     """Episodes simulated at once."""
-    platform: str | None = None
+    platform: Literal[PLATFORM_NAMES] | None = None
     """Robot platform (default: the run's for fdm and kim, quadruped for heuristic and oracle)."""
-    backend: str = "auto"
+    backend: Literal[BACKEND_NAMES] = "auto"
     """Physics backend; auto: mjx on an accelerator, mujoco on a CPU."""
     seed: int = 0
     """Seeds the world, the goal jitter and the planners' sampling."""

@@ -20,12 +20,14 @@ import tyro
 
 from fdm_jax.io import write_json_atomic
 from fdm_jax.models.fdm import ABLATIONS
+from fdm_jax.robots import PLATFORM_NAMES
+from fdm_jax.terrain import WORLD_NAMES
 from fdm_jax.train.augment import AugmentConfig
 from fdm_jax.train.checkpoint import clear_run
 from fdm_jax.train.families import get_training_family
 from fdm_jax.train.loader import ConcatDataset, holdout_split
 from fdm_jax.train.optim import OptimConfig
-from fdm_jax.train.trainer import TrainConfig, fit
+from fdm_jax.train.trainer import TrainConfig, fit, format_score
 
 Paths = Annotated[tuple[pathlib.Path, ...], tyro.conf.UseAppendAction]
 # The rounds' validation world: a seed no round uses (rounds use seed, seed + 1, ...; test sets seed + 1000).
@@ -77,9 +79,9 @@ class TrainArgs:
     """Train on a random subset of whole envs holding about this many windows (data-scaling curves)."""
     rounds: int | None = None
     """Collect-then-train rounds (needs --platform, --world); 0 or unset: train on --data."""
-    platform: str = "quadruped"
+    platform: Literal[PLATFORM_NAMES] = "quadruped"
     """Platform to collect with in rounds."""
-    world: str = "train"
+    world: Literal[WORLD_NAMES] = "train"
     """World to collect in, in rounds (a new seed each round)."""
     envs: int | None = None
     """Envs per round (default: the collect preset's)."""
@@ -280,6 +282,6 @@ def _print_summary(summary: dict) -> None:
         f"  best validation loss {summary['best_val_loss']:.4f} (epoch {summary['best_epoch']})\n"
         f"  last epoch: final-step error {last.get('val_final_error_m', float('nan')):.3f} m "
         f"(constant velocity {last.get('val_const_vel_final_error_m', float('nan')):.3f} m), "
-        f"failure F1 {last.get('val_f1')}"
+        f"failure F1 {format_score(last.get('val_f1'))}"
     )
 

@@ -194,6 +194,11 @@ def _truncate_metrics(run_dir: pathlib.Path, last_epoch: int) -> None:
         path.write_text("".join(line + "\n" for line in lines))
 
 
+def format_score(value: float | None) -> str:
+    """A score for a log line: 3 decimals, '-' where undefined (no failing window, say)."""
+    return "-" if value is None else f"{value:.3f}"
+
+
 def fit(
     family_name: str,
     model_config,
@@ -309,7 +314,8 @@ def fit(
         if cfg.progress:
             tqdm.tqdm.write(
                 f"epoch {epoch}: train loss {train_metrics['loss']:.4f}, val loss {val['loss']:.4f}, final error "
-                f"{val['final_error_m']:.3f} m (const vel {val['const_vel_final_error_m']:.3f} m), F1 {val['f1']}"
+                f"{val['final_error_m']:.3f} m (const vel {val['const_vel_final_error_m']:.3f} m), "
+                f"F1 {format_score(val['f1'])}"
             )
     return {
         "run_dir": str(run_dir),
