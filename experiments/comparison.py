@@ -27,7 +27,7 @@ from typing import Literal
 import tyro
 
 from fdm_jax.data.collect import CollectArgs, collect_main
-from fdm_jax.eval.report import EvalArgs, eval_main
+from fdm_jax.eval.report import METHODS_ENV, EvalArgs, eval_main, metrics_table
 from fdm_jax.eval.plots import training_curves_figure
 from fdm_jax.io import png_bytes, write_bytes_atomic, write_json_atomic
 from fdm_jax.models.runs import read_history
@@ -238,5 +238,4 @@ def run_comparison(args: ComparisonArgs) -> dict:
 
 if __name__ == "__main__":
     metrics = run_comparison(tyro.cli(ComparisonArgs))
-    print(json.dumps({w: {m: round(v["final_error_mean"], 3) for m, v in ms.items()}
-                      for w, ms in metrics["worlds"].items()}, indent=1))
+    print(metrics_table(metrics["worlds"], METHODS_ENV, "Method"))

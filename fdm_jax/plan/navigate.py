@@ -169,6 +169,14 @@ def report_table(metrics: dict) -> str:
     return "\n".join(lines)
 
 
+def row_summary(world: str, row: str, m: dict, wall_s: float) -> str:
+    """One log line of a benchmark row: success with its interval, failures and time-outs."""
+    ci = m.get("success_ci95") or [0.0, 0.0]
+    return (f"navigate {world}/{row}: success {100 * m['success_rate']:.1f} % [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}], "
+            f"failed {100 * m['failure_rate']:.1f} %, timed out {100 * m['timeout_rate']:.1f} % "
+            f"({m['episodes']} episodes, {wall_s:.0f} s)")
+
+
 def kind_table(metrics: dict) -> str:
     """Successes per tile kind (stairs and ramps by size) and planner, 'k/n', per world, as markdown."""
     tables = []
@@ -292,6 +300,7 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
         # Every planner's figures, this call's and earlier calls' (each call adds its rows to the same report).
         report += [f"![{p.name}]({p.name})" for p in sorted(out.glob("episode_*.png"))]
         write_bytes_atomic(out / "report.md", ("\n".join(report) + "\n").encode())
-    print(report_table(metrics))
-    print(f"wrote {out / 'metrics.json'}, {out / 'report.md'} and {len(figures)} plots")
+    for row, m in rows_done.items():
+        print(row_summary(args.world, row, m, runs_done[row]["wall_s"]))
+    print(f"wrote {out / 'metrics.json'}, {out / 'report.md'} (every row's table) and {len(figures)} plots")
     return metrics

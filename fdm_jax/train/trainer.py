@@ -313,8 +313,8 @@ def fit(
             on_epoch(last_line)
         if cfg.progress:
             tqdm.tqdm.write(
-                f"epoch {epoch}: train loss {train_metrics['loss']:.4f}, val loss {val['loss']:.4f}, final error "
-                f"{val['final_error_m']:.3f} m (const vel {val['const_vel_final_error_m']:.3f} m), "
+                f"epoch {epoch}: loss {train_metrics['loss']:.4f} (val {val['loss']:.4f}), final error "
+                f"{val['final_error_m']:.3f} m (const vel {val['const_vel_final_error_m']:.3f}), "
                 f"F1 {format_score(val['f1'])}"
             )
     return {
