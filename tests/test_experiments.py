@@ -58,7 +58,9 @@ def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
 def test_navigation_rows_per_scale():
     navigation = load_experiment("navigation")
     demo, medium = navigation.benchmark_rows("demo"), navigation.benchmark_rows("medium")
-    assert [row for _, row, _ in demo] == ["fdm", "kim", "heuristic", "fdm_path_term"]
-    assert {row for _, row, w in medium if w > 0} == {"fdm_path_term", "kim_path_term", "heuristic_path_term"}
-    assert medium[-1] == ("oracle", "oracle", 0.0), "the slow oracle runs last"
-    assert all(w == 0.0 for _, row, w in medium if not row.endswith("_path_term")), "the paper's reward by default"
+    assert [row.name for row in demo] == ["fdm", "kim", "heuristic", "fdm_path_term"]
+    assert {row.name for row in medium if row.path_weight > 0} == {
+        "fdm_path_term", "kim_path_term", "heuristic_path_term", "fdm_path_term_2hz"}
+    assert medium[-1].planner == "oracle", "the slow oracle runs last"
+    assert all(row.path_weight == 0.0 and row.replan_ticks is None for row in medium if row.name == row.planner), \
+        "the paper's reward and rate by default"
