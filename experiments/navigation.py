@@ -1,8 +1,8 @@
 """The paper's planning benchmark (table "planning_performance"): three planners on nav2d and nav3d,
 plus the risk-term ablation of our planner, the planners with a per-step goal term beside the paper's
 terminal one (rows PLANNER_path_term: ours at every scale, the baselines from medium scale on; and
-fdm_path_term_2hz, ours with it replanning at 2 Hz) and, from medium scale on, the oracle planner (the simulator as the model: the benchmark's upper bound, and which
-tiles the platform can solve at all).
+fdm_path_term_2hz, ours with it replanning at 2 Hz) and, from medium scale on, the oracle planner (the
+simulator as the model: the benchmark's upper bound, and which tiles the platform can solve at all).
 
     python experiments/navigation.py --scale demo   --out out          # after experiments/comparison.py (make navigate)
     python experiments/navigation.py --scale medium --out out/medium   # 32 episodes per planner and world
