@@ -232,6 +232,7 @@ def _args(tmp_path, **overrides):
     ({"planner": "fdm"}, "needs --run"),
     ({"run": "some/run"}, "leave out --run"),
     ({"backend": "gpu"}, "unknown backend"),
+    ({"risk_threshold": 1.0}, "--risk-threshold must be a probability"),
 ])
 def test_bad_arguments_are_refused_before_any_work(tmp_path, overrides, message):
     with pytest.raises(ValueError, match=message):

@@ -77,6 +77,8 @@ class NavigateArgs:
     path_weight: float = 0.0
     """Cost per metre of the mean distance to the goal over all steps, beside the terminal term (0: the
     paper's terminal-only goal term)."""
+    risk_threshold: float | None = None
+    """A candidate is risky if any step's failure probability exceeds this (default: the planner's, 0.5)."""
     plot_episodes: int = 3
     """Episodes drawn as PNGs (with candidates at a few planning events)."""
     progress: bool = True
@@ -95,6 +97,8 @@ def check_args(args: NavigateArgs) -> None:
             continue
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
+    if args.risk_threshold is not None and not 0.0 <= args.risk_threshold < 1.0:
+        raise ValueError(f"--risk-threshold must be a probability in [0, 1), got {args.risk_threshold}")
     if args.plot_episodes < 0:
         raise ValueError(f"--plot-episodes must be >= 0, got {args.plot_episodes}")
     if args.planner not in LEARNED and args.run is not None:
@@ -239,8 +243,11 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
     goals = jittered_goals(tiles.goal_xy[:args.episodes], np.random.default_rng(args.seed), cfg)
     sim = rollout.Simulator(platform, world, args.backend)
     planner = load_planner(args.planner, args.run, sim)
+    reward_overrides = {"path_weight": args.path_weight}
+    if args.risk_threshold is not None:
+        reward_overrides["risk_threshold"] = args.risk_threshold
     mppi_cfg = dataclasses.replace(planner.mppi, execute=args.execute or planner.mppi.execute,
-                                   rewards=dataclasses.replace(planner.mppi.rewards, path_weight=args.path_weight))
+                                   rewards=dataclasses.replace(planner.mppi.rewards, **reward_overrides))
     base_key = jax.random.key(args.seed)
     keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.arange(args.episodes))
     rows = {args.row or args.planner: mppi_cfg}
@@ -277,6 +284,7 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
             "wall_s": round(wall_s, 2),
             "planner": args.planner, "population": row_cfg.population, "iterations": row_cfg.iterations,
             "replan_ticks": bench.replan_ticks, "execute": row_cfg.execute, "path_weight": row_cfg.rewards.path_weight,
+            "risk_threshold": row_cfg.rewards.risk_threshold,
             "run": None if args.run is None else str(args.run), "kinds": list(tiles.kind[:n]),
             "params": [float(p) for p in tiles.param[:n]],
             "success": results.success.tolist(), "failed": results.failed.tolist(),
