@@ -3,16 +3,36 @@
 Keys follow our method, world and planner names.
 """
 
-# Final-step (5 s) position error, mean and std, m (paper table methods_env; ANYmal in simulation).
+# Final-step (5 s) position error, mean and std, m, per paper table (ANYmal in simulation). The two tables
+# come from separate runs: "fdm" differs slightly between them.
 FINAL_ERROR_M = {
-    "plane": {"const_vel": (0.32, 0.24), "kim": (0.45, 0.33), "fdm": (0.13, 0.19)},
-    "2d": {"const_vel": (1.33, 1.17), "kim": (0.37, 0.41), "fdm": (0.28, 0.34)},
-    "2d3d": {"const_vel": (1.08, 1.11), "kim": (0.45, 0.45), "fdm": (0.30, 0.37)},
-    "3d": {"const_vel": (0.99, 1.06), "kim": (0.44, 0.45), "fdm": (0.28, 0.35)},
+    "methods_env": {
+        "plane": {"const_vel": (0.32, 0.24), "kim": (0.45, 0.33), "fdm": (0.13, 0.19)},
+        "2d": {"const_vel": (1.33, 1.17), "kim": (0.37, 0.41), "fdm": (0.28, 0.34)},
+        "2d3d": {"const_vel": (1.08, 1.11), "kim": (0.45, 0.45), "fdm": (0.30, 0.37)},
+        "3d": {"const_vel": (0.99, 1.06), "kim": (0.44, 0.45), "fdm": (0.28, 0.35)},
+    },
+    "model_ablations": {
+        "plane": {"fdm": (0.14, 0.16), "no_state": (0.14, 0.17), "no_proprio": (1.22, 0.81),
+                  "no_height_scan": (0.44, 0.40)},
+        "2d": {"fdm": (0.23, 0.28), "no_state": (0.22, 0.27), "no_proprio": (0.25, 0.32),
+               "no_height_scan": (0.48, 0.51)},
+        "2d3d": {"fdm": (0.26, 0.32), "no_state": (0.26, 0.32), "no_proprio": (0.32, 0.35),
+                 "no_height_scan": (0.43, 0.43)},
+        "3d": {"fdm": (0.27, 0.32), "no_state": (0.27, 0.32), "no_proprio": (0.28, 0.32),
+               "no_height_scan": (0.41, 0.41)},
+    },
 }
 
-# Failure F1 of the FDM (the plane has too few failures to score).
-FDM_F1 = {"2d": 0.90, "2d3d": 0.85, "3d": 0.85}
+# Failure F1 (methods_env scores the FDM only; on the plane, with too few failures, the paper greys it).
+F1 = {
+    "methods_env": {"2d": {"fdm": 0.90}, "2d3d": {"fdm": 0.85}, "3d": {"fdm": 0.85}},
+    "model_ablations": {
+        "2d": {"fdm": 0.92, "no_state": 0.89, "no_proprio": 0.88, "no_height_scan": 0.78},
+        "2d3d": {"fdm": 0.93, "no_state": 0.87, "no_proprio": 0.86, "no_height_scan": 0.79},
+        "3d": {"fdm": 0.88, "no_state": 0.87, "no_proprio": 0.86, "no_height_scan": 0.80},
+    },
+}
 
 # Planning success rate, % (paper: 2D / 3D planning worlds).
 SUCCESS_PERCENT = {
@@ -21,14 +41,14 @@ SUCCESS_PERCENT = {
 }
 
 
-def final_error(world: str, method: str) -> str:
-    """'mean ± std' of the paper, or '-' where it reports none."""
-    value = FINAL_ERROR_M.get(world, {}).get(method)
+def final_error(world: str, method: str, table: str = "methods_env") -> str:
+    """'mean ± std' of the paper's table, or '-' where it reports none."""
+    value = FINAL_ERROR_M[table].get(world, {}).get(method)
     return "-" if value is None else f"{value[0]:.2f} ± {value[1]:.2f}"
 
 
-def f1(world: str, method: str) -> str:
-    value = FDM_F1.get(world) if method == "fdm" else None
+def f1(world: str, method: str, table: str = "methods_env") -> str:
+    value = F1[table].get(world, {}).get(method)
     return "-" if value is None else f"{value:.2f}"
 
 

@@ -148,13 +148,14 @@ def test_report_md_has_both_paper_tables(built_report):
     assert text.count("| Env. | Method | Pos. Offset (m) | Paper (m) | Precision (%) |") == 1
     assert text.count("| Env. | Method Variation | Pos. Offset (m) |") == 1
     assert "| plane | Constant Vel. |" in text and "| 2d | Constant Vel. |" in text
-    assert "| Ours W/o Height Scan | 0.30 ± 0.00 [0.30, 0.30] | - |" in text
+    assert "| Ours W/o Height Scan | 0.30 ± 0.00 [0.30, 0.30] | 0.44 ± 0.40 |" in text  # the ablation table's
     # Ours beside the paper's plane figures; the errors are exact here, so the intervals are points.
     assert ("| Ours | **0.10 ± 0.00 [0.10, 0.10]** | 0.13 ± 0.19 | **100.00** | **100.00** | **100.00** | "
             "**1.00 [1.00, 1.00]** | - |") in text
     assert "| 2d | Constant Vel. |" in text and "| 1.33 ± 1.17 |" in text  # the paper beside ours
-    # Ablation table: the ablation predicts no failures, so Ours' precision has nothing to beat.
-    assert ("| Ours | **0.10 ± 0.00 [0.10, 0.10]** | 0.13 ± 0.19 | 100.00 | **100.00** | **100.00** | "
+    # Ablation table, with its own paper figures: the ablation predicts no failures, so Ours' precision has
+    # nothing to beat.
+    assert ("| Ours | **0.10 ± 0.00 [0.10, 0.10]** | 0.14 ± 0.16 | 100.00 | **100.00** | **100.00** | "
             "**1.00 [1.00, 1.00]** | - |") in text
     # Constant velocity predicts no failures: its scores are dashes, as in the paper.
     assert "| Constant Vel. |" in text and "| - | - | - | - |" in text

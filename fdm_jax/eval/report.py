@@ -185,7 +185,7 @@ def _best(values: list[float | None], lower_is_better: bool) -> float | None:
 SCORE_COLUMNS = (("precision", True), ("recall", True), ("accuracy", True), ("f1", False))
 
 
-def _table_rows(world: str, per_method: dict, methods: tuple[str, ...]) -> list[str]:
+def _table_rows(world: str, per_method: dict, methods: tuple[str, ...], table: str) -> list[str]:
     """Markdown rows of one world: the world named in the first row only; the best value per column bold."""
     present = [m for m in methods if m in per_method]
     scores = {
@@ -202,22 +202,23 @@ def _table_rows(world: str, per_method: dict, methods: tuple[str, ...]) -> list[
     for i, m in enumerate(present):
         cells = [world if i == 0 else "", plots.METHOD_LABELS[m],
                  bold(_fmt_offset(per_method[m]), per_method[m]["final_error_mean"] == best_offset),
-                 paper.final_error(world, m)]
+                 paper.final_error(world, m, table)]
         for name, percent in SCORE_COLUMNS:
             value = scores[m][name]
             text = _fmt_score(value, percent)
             if name == "f1" and value is not None:
                 text += _fmt_interval(per_method[m].get("f1_ci95"))
             cells.append(bold(text, value is not None and value == best_score[name]))
-        rows.append("| " + " | ".join(cells + [paper.f1(world, m)]) + " |")
+        rows.append("| " + " | ".join(cells + [paper.f1(world, m, table)]) + " |")
     return rows
 
 
-def metrics_table(worlds: dict, methods: tuple[str, ...], method_header: str) -> str:
-    """A markdown table laid out like the paper's methods_env / model_ablations tables."""
+def metrics_table(worlds: dict, methods: tuple[str, ...], method_header: str, table: str = "methods_env") -> str:
+    """A markdown table laid out like the paper's table `table` (methods_env or model_ablations), with that
+    table's figures beside ours."""
     header = (f"| Env. | {method_header} | Pos. Offset (m) | Paper (m) | Precision (%) | Recall (%) | Accuracy (%) "
               "| F1 Score | Paper F1 |\n|---|---|---|---|---|---|---|---|---|")
-    rows = [row for world, per_method in worlds.items() for row in _table_rows(world, per_method, methods)]
+    rows = [row for world, per_method in worlds.items() for row in _table_rows(world, per_method, methods, table)]
     return "\n".join([header, *rows])
 
 
@@ -275,7 +276,8 @@ def render_report(metrics: dict, figures: list[str]) -> str:
         "",
         "## Model ablations (paper table model_ablations)",
         "",
-        metrics_table(worlds, MODEL_ABLATIONS, "Method Variation") if has_ablation else "No ablation runs given.",
+        metrics_table(worlds, MODEL_ABLATIONS, "Method Variation", "model_ablations") if has_ablation
+        else "No ablation runs given.",
         "",
         "## Final-step error of truly failing and non-failing windows",
         "",
