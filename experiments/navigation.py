@@ -1,8 +1,9 @@
 """The paper's planning benchmark (table "planning_performance"): three planners on nav2d and nav3d,
 plus the risk-term ablation of our planner, the planners with a per-step goal term beside the paper's
 terminal one (rows PLANNER_path_term: ours at every scale, the baselines from medium scale on; and
-fdm_path_term_2hz, ours with it replanning at 2 Hz) and, from medium scale on, the oracle planner (the
-simulator as the model: the benchmark's upper bound, and which tiles the platform can solve at all).
+fdm_path_term_2hz[_risk03], ours with it replanning at 2 Hz [and a risk threshold of 0.3]) and, from
+medium scale on, the oracle planner (the simulator as the model: the benchmark's upper bound, and which
+tiles the platform can solve at all).
 
     python experiments/navigation.py --scale demo   --out out          # after experiments/comparison.py (make navigate)
     python experiments/navigation.py --scale medium --out out/medium   # 32 episodes per planner and world
@@ -34,21 +35,24 @@ WITH_ORACLE = {"demo": False, "medium": True, "paper": True}
 # default row. The baselines get the same term from medium scale on, so the rows compare like with like.
 PATH_TERM_SUFFIX, PATH_WEIGHT = "_path_term", 1.0
 PATH_TERM_PLANNERS = {"demo": ("fdm",), "medium": PLANNERS, "paper": PLANNERS}
-# Ours with the term, replanning at 2 Hz (the training data's command rate) instead of 10 Hz: at medium
-# scale 84 % in nav2d against 78 %, at a quarter of the compute.
-SLOW_REPLAN_ROW, SLOW_REPLAN_TICKS = "fdm_path_term_2hz", 25
-WITH_SLOW_REPLAN = {"demo": False, "medium": True, "paper": True}
+# Ours with the term, replanning at 2 Hz (the training data's command rate) instead of 10 Hz, and that
+# with a risk threshold of 0.3 instead of 0.5 (the medium model under-predicts failures: of the windows it
+# gives 0.3, about half fail, report/failure_prediction.png). At medium scale in nav2d: 84 and 94 %
+# against 78 %, at a quarter of the compute.
+SLOW_REPLAN_TICKS, LOW_RISK_THRESHOLD = 25, 0.3
+WITH_TUNED_ROWS = {"demo": False, "medium": True, "paper": True}
 
 
 @dataclasses.dataclass(frozen=True)
 class Row:
-    """One row of the benchmark: a planner with its reward's per-step goal weight and replanning period
-    (None: the planner's own)."""
+    """One row of the benchmark: a planner with its reward's per-step goal weight, replanning period and
+    risk threshold (None: the planner's own)."""
 
     planner: str
     name: str
     path_weight: float = 0.0
     replan_ticks: int | None = None
+    risk_threshold: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,7 +67,9 @@ def benchmark_rows(scale: str) -> list[Row]:
     """Every row at this scale, the slow oracle last."""
     rows = [Row(p, p) for p in PLANNERS]
     rows += [Row(p, p + PATH_TERM_SUFFIX, PATH_WEIGHT) for p in PATH_TERM_PLANNERS[scale]]
-    rows += [Row("fdm", SLOW_REPLAN_ROW, PATH_WEIGHT, SLOW_REPLAN_TICKS)] if WITH_SLOW_REPLAN[scale] else []
+    if WITH_TUNED_ROWS[scale]:
+        rows += [Row("fdm", "fdm_path_term_2hz", PATH_WEIGHT, SLOW_REPLAN_TICKS),
+                 Row("fdm", "fdm_path_term_2hz_risk03", PATH_WEIGHT, SLOW_REPLAN_TICKS, LOW_RISK_THRESHOLD)]
     return rows + ([Row("oracle", "oracle")] if WITH_ORACLE[scale] else [])
 
 
@@ -79,7 +85,8 @@ def run_navigation(args: NavigationArgs) -> dict:
                                        batch_envs=episodes,
                                        backend="mujoco" if row.planner == "oracle" else args.backend, seed=args.seed,
                                        risk_ablation=row.name == "fdm", path_weight=row.path_weight, row=row.name,
-                                       replan_ticks=row.replan_ticks, plot_episodes=1 if row.name != row.planner else 3,
+                                       replan_ticks=row.replan_ticks, risk_threshold=row.risk_threshold,
+                                       plot_episodes=1 if row.name != row.planner else 3,
                                        progress=False))
     metrics = read_metrics(out / "metrics.json")
     print(report_table(metrics))

@@ -27,6 +27,8 @@ class PublishArgs:
     """The --out of the experiments."""
     to: pathlib.Path
     """Where the results go in the repository, e.g. experiments/results/medium."""
+    reports: tuple[str, ...] = ("report", "navigation")
+    """Report directories under --out to copy (add others that `eval` or `navigate` wrote there)."""
 
 
 def _copy_reports(source: pathlib.Path, target: pathlib.Path) -> list[pathlib.Path]:
@@ -57,7 +59,7 @@ def copy_model(run: pathlib.Path, target: pathlib.Path) -> None:
 
 def publish(args: PublishArgs) -> None:
     copied = []
-    for part in ("report", "navigation"):
+    for part in args.reports:
         if (args.out / part).is_dir():
             copied += _copy_reports(args.out / part, args.to / part)
     copy_model(args.out / "runs" / "fdm", args.to / "model")
