@@ -24,7 +24,8 @@ run: setup
 	$(PY) experiments/comparison.py --scale demo --out $(OUT)
 	$(MAKE) --no-print-directory navigate
 
-# About 100k training windows in collect-then-train rounds, 2-3 hours on 2 CPU cores; rerun to continue.
+# About 100k training windows in collect-then-train rounds, the ablations and 32-episode navigation rows:
+# about 7 hours on 2 CPU cores; every stage resumable, rerun to continue.
 MEDIUM_OUT ?= $(OUT)/medium
 medium: setup
 	$(PY) experiments/comparison.py --scale medium --out $(MEDIUM_OUT)
