@@ -14,6 +14,7 @@ from matplotlib.patches import Patch
 
 from fdm_jax.eval.metrics import FAILURE_THRESHOLD, FINAL_QUANTILE
 from fdm_jax.sim.sensors import HeightScanConfig
+from fdm_jax.stats import failure_scores
 
 METHOD_LABELS = {
     "const_vel": "Constant Vel.",
@@ -118,7 +119,7 @@ def training_curves_figure(histories: dict[str, list[dict]]) -> Figure:
 def failure_prediction_figure(scores: dict[str, dict[str, np.ndarray]], failing: dict[str, np.ndarray]) -> Figure:
     """Failure prediction per world: precision-recall curves (top, the operating point at FAILURE_THRESHOLD
     marked) and reliability diagrams (bottom: failing share against the mean predicted probability per
-    bin, marker area by windows; the diagonal is perfect calibration).
+    non-empty bin; the diagonal is perfect calibration).
 
     Args:
       scores: world -> method -> [N] window failure score (`metrics.window_failure_score`); methods that
@@ -138,10 +139,9 @@ def failure_prediction_figure(scores: dict[str, dict[str, np.ndarray]], failing:
             ap = curve["average_precision"]
             label = METHOD_LABELS[method] + ("" if ap is None else f" (AP {ap:.2f})")
             pr_ax.step(curve["recall"], curve["precision"], where="post", color=color, label=label)
-            at = score > FAILURE_THRESHOLD
-            if at.any() and actual.any():
-                pr_ax.plot((at & actual).sum() / actual.sum(), (at & actual).sum() / at.sum(), marker="o",
-                           color=color, ms=6, mec="black")
+            at = failure_scores(score > FAILURE_THRESHOLD, actual)  # the operating point the tables score
+            if at["precision"] is not None and at["recall"] is not None:
+                pr_ax.plot(at["recall"], at["precision"], marker="o", color=color, ms=6, mec="black")
             reliability = calibration(score, actual)
             filled = [i for i, n in enumerate(reliability["windows"]) if n]
             cal_ax.plot([reliability["predicted"][i] for i in filled], [reliability["observed"][i] for i in filled],

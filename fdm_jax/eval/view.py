@@ -25,6 +25,7 @@ from typing import Literal
 import numpy as np
 
 from fdm_jax.data import storage
+from fdm_jax.io import write_bytes_atomic
 from fdm_jax.plan.episodes import BenchmarkConfig
 from fdm_jax.plan.figures import RISK_CMAP, episode_events
 from fdm_jax.plan.navigate import Benchmark, NavigateArgs, benchmark_world, setup_benchmark
@@ -218,8 +219,6 @@ def log_navigation(rec, bench: Benchmark, episodes: int, cfg: BenchmarkConfig) -
 
 def save_world_xml(path: pathlib.Path, world: World, platform: str) -> None:
     """The world and the platform's robot as one MJCF file (heights inline), written atomically."""
-    from fdm_jax.io import write_bytes_atomic
-
     spec = build_spec(get_platform(platform).mjcf_path, world)
     spec.compile()  # to_xml writes a compiled spec only
     write_bytes_atomic(path, spec.to_xml().encode())

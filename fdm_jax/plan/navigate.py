@@ -175,7 +175,7 @@ def report_table(metrics: dict) -> str:
 
 def row_summary(world: str, row: str, m: dict, wall_s: float) -> str:
     """One log line of a benchmark row: success with its interval, failures and time-outs."""
-    ci = m.get("success_ci95") or [0.0, 0.0]
+    ci = m["success_ci95"]
     return (f"navigate {world}/{row}: success {100 * m['success_rate']:.1f} % [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}], "
             f"failed {100 * m['failure_rate']:.1f} %, timed out {100 * m['timeout_rate']:.1f} % "
             f"({m['episodes']} episodes, {wall_s:.0f} s)")
