@@ -8,7 +8,9 @@ Steps: collect training data on the training world, collect one test set per tes
 used for training), train our FDM, the Kim et al. baseline and the three input ablations on the same
 data, then evaluate everything (and constant velocity) on every test set. With rounds (medium, paper)
 our FDM trains in collect-then-train rounds with a growing planner share, and Kim et al. and the
-ablations train on the union of the rounds' data without rounds. At medium scale, FDMs trained on about
+ablations train on the union of the rounds' data without rounds; every run's failure threshold is then
+fitted on the rounds' validation set (`python -m fdm_jax threshold`), and the report gives F1 there beside
+the paper's 0.5. At medium scale, FDMs trained on about
 3k and 30k windows of the same data give a data-scaling curve (OUT/report/scaling.json). Every step is
 skipped when its output is already complete, so an interrupted run continues where it stopped; wall-clock
 per stage goes to OUT/report/stages.json.
@@ -28,9 +30,10 @@ import tyro
 
 from fdm_jax.data.collect import CollectArgs, collect_main
 from fdm_jax.eval.report import METHODS_ENV, EvalArgs, eval_main, metrics_table
+from fdm_jax.eval.threshold import NoFailingWindowsError, ThresholdArgs, threshold_main
 from fdm_jax.eval.plots import training_curves_figure
 from fdm_jax.io import png_bytes, write_bytes_atomic, write_json_atomic
-from fdm_jax.models.runs import read_history
+from fdm_jax.models.runs import THRESHOLD_FILE, read_history
 from fdm_jax.train.cli import TrainArgs, train_main
 
 TEST_WORLDS = ("plane", "2d", "2d3d", "3d")
@@ -158,6 +161,15 @@ def train_data(args: ComparisonArgs, scale: Scale, stages: Stages) -> tuple[path
     return tuple(sorted((run / "rounds").glob("round_*")))
 
 
+def fit_threshold(run: pathlib.Path, validation: pathlib.Path) -> None:
+    """The run's failure threshold fitted on the rounds' validation set (random commands on a world of its
+    own seed); a set without failures (tiny scales) leaves the run at the paper's 0.5."""
+    try:
+        threshold_main(ThresholdArgs(run=run, val=validation))
+    except NoFailingWindowsError as err:
+        print(f"threshold {run.name}: not fitted, {err}")
+
+
 def _commit() -> str:
     """The checkout's commit, marked +dirty where tracked files differ from it."""
     def git(*args):
@@ -221,6 +233,10 @@ def run_comparison(args: ComparisonArgs) -> dict:
         run_dirs.append(runs / (model if ablation == "none" else ablation))
         if run_dirs[-1] != runs / "fdm" or not scale.rounds:
             train(args, scale, stages, run_dirs[-1], training, model, ablation)
+    if scale.rounds:
+        for run in run_dirs:
+            stages.run(f"threshold {run.name}", (run / THRESHOLD_FILE).exists(),
+                       lambda run=run: fit_threshold(run, runs / "fdm" / "rounds" / "validation"))
     context = {"name": args.scale, "training_windows": _training_windows(runs / "fdm"),
                "rounds": scale.rounds, "commit": stages.all_commits(), "stage_wall_s": stages.seconds}
     started = time.perf_counter()

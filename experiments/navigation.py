@@ -1,7 +1,8 @@
 """The paper's planning benchmark (table "planning_performance"): three planners on nav2d and nav3d,
 plus the risk-term ablation of our planner, the planners with a per-step goal term beside the paper's
-terminal one (rows PLANNER_path_term: ours at every scale, the baselines from medium scale on; and
-fdm_path_term_2hz[_risk03], ours with it replanning at 2 Hz [and a risk threshold of 0.3]) and, from
+terminal one (rows PLANNER_path_term: ours at every scale, the baselines from medium scale on;
+fdm_path_term_2hz[_risk03], ours with it replanning at 2 Hz [and a risk threshold of 0.3]; and
+PLANNER_path_term_2hz_fitted for ours and Kim et al., at the run's validation-fitted failure threshold) and, from
 medium scale on, the oracle planner (the simulator as the model: the benchmark's upper bound, and which
 tiles the platform can solve at all).
 
@@ -41,18 +42,22 @@ PATH_TERM_PLANNERS = {"demo": ("fdm",), "medium": PLANNERS, "paper": PLANNERS}
 # against 78 %, at a quarter of the compute.
 SLOW_REPLAN_TICKS, LOW_RISK_THRESHOLD = 25, 0.3
 WITH_TUNED_ROWS = {"demo": False, "medium": True, "paper": True}
+# The same with the threshold fitted on the validation set (experiments/comparison.py fits it from medium
+# scale on) instead of one chosen on the benchmark's own tiles.
+FITTED_SUFFIX = "_path_term_2hz_fitted"
 
 
 @dataclasses.dataclass(frozen=True)
 class Row:
     """One row of the benchmark: a planner with its reward's per-step goal weight, replanning period and
-    risk threshold (None: the planner's own)."""
+    risk threshold (None: the planner's own; fitted_threshold: the run's fitted one)."""
 
     planner: str
     name: str
     path_weight: float = 0.0
     replan_ticks: int | None = None
     risk_threshold: float | None = None
+    fitted_threshold: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +75,7 @@ def benchmark_rows(scale: str) -> list[Row]:
     if WITH_TUNED_ROWS[scale]:
         rows += [Row("fdm", "fdm_path_term_2hz", PATH_WEIGHT, SLOW_REPLAN_TICKS),
                  Row("fdm", "fdm_path_term_2hz_risk03", PATH_WEIGHT, SLOW_REPLAN_TICKS, LOW_RISK_THRESHOLD)]
+        rows += [Row(p, p + FITTED_SUFFIX, PATH_WEIGHT, SLOW_REPLAN_TICKS, fitted_threshold=True) for p in LEARNED]
     return rows + ([Row("oracle", "oracle")] if WITH_ORACLE[scale] else [])
 
 
@@ -86,6 +92,7 @@ def run_navigation(args: NavigationArgs) -> dict:
                                        backend="mujoco" if row.planner == "oracle" else args.backend, seed=args.seed,
                                        risk_ablation=row.name == "fdm", path_weight=row.path_weight, row=row.name,
                                        replan_ticks=row.replan_ticks, risk_threshold=row.risk_threshold,
+                                       fitted_threshold=row.fitted_threshold,
                                        plot_episodes=1 if row.name != row.planner else 3,
                                        progress=False))
     metrics = read_metrics(out / "metrics.json")

@@ -1,4 +1,4 @@
-"""Command line: python -m fdm_jax {collect,train,eval,navigate,view,export,bench} ... (each command's --help lists its fields).
+"""Command line: python -m fdm_jax {collect,train,eval,threshold,navigate,view,export,bench} ... (each command's --help lists its fields).
 
 Each command imports only the layers it needs (`docs/architecture.md`): `navigate`, `eval` and `collect`
 run without the training package.
@@ -43,6 +43,11 @@ def _eval(args):
     return eval_main(args)
 
 
+def _threshold(args):
+    from fdm_jax.eval.threshold import threshold_main
+    return threshold_main(args)
+
+
 def _navigate(args):
     from fdm_jax.plan.navigate import navigate_main
     return navigate_main(args)
@@ -75,6 +80,8 @@ COMMANDS = {
     "collect": ("fdm_jax.data.collect:CollectArgs", _collect, "simulate robots on a world and store training windows"),
     "train": ("fdm_jax.train.cli:TrainArgs", _train, "train a forward dynamics model (fdm, kim, ablations)"),
     "eval": ("fdm_jax.eval.report:EvalArgs", _eval, "compare trained models and baselines on test sets"),
+    "threshold": ("fdm_jax.eval.threshold:ThresholdArgs", _threshold,
+                  "fit a run's failure threshold (best F1) on a validation set"),
     "navigate": ("fdm_jax.plan.navigate:NavigateArgs", _navigate, "closed-loop navigation benchmark of a planner"),
     "view": ("fdm_jax.eval.view:ViewArgs", _view, "a rerun recording (.rrd) of a world, robot paths and candidates"),
     "export": ("fdm_jax.plan.export:ExportArgs", _export, "a trained run's planner and model as jax.export files"),

@@ -61,8 +61,10 @@ def test_navigation_rows_per_scale():
     assert [row.name for row in demo] == ["fdm", "kim", "heuristic", "fdm_path_term"]
     assert {row.name for row in medium if row.path_weight > 0} == {
         "fdm_path_term", "kim_path_term", "heuristic_path_term", "fdm_path_term_2hz",
-        "fdm_path_term_2hz_risk03"}
+        "fdm_path_term_2hz_risk03", "fdm_path_term_2hz_fitted", "kim_path_term_2hz_fitted"}
+    assert {row.name for row in medium if row.fitted_threshold} == {"fdm_path_term_2hz_fitted",
+                                                                    "kim_path_term_2hz_fitted"}
     assert medium[-1].planner == "oracle", "the slow oracle runs last"
     assert all(row.path_weight == 0.0 and row.replan_ticks is None and row.risk_threshold is None
-               for row in medium if row.name == row.planner), \
+               and not row.fitted_threshold for row in medium if row.name == row.planner), \
         "the paper's reward and rate by default"

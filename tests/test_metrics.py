@@ -135,6 +135,16 @@ def test_window_kinds_split_by_command_change_turning_and_speed():
     assert m["breakdown"]["slow"] == {"mean": 2.0, "std": 1.0, "q95": pytest.approx(2.9), "windows": 2}
 
 
+def test_f1_optimal_threshold_on_a_worked_example():
+    # Thresholds 0.9 / 0.8 / 0.7 / 0.6 give F1 2/3, 1/2, 4/5, 2/3: the best flags the top three windows and
+    # lies halfway to the fourth, so `predicted_failing` (score > threshold) flags the same ones.
+    score, actual = np.array([0.9, 0.8, 0.7, 0.6]), np.array([True, False, True, False])
+    threshold, f1 = metrics.f1_optimal_threshold(score, actual)
+    assert threshold == pytest.approx(0.65) and f1 == pytest.approx(0.8)
+    np.testing.assert_array_equal(metrics.predicted_failing(score[:, None], threshold), [True, True, True, False])
+    assert metrics.f1_optimal_threshold(score, np.zeros(4, bool)) is None
+
+
 def test_precision_recall_curve_and_average_precision_on_a_worked_example():
     curve = metrics.precision_recall_curve(np.array([0.9, 0.8, 0.7, 0.6]), np.array([True, False, True, False]))
     assert curve["threshold"] == [0.9, 0.8, 0.7, 0.6]

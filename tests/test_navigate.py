@@ -140,10 +140,13 @@ def test_history_buffer_starts_standing_and_shifts():
 
 
 def _records(xy: np.ndarray, failed_from=None):
-    """Records of envs at positions xy [N, T, 2]; failed_from: per-env first failed tick (or None)."""
+    """Records of envs at positions xy [N, T, 2] (base velocity: the finite difference, facing +x);
+    failed_from: per-env first failed tick (or None)."""
     n, t = xy.shape[:2]
     fail = np.full(n, t) if failed_from is None else np.asarray(failed_from)
+    velocity = np.gradient(xy, 0.02, axis=1)
     return {"pos_world": np.concatenate([xy, np.zeros((n, t, 1))], axis=-1),
+            "base_vel": np.concatenate([velocity, np.zeros((n, t, 4))], axis=-1),
             "failed": np.arange(t)[None] >= fail[:, None], "valid": np.ones((n, t), bool)}
 
 
@@ -170,6 +173,25 @@ def test_episode_results_and_metrics_on_constructed_episodes():
     assert metrics["mpl_all"] == pytest.approx((1.52 + 0.8 + 0.0 + 1.52) / 4)
     assert metrics["mpt_all"] == pytest.approx((1.52 + 0.8 + 20.0 + 1.52) / 4)
     assert set(metrics) == set(N.METRIC_KEYS)
+
+
+def test_slow_arrival_condition_waits_for_the_robot_to_brake():
+    # Walking at 1 m/s for 1.5 m, then braking by 0.05 m/s per tick: within 0.5 m of the goal (x = 2.01)
+    # from tick 76, slower than 0.3 m/s only from tick 89 on.
+    t = BENCH.timeout_ticks + 1
+    speed = np.concatenate([np.ones(75), np.maximum(1.0 - 0.05 * np.arange(1, t - 74), 0.0)])
+    x = np.concatenate([[0.0], np.cumsum(speed[:-1] * 0.02)])
+    xy = np.stack([x, np.zeros(t)], axis=-1)[None]
+    goal = np.array([[2.01, 0.0]])
+    fast = E.episode_results(_records(xy), goal, BENCH)
+    slow = E.episode_results(_records(xy), goal, dataclasses.replace(BENCH, arrival_speed_mps=0.3))
+    assert fast.success[0] and slow.success[0]
+    assert fast.path_time[0] == pytest.approx(76 * 0.02)
+    assert slow.path_time[0] == pytest.approx(89 * 0.02)
+    never_slow = dataclasses.replace(BENCH, arrival_speed_mps=0.3)
+    walking_past = E.episode_results(_records(np.stack([0.02 * np.arange(t), np.zeros(t)], -1)[None]), goal,
+                                     never_slow)
+    assert not walking_past.success[0] and not walking_past.failed[0]
 
 
 def test_metrics_without_success_report_none():
@@ -233,6 +255,9 @@ def _args(tmp_path, **overrides):
     ({"run": "some/run"}, "leave out --run"),
     ({"backend": "gpu"}, "unknown backend"),
     ({"risk_threshold": 1.0}, "--risk-threshold must be a probability"),
+    ({"arrival_speed": 0.0}, "--arrival-speed must be a positive speed"),
+    ({"fitted_threshold": True}, "--fitted-threshold takes the threshold of a trained run"),
+    ({"oracle_perturbation": 1e-3}, "--oracle-perturbation is for --planner oracle"),
 ])
 def test_bad_arguments_are_refused_before_any_work(tmp_path, overrides, message):
     with pytest.raises(ValueError, match=message):

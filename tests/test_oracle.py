@@ -61,6 +61,23 @@ def test_oracle_forecast_is_what_the_simulator_does(sim):
     assert np.linalg.norm(pose[1, 2, -1, :2]) > 0.1  # it moved
 
 
+def test_perturbed_oracle_forecasts_robots_indistinguishable_from_the_true_one(sim):
+    phys, state = _walking(sim, [[-3.0, -2.0]])
+    commands = np.tile(np.array([0.6, 0.0, 0.2], np.float32), (1, 4, HORIZON, 1))
+    spread = {}
+    for push in (0.0, 1e-3):
+        oracle = O.SimulatorOracle(sim, perturbation_mps=push, seed=0)
+        oracle.set_truth(phys, state)
+        pose, failure = oracle.simulate(commands)
+        assert not failure.any()
+        spread[push] = np.ptp(pose[0, :, -1, :2], axis=0).max()
+        travelled = np.linalg.norm(pose[0, :, -1, :2], axis=-1)
+    assert spread[0.0] == 0.0  # four exact clones, four equal outcomes
+    assert 0.0 < spread[1e-3] < 0.05 * travelled.min()  # four nearby robots, nearby outcomes
+    with pytest.raises(ValueError, match="perturbation must be a speed"):
+        O.SimulatorOracle(sim, perturbation_mps=-1.0)
+
+
 def test_oracle_sees_the_wall_as_a_failure(sim):
     phys, state = _walking(sim, [[-0.8, 0.0]], ticks=5)
     oracle = O.SimulatorOracle(sim)

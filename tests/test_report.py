@@ -98,6 +98,7 @@ def built_report(collections, models, tmp_path_factory):
     lines = [{"epoch": e, "round": (e - 1) // 2, "train_loss": 5.0 / e, "val_loss": 6.0 / e, "val_f1": 0.5 + 0.1 * e,
               "val_final_error_m": 1.0 / e, "val_const_vel_final_error_m": 1.4} for e in range(1, 5)]
     (fdm_run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    (fdm_run / "failure_threshold.json").write_text(json.dumps({"threshold": 0.05}))  # flags every window
     out = tmp_path_factory.mktemp("report")
     args = report.EvalArgs(run=tuple(runs), test=tuple(test_dirs), out=out, batch_size=BATCH_SIZE,
                            examples_per_world=3)
@@ -139,6 +140,21 @@ def test_metrics_values_of_constructed_predictions(built_report, collections):
         assert per_method["const_vel"]["split"]["failing"]["windows"] == int(failing.sum())
         assert per_method["const_vel"]["split"]["not_failing"]["mean"] == pytest.approx(
             errors[~failing, -1].mean(), rel=1e-5)
+
+
+def test_scores_at_the_fitted_threshold_where_the_run_has_one(built_report, collections):
+    out, metrics = built_report
+    _, data = collections
+    for world, windows in data.items():
+        fdm = metrics["worlds"][world]["fdm"]
+        failing = metrics_lib.truly_failing(windows["future_failure"])
+        # At 0.05 every window is flagged (the oracle scores 0.1 or 0.9): recall 1, precision the base rate.
+        assert fdm["fitted"]["threshold"] == 0.05
+        assert fdm["fitted"]["recall"] == (1.0 if failing.any() else None)
+        assert fdm["fitted"]["precision"] == pytest.approx(failing.mean())
+        assert "fitted" not in metrics["worlds"][world]["kim"]
+    text = (out / "report.md").read_text()
+    assert "## Failure scores at the validation-fitted threshold" in text and "| 2d | fdm | 0.05 |" in text
 
 
 def test_report_md_has_both_paper_tables(built_report):

@@ -63,6 +63,18 @@ def test_failure_head_learns_a_visible_wall(tmp_path):
     _, prob = runs.load_model(run_dir).predict(windows)
     scores = failure_scores(predicted_failing(prob), truly_failing(windows["future_failure"]))
     assert scores["f1"] > 0.9, scores
+    # The threshold fitted on a validation collection: at least as good there as 0.5, stored with the run.
+    from fdm_jax.eval.threshold import ThresholdArgs, threshold_main
+
+    assert runs.read_failure_threshold(run_dir) is None
+    fitted = threshold_main(ThresholdArgs(run=run_dir, val=write_collection(tmp_path / "val", wall_windows(256, seed=3))))
+    assert 0.0 < fitted["threshold"] < 1.0 and fitted["f1"] >= fitted["f1_at_paper_threshold"]
+    assert runs.read_failure_threshold(run_dir) == fitted["threshold"]
+    at_fitted = failure_scores(predicted_failing(prob, fitted["threshold"]), truly_failing(windows["future_failure"]))
+    assert at_fitted["f1"] > 0.9, at_fitted
+    (run_dir / runs.THRESHOLD_FILE).write_text('{"threshold": 1.5}')
+    with pytest.raises(ValueError, match="not a probability"):
+        runs.read_failure_threshold(run_dir)
 
 
 def test_run_directory_records_every_epoch(small_run):

@@ -56,6 +56,21 @@ def precision_recall_curve(score: np.ndarray, actual: np.ndarray) -> dict:
             "average_precision": ap}
 
 
+def f1_optimal_threshold(score: np.ndarray, actual: np.ndarray) -> tuple[float, float] | None:
+    """(threshold, F1): the threshold on window scores [N] (`window_failure_score`) with the highest F1
+    against labels [N] bool (ties: the highest threshold), None without a failing window. It lies halfway
+    between the lowest score it flags and the next lower one, so `predicted_failing` (score > threshold)
+    flags the same windows."""
+    curve = precision_recall_curve(score, actual)
+    if curve["average_precision"] is None:
+        return None
+    p, r, t = (np.asarray(curve[k]) for k in ("precision", "recall", "threshold"))
+    f1 = np.where(p + r > 0, 2 * p * r / np.maximum(p + r, 1e-12), 0.0)
+    best = int(np.argmax(f1))
+    below = t[best + 1] if best + 1 < len(t) else 0.0
+    return float((t[best] + below) / 2), float(f1[best])
+
+
 CALIBRATION_BINS = 10
 
 
@@ -116,7 +131,7 @@ def window_kinds(commands: np.ndarray, previous_command: np.ndarray) -> dict[str
 
 
 def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure: np.ndarray,
-                   kinds: dict[str, np.ndarray] | None = None) -> dict:
+                   kinds: dict[str, np.ndarray] | None = None, fitted_threshold: float | None = None) -> dict:
     """All metrics of one method on one world.
 
     Args:
@@ -131,7 +146,8 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
       intervals final_error_mean_ci95 and f1_ci95 ([lo, hi] or None), windows (N), and
       split: {"failing": ..., "not_failing": ...} final-error summaries (`error_summary`) of the windows
       that truly fail and that do not; with `kinds` (`window_kinds`) also breakdown: {kind: summary} over
-      the non-failing windows of each kind.
+      the non-failing windows of each kind; with `fitted_threshold` (`fdm_jax.eval.threshold`) also
+      fitted: {threshold, precision, recall, f1, f1_ci95} of the windows flagged at that threshold.
     """
     errors = np.asarray(errors, np.float64)
     if errors.ndim != 2 or errors.shape[0] == 0:
@@ -166,4 +182,12 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
         },
         **({"breakdown": {name: error_summary(final[mask & ~failing]) for name, mask in kinds.items()}}
            if kinds is not None else {}),
+        **({"fitted": _scores_at(fitted_threshold, failure_prob, failing)} if fitted_threshold is not None else {}),
     }
+
+
+def _scores_at(threshold: float, failure_prob: np.ndarray, failing: np.ndarray) -> dict:
+    predicted = predicted_failing(failure_prob, threshold)
+    scores = failure_scores(predicted, failing)
+    return {"threshold": threshold, **{name: scores[name] for name in ("precision", "recall", "f1")},
+            "f1_ci95": bootstrap_interval(len(failing), lambda i: failure_scores(predicted[i], failing[i])["f1"])}

@@ -139,11 +139,13 @@ def predict_world(models: Mapping[str, Model], windows: Windows, batch_size: int
     )
 
 
-def world_metrics(results: WorldResults) -> dict:
-    """method -> `metrics.method_metrics` of one world."""
+def world_metrics(results: WorldResults, thresholds: Mapping[str, float] | None = None) -> dict:
+    """method -> `metrics.method_metrics` of one world (with `fitted` scores where `thresholds` holds the
+    method's validation-fitted threshold)."""
+    thresholds = thresholds or {}
     return {
         method: metrics_lib.method_metrics(results.errors[method], results.failure_prob[method],
-                                           results.future_failure, results.kinds)
+                                           results.future_failure, results.kinds, thresholds.get(method))
         for method in results.errors
     }
 
@@ -222,6 +224,22 @@ def metrics_table(worlds: dict, methods: tuple[str, ...], method_header: str, ta
     return "\n".join([header, *rows])
 
 
+def fitted_threshold_table(worlds: dict) -> str | None:
+    """F1 at each method's validation-fitted threshold beside F1 at the paper's, per world (None where no
+    method has a fitted threshold)."""
+    rows = [(world, method, m) for world, per_method in worlds.items() for method, m in per_method.items()
+            if "fitted" in m]
+    if not rows:
+        return None
+    lines = ["| Env. | Method | Threshold | Precision (%) | Recall (%) | F1 Score | F1 at 0.5 |", "|---|---|---|---|---|---|---|"]
+    for world, method, m in rows:
+        fitted = m["fitted"]
+        lines.append(f"| {world} | {method} | {fitted['threshold']:.2f} | {_fmt_score(fitted['precision'], True)} | "
+                     f"{_fmt_score(fitted['recall'], True)} | {_fmt_score(fitted['f1'], False)}"
+                     f"{_fmt_interval(fitted['f1_ci95'])} | {_fmt_score(m['f1'], False)} |")
+    return "\n".join(lines)
+
+
 def split_table(worlds: dict) -> str:
     """Final-step error mean ± std (windows) of truly failing and non-failing windows per world and method."""
     lines = ["| Env. | Method | Failing (m) | Not failing (m) |", "|---|---|---|---|"]
@@ -279,6 +297,15 @@ def render_report(metrics: dict, figures: list[str]) -> str:
         metrics_table(worlds, MODEL_ABLATIONS, "Method Variation", "model_ablations") if has_ablation
         else "No ablation runs given.",
         "",
+        *([] if (fitted := fitted_threshold_table(worlds)) is None else [
+            "## Failure scores at the validation-fitted threshold",
+            "",
+            "Each run's threshold with the best F1 on its validation set (`python -m fdm_jax threshold`), "
+            "never on a test set, beside F1 at the paper's 0.5.",
+            "",
+            fitted,
+            "",
+        ]),
         "## Final-step error of truly failing and non-failing windows",
         "",
         split_table(worlds),
@@ -343,6 +370,7 @@ def evaluate(
     config: EvalConfig = EvalConfig(),
     scale: Mapping | None = None,
     histories: Mapping[str, list[dict]] | None = None,
+    thresholds: Mapping[str, float] | None = None,
 ) -> dict:
     """Evaluates every model on every test world and writes the report (see the module docstring).
 
@@ -355,6 +383,8 @@ def evaluate(
         metrics["scale"] and stated at the top of the report.
       histories: method -> its run's per-epoch log (`fdm_jax.models.runs.read_history`), drawn as
         training curves.
+      thresholds: method -> its failure threshold fitted on a validation set (`fdm_jax.eval.threshold`):
+        F1 there is reported beside the paper's 0.5.
 
     Returns:
       the metrics dict written to metrics.json.
@@ -371,7 +401,7 @@ def evaluate(
         if idx.size:
             chosen = windows[idx]
             examples[world] = (chosen, {m: model.predict(chosen) for m, model in models.items()})
-    metrics = {"worlds": {world: world_metrics(r) for world, r in results.items()},
+    metrics = {"worlds": {world: world_metrics(r, thresholds) for world, r in results.items()},
                **({"scale": dict(scale)} if scale else {})}
     figures = write_figures(results, examples, out_dir, config.dt_s, histories)
     write_bytes_atomic(out_dir / "report.md", render_report(metrics, figures).encode())
@@ -428,15 +458,17 @@ def eval_main(args: EvalArgs, load_run: Callable[[pathlib.Path], tuple[str, Mode
     """The `eval` command. load_run: run directory -> (method name, model); scale: see `evaluate`."""
     from fdm_jax.data import open_dataset
     from fdm_jax.models.const_vel import ConstantVelocityModel
-    from fdm_jax.models.runs import read_history
+    from fdm_jax.models.runs import read_failure_threshold, read_history
 
-    models, histories = {}, {}
+    models, histories, thresholds = {}, {}, {}
     for run in args.run:
         method, model = load_run(run)
         if method in models:
             raise ValueError(f"two runs are both method {method!r} (the second is {run}): give one run per method")
         models[method] = model
         histories[method] = read_history(run)
+        if (threshold := read_failure_threshold(run)) is not None:
+            thresholds[method] = threshold
     if args.const_vel:
         models.setdefault("const_vel", ConstantVelocityModel())
     datasets = {}
@@ -452,6 +484,6 @@ def eval_main(args: EvalArgs, load_run: Callable[[pathlib.Path], tuple[str, Mode
                 raise ValueError(f"--run of {method} was trained on platform {trained_for!r} but --test {path} holds "
                                  f"{windows.platform!r} windows; evaluate each platform's runs on its own test sets")
     config = EvalConfig(batch_size=args.batch_size, examples_per_world=args.examples_per_world, seed=args.seed)
-    metrics = evaluate(models, datasets, args.out, config, scale, histories)
+    metrics = evaluate(models, datasets, args.out, config, scale, histories, thresholds)
     print("\n".join(summary_lines(metrics) + [f"report: {args.out / 'report.md'}"]))
     return metrics

@@ -70,6 +70,24 @@ def read_run_meta(run_dir: pathlib.Path) -> dict:
         raise CheckpointError(f"{path} is corrupt ({err}); retrain or restore the run directory") from err
 
 
+THRESHOLD_FILE = "failure_threshold.json"  # written by `python -m fdm_jax threshold` (fdm_jax/eval/threshold.py)
+
+
+def read_failure_threshold(run_dir: pathlib.Path) -> float | None:
+    """The run's fitted threshold, or None where `threshold` has not been run on it."""
+    path = pathlib.Path(run_dir) / THRESHOLD_FILE
+    if not path.exists():
+        return None
+    try:
+        threshold = float(json.loads(path.read_text())["threshold"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{path} is corrupt ({err!r}); fit it again: python -m fdm_jax threshold --run "
+                         f"{run_dir} --val VALIDATION_DIR") from err
+    if not 0.0 < threshold < 1.0:
+        raise ValueError(f"{path} holds threshold {threshold}, not a probability in (0, 1); fit it again")
+    return threshold
+
+
 def read_history(run_dir: pathlib.Path) -> list[dict]:
     """The run's per-epoch log lines (metrics.jsonl), oldest first; empty before the first epoch."""
     path = pathlib.Path(run_dir) / METRICS_FILE

@@ -2,9 +2,10 @@
 
 One episode per tile of a planning world: the robot starts at the tile's origin with yaw 0, its goal lies
 4 m ahead with the paper's jitter (+-0.4 m in x, +-0.1 m in y). The planner replans at 10 Hz (every 5
-control ticks). An episode succeeds when the base comes within 0.5 m of the goal (the paper also asks
-for the robot to be slow there; we end at arrival, so the path time does not depend on how the robot
-brakes), fails on base contact (the env's failure label) or on leaving the world, and times out after 20 s.
+control ticks). An episode succeeds when the base comes within 0.5 m of the goal, fails on base contact
+(the env's failure label) or on leaving the world, and times out after 20 s. The paper also asks for the
+robot to be slow there: `BenchmarkConfig.arrival_speed_mps` adds that condition; by default an episode
+ends at arrival, so the path time does not depend on how the robot brakes.
 """
 
 from __future__ import annotations
@@ -30,12 +31,14 @@ class BenchmarkConfig:
     """The episodes (docs/reference.md, Planner (MPPI): Benchmark).
 
     goal_jitter_m: (x, y) half-widths of the uniform jitter of each goal, m. success_radius_m: arrival
-    distance to the goal. timeout_s: episode length. replan_ticks: control ticks per planning event (10 Hz;
-    the oracle planner replans at its own rate).
+    distance to the goal. arrival_speed_mps: if set, an arrival also needs the base's planar speed below
+    this (the paper's "and slow"). timeout_s: episode length. replan_ticks: control ticks per planning event
+    (10 Hz; the oracle planner replans at its own rate).
     """
 
     goal_jitter_m: tuple[float, float] = (0.4, 0.1)
     success_radius_m: float = 0.5
+    arrival_speed_mps: float | None = None
     timeout_s: float = 20.0
     replan_ticks: int = 5
 
@@ -47,6 +50,17 @@ class BenchmarkConfig:
 def jittered_goals(goal_xy: np.ndarray, rng: np.random.Generator, cfg: BenchmarkConfig) -> np.ndarray:
     """goal_xy [n, 2] world m plus the uniform jitter -> [n, 2]."""
     return goal_xy + rng.uniform(-1.0, 1.0, goal_xy.shape) * np.asarray(cfg.goal_jitter_m)
+
+
+def arrived(pos_world: np.ndarray, base_vel: np.ndarray, goal_world: np.ndarray, cfg: BenchmarkConfig) -> np.ndarray:
+    """[...] bool: the base is within success_radius_m of its goal (and, with arrival_speed_mps, slower).
+
+    pos_world [..., 3] m, base_vel [..., 6] base frame (linear first), goal_world broadcastable to [..., 2].
+    """
+    near = np.linalg.norm(pos_world[..., :2] - goal_world, axis=-1) < cfg.success_radius_m
+    if cfg.arrival_speed_mps is None:
+        return near
+    return near & (np.linalg.norm(base_vel[..., :2], axis=-1) < cfg.arrival_speed_mps)
 
 
 def _first_true(mask: np.ndarray) -> np.ndarray:
@@ -74,17 +88,17 @@ class EpisodeResults:
 def episode_results(records: dict[str, np.ndarray], goal_world: np.ndarray, cfg: BenchmarkConfig) -> EpisodeResults:
     """Outcomes of N episodes from their records ([N, T, ...]) and goals [N, 2] world m.
 
-    An episode ends at its first tick within success_radius_m of the goal (success), its first failed or
-    invalid tick (failure; on the same tick, failure wins) or at the time-out.
+    An episode ends at its first arrival tick (success, `arrived`), its first failed or invalid tick
+    (failure; on the same tick, failure wins) or at the time-out.
     """
     xy = records["pos_world"][..., :2]
-    arrived = _first_true(np.linalg.norm(xy - goal_world[:, None], axis=-1) < cfg.success_radius_m)
+    arrival = _first_true(arrived(records["pos_world"], records["base_vel"], goal_world[:, None], cfg))
     failed = _first_true(env_lib.frozen(records["failed"], records["valid"]))
-    end = np.minimum(np.minimum(arrived, failed), min(cfg.timeout_ticks, xy.shape[1] - 1))
+    end = np.minimum(np.minimum(arrival, failed), min(cfg.timeout_ticks, xy.shape[1] - 1))
     steps = np.linalg.norm(np.diff(xy, axis=1), axis=-1)
     before_end = np.arange(steps.shape[1])[None, :] < end[:, None]
     final_xy = np.take_along_axis(xy, end[:, None, None], axis=1)[:, 0]
-    return EpisodeResults(success=arrived < np.minimum(failed, cfg.timeout_ticks + 1), failed=failed <= end,
+    return EpisodeResults(success=arrival < np.minimum(failed, cfg.timeout_ticks + 1), failed=failed <= end,
                           path_length=np.sum(steps * before_end, axis=1), path_time=end * env_lib.CONTROL_DT,
                           final_distance=np.linalg.norm(final_xy - goal_world, axis=-1))
 
@@ -123,8 +137,8 @@ def run_episodes(loop: ClosedLoop, model: PlanningModel, mppi_cfg: mppi.MPPIConf
     qpos, qvel = sim.standing(start_xy, start_yaw)
 
     def all_over(record) -> bool:
-        arrived = np.linalg.norm(record.pos_world[:, :2] - goal_world, axis=-1) < cfg.success_radius_m
-        return bool(np.all(arrived | env_lib.frozen(record.failed, record.valid)))
+        over = arrived(np.asarray(record.pos_world), np.asarray(record.base_vel), goal_world, cfg)
+        return bool(np.all(over | env_lib.frozen(record.failed, record.valid)))
 
     result = loop.run(qpos, qvel, model.params, initial_policy_state(mppi_cfg, goal_world), keys,
                       cfg.timeout_ticks, stop=all_over, progress=progress)

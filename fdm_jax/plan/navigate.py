@@ -27,6 +27,7 @@ import tqdm
 
 from fdm_jax import paper
 from fdm_jax.io import write_bytes_atomic, write_json_atomic
+from fdm_jax.models.runs import THRESHOLD_FILE, read_failure_threshold
 from fdm_jax.plan.closed_loop import ClosedLoop, planning_policy
 from fdm_jax.plan.episodes import BenchmarkConfig, EpisodeResults, benchmark_metrics, jittered_goals, run_episodes
 from fdm_jax.plan.figures import plot_episode
@@ -79,6 +80,15 @@ class NavigateArgs:
     paper's terminal-only goal term)."""
     risk_threshold: float | None = None
     """A candidate is risky if any step's failure probability exceeds this (default: the planner's, 0.5)."""
+    fitted_threshold: bool = False
+    """fdm, kim: take the risk threshold from the run's failure threshold fitted on its validation set
+    (`python -m fdm_jax threshold`) instead of 0.5."""
+    oracle_perturbation: float = 0.0
+    """Oracle only: push each of its clones by a random horizontal velocity of this size (m/s, normal per
+    axis), so that it knows the robot as a model at the predictability floor could (0: exact clones)."""
+    arrival_speed: float | None = None
+    """If set, success also needs the base slower than this (m/s) within the goal radius (the paper's "and
+    slow"); default: arrival alone."""
     plot_episodes: int = 3
     """Episodes drawn as PNGs (with candidates at a few planning events)."""
     progress: bool = True
@@ -99,6 +109,15 @@ def check_args(args: NavigateArgs) -> None:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
     if args.risk_threshold is not None and not 0.0 <= args.risk_threshold < 1.0:
         raise ValueError(f"--risk-threshold must be a probability in [0, 1), got {args.risk_threshold}")
+    if args.fitted_threshold and (args.planner not in LEARNED or args.risk_threshold is not None):
+        raise ValueError("--fitted-threshold takes the threshold of a trained run (--planner fdm or kim); "
+                         "leave out --risk-threshold with it")
+    if args.oracle_perturbation and args.planner != "oracle":
+        raise ValueError(f"--oracle-perturbation is for --planner oracle, not {args.planner}; leave it out")
+    if not args.oracle_perturbation >= 0.0:
+        raise ValueError(f"--oracle-perturbation must be a speed >= 0 m/s, got {args.oracle_perturbation}")
+    if args.arrival_speed is not None and not args.arrival_speed > 0.0:
+        raise ValueError(f"--arrival-speed must be a positive speed in m/s, got {args.arrival_speed}")
     if args.plot_episodes < 0:
         raise ValueError(f"--plot-episodes must be >= 0, got {args.plot_episodes}")
     if args.planner not in LEARNED and args.run is not None:
@@ -242,10 +261,15 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
     world, tiles = benchmark_world(args.world, args.seed, args.episodes)
     goals = jittered_goals(tiles.goal_xy[:args.episodes], np.random.default_rng(args.seed), cfg)
     sim = rollout.Simulator(platform, world, args.backend)
-    planner = load_planner(args.planner, args.run, sim)
+    planner = load_planner(args.planner, args.run, sim, args.oracle_perturbation, args.seed)
     reward_overrides = {"path_weight": args.path_weight}
     if args.risk_threshold is not None:
         reward_overrides["risk_threshold"] = args.risk_threshold
+    if args.fitted_threshold:
+        if (fitted := read_failure_threshold(args.run)) is None:
+            raise ValueError(f"--fitted-threshold: {args.run} has no {THRESHOLD_FILE}; fit it first: "
+                             f"python -m fdm_jax threshold --run {args.run} --val VALIDATION_DIR")
+        reward_overrides["risk_threshold"] = fitted
     mppi_cfg = dataclasses.replace(planner.mppi, execute=args.execute or planner.mppi.execute,
                                    rewards=dataclasses.replace(planner.mppi.rewards, **reward_overrides))
     base_key = jax.random.key(args.seed)
@@ -259,6 +283,8 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
 
 def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> dict:
     """Runs the benchmark (module docstring); writes and returns metrics.json's content."""
+    if args.arrival_speed is not None:
+        cfg = dataclasses.replace(cfg, arrival_speed_mps=args.arrival_speed)
     bench, n = setup_benchmark(args, cfg), args.episodes
     tiles, planner = bench.tiles, bench.planner
     out = pathlib.Path(args.out)
@@ -284,7 +310,8 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
             "wall_s": round(wall_s, 2),
             "planner": args.planner, "population": row_cfg.population, "iterations": row_cfg.iterations,
             "replan_ticks": bench.replan_ticks, "execute": row_cfg.execute, "path_weight": row_cfg.rewards.path_weight,
-            "risk_threshold": row_cfg.rewards.risk_threshold,
+            "risk_threshold": row_cfg.rewards.risk_threshold, "arrival_speed_mps": cfg.arrival_speed_mps,
+            "oracle_perturbation_mps": args.oracle_perturbation if args.planner == "oracle" else None,
             "run": None if args.run is None else str(args.run), "kinds": list(tiles.kind[:n]),
             "params": [float(p) for p in tiles.param[:n]],
             "success": results.success.tolist(), "failed": results.failed.tolist(),

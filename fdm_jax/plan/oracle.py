@@ -8,6 +8,13 @@ what would happen: the pose after each 0.5 s step and whether the clone has fail
 the world by then (failure probability 0 or 1). Its only errors are the ones MPPI itself makes: too few
 candidates, a horizon too short, a reward that misleads.
 
+That is more than any model of the robot can know: on rough ground the gait's outcome depends on
+perturbations far below what a sensor resolves (`experiments/predictability.py`: twins 1e-4 rad and 1e-3
+m/s apart end 0.3-0.5 m apart after 5 s in 3d). With ``perturbation_mps`` every clone's base is pushed by
+a random horizontal velocity of that size (normal per axis), so each candidate's outcome is the one of a
+robot indistinguishable from the true one: the oracle then knows what a model at the predictability floor
+could know, and no more.
+
 Cost: population x horizon x 25 control ticks of every robot per planning event, so it is sized for a CPU
 (`oracle_mppi_config`: 32 candidates, one iteration, replanning every 0.5 s) where the learned planners
 use 512 candidates, two iterations and replan at 10 Hz.
@@ -45,13 +52,19 @@ class SimulatorOracle:
     """Forecasts command sequences by simulating them from the robots' true states (module docstring).
 
     sim: the Simulator of the episodes (MuJoCo C backend); its compiled tick halves step the clones.
+    perturbation_mps: standard deviation (m/s, per horizontal axis) of the push given to every clone; 0: the
+    clones are exact copies. seed: seeds the pushes.
     """
 
-    def __init__(self, sim: Simulator):
+    def __init__(self, sim: Simulator, perturbation_mps: float = 0.0, seed: int = 0):
         if not isinstance(sim.backend, MujocoBackend):
             raise ValueError(f"the oracle planner simulates on the host: run it with --backend mujoco, "
                              f"not {sim.backend.name!r}")
+        if not perturbation_mps >= 0.0:
+            raise ValueError(f"the oracle's perturbation must be a speed >= 0 m/s, got {perturbation_mps}")
         self.sim = sim
+        self.perturbation_mps = perturbation_mps
+        self._rng = np.random.default_rng(seed)
         self._truth = None
 
     def set_truth(self, phys: np.ndarray, state: env_lib.EnvState) -> None:
@@ -70,6 +83,10 @@ class SimulatorOracle:
             raise ValueError(f"the oracle was asked to plan for {n} robots but holds the state of {len(phys)}; "
                              "plan for all robots of the loop at once")
         clones_phys = np.repeat(phys, k, axis=0)
+        if self.perturbation_mps:
+            push = np.zeros((n * k, 3))
+            push[:, :2] = self._rng.normal(0.0, self.perturbation_mps, (n * k, 2))
+            clones_phys = self.sim.backend.pushed(clones_phys, push)
         clones = jax.tree.map(lambda x: jnp.repeat(x, k, axis=0), state)
         start_xy, start_yaw = clones.record.pos_world[:, :2], clones.record.yaw
         flat = np.asarray(commands, np.float32).reshape(n * k, horizon, 3)

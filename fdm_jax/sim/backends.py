@@ -143,6 +143,13 @@ class MujocoBackend:
     def qpos_qvel(self, state: np.ndarray):
         return state[:, self._qpos], state[:, self._qvel]
 
+    def pushed(self, state: np.ndarray, lin_vel_world: np.ndarray) -> np.ndarray:
+        """The states with lin_vel_world [N, 3] (m/s, world frame) added to the base's velocity (the free
+        joint's first three qvel entries)."""
+        new = state.copy()
+        new[:, self._qvel.start:self._qvel.start + 3] += lin_vel_world
+        return new
+
     def respawn(self, state: np.ndarray, restart: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """Envs where restart [N] start afresh at (qpos [N, nq], qvel [N, nv]); the others keep their state."""
         idx = np.flatnonzero(np.asarray(restart))
