@@ -68,3 +68,16 @@ def test_navigation_rows_per_scale():
     assert all(row.path_weight == 0.0 and row.replan_ticks is None and row.risk_threshold is None
                and not row.fitted_threshold for row in medium if row.name == row.planner), \
         "the paper's reward and rate by default"
+
+
+def test_stair_climbs_scores_the_committed_model_on_straight_walks():
+    stair_climbs = load_experiment("stair_climbs")
+    args = stair_climbs.StairClimbArgs(run=ROOT / "experiments" / "results" / "medium" / "model", speeds=(0.5,),
+                                       episodes=4)
+    walks = stair_climbs.straight_walks(args)["0.5 m/s"]
+    assert sum(k["tiles"] for name, k in walks.items() if name != "stair_tiles") == 4
+    for name, k in walks.items():
+        if name == "stair_tiles":
+            assert all(0.0 <= p <= 1.0 for _, _, p in k) and len(k) == walks["stairs"]["tiles"]
+        else:
+            assert 0 <= k["climbed"] <= k["tiles"]

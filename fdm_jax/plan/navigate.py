@@ -281,6 +281,15 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
                      args.replan_ticks or planner.replan_ticks or cfg.replan_ticks, keys)
 
 
+def write_report(out: pathlib.Path, metrics: dict) -> None:
+    """OUT/report.md: every row's table, successes by tile kind and every episode figure in OUT (each call
+    adds its rows and figures to the same report)."""
+    report = ["# Navigation benchmark", "", report_table(metrics), "", "## Success by tile kind", "",
+              kind_table(metrics), ""]
+    report += [f"![{p.name}]({p.name})" for p in sorted(out.glob("episode_*.png"))]
+    write_bytes_atomic(out / "report.md", ("\n".join(report) + "\n").encode())
+
+
 def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> dict:
     """Runs the benchmark (module docstring); writes and returns metrics.json's content."""
     if args.arrival_speed is not None:
@@ -330,11 +339,7 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
         metrics["worlds"].setdefault(args.world, {}).update(rows_done)
         metrics["runs"].setdefault(args.world, {}).update(runs_done)
         write_json_atomic(out / "metrics.json", metrics)
-        report = ["# Navigation benchmark", "", report_table(metrics), "", "## Success by tile kind", "",
-                  kind_table(metrics), ""]
-        # Every planner's figures, this call's and earlier calls' (each call adds its rows to the same report).
-        report += [f"![{p.name}]({p.name})" for p in sorted(out.glob("episode_*.png"))]
-        write_bytes_atomic(out / "report.md", ("\n".join(report) + "\n").encode())
+        write_report(out, metrics)
     for row, m in rows_done.items():
         print(row_summary(args.world, row, m, runs_done[row]["wall_s"]))
     print(f"wrote {out / 'metrics.json'}, {out / 'report.md'} (every row's table) and {len(figures)} plots")
