@@ -138,6 +138,7 @@ def test_metrics_values_of_constructed_predictions(built_report, collections):
         assert per_method["const_vel"]["final_error_q95"] == pytest.approx(np.quantile(errors[:, -1], 0.95), rel=1e-5)
         failing = data[world]["future_failure"].any(axis=1)
         assert per_method["const_vel"]["split"]["failing"]["windows"] == int(failing.sum())
+        assert per_method["const_vel"]["average_precision"] is None and per_method["const_vel"]["calibration_error"] is None
         assert per_method["const_vel"]["split"]["not_failing"]["mean"] == pytest.approx(
             errors[~failing, -1].mean(), rel=1e-5)
 
@@ -175,6 +176,15 @@ def test_report_md_has_both_paper_tables(built_report):
             "**1.00 [1.00, 1.00]** | - |") in text
     # Constant velocity predicts no failures: its scores are dashes, as in the paper.
     assert "| Constant Vel. |" in text and "| - | - | - | - |" in text
+
+
+def test_a_best_score_of_zero_is_not_bold():
+    def method(error, precision):
+        return {"final_error_mean": error, "final_error_std": 0.1, "final_error_mean_ci95": None,
+                "precision": precision, "recall": None, "accuracy": 0.9, "f1": 0.0, "f1_ci95": None}
+    rows = report._table_rows("plane", {"kim": method(0.5, 0.0), "fdm": method(0.3, 0.0)}, ("kim", "fdm"),
+                              "methods_env")
+    assert "**0.00" not in "".join(rows) and "**0.30" in rows[1] and "**90.00**" in rows[0]  # ties: both bold
 
 
 def test_every_figure_is_a_readable_png(built_report):

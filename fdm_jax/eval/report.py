@@ -143,11 +143,15 @@ def world_metrics(results: WorldResults, thresholds: Mapping[str, float] | None 
     """method -> `metrics.method_metrics` of one world (with `fitted` scores where `thresholds` holds the
     method's validation-fitted threshold)."""
     thresholds = thresholds or {}
-    return {
+    metrics = {
         method: metrics_lib.method_metrics(results.errors[method], results.failure_prob[method],
                                            results.future_failure, results.kinds, thresholds.get(method))
         for method in results.errors
     }
+    for method in set(metrics) & set(NO_FAILURE_PREDICTION):
+        # Its probabilities are a constant 0: a precision-recall curve or a calibration of them says nothing.
+        metrics[method].update(average_precision=None, calibration_error=None)
+    return metrics
 
 
 def example_indices(failing: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
@@ -196,6 +200,8 @@ def _table_rows(world: str, per_method: dict, methods: tuple[str, ...], table: s
     }
     best_offset = _best([per_method[m]["final_error_mean"] for m in present], lower_is_better=True)
     best_score = {name: _best([scores[m][name] for m in present], lower_is_better=False) for name, _ in SCORE_COLUMNS}
+    # A best score of 0 (precision and F1 on the plane, where nothing fails) is nobody's achievement.
+    best_score = {name: None if value == 0.0 else value for name, value in best_score.items()}
 
     def bold(text: str, is_best: bool) -> str:
         return f"**{text}**" if is_best else text
