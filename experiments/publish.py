@@ -16,6 +16,8 @@ import shutil
 
 import tyro
 
+from fdm_jax.models.runs import THRESHOLD_FILE
+
 REPORT_SUFFIXES = (".md", ".json", ".png")
 # A checkpoint step without its "train" item (the optimiser state, twice the model's size).
 CHECKPOINT_KEEP = ("model", "progress", "_CHECKPOINT_METADATA", "commit_success.txt")
@@ -43,11 +45,12 @@ def _copy_reports(source: pathlib.Path, target: pathlib.Path) -> list[pathlib.Pa
 
 
 def copy_model(run: pathlib.Path, target: pathlib.Path) -> None:
-    """run.json, metrics.jsonl, metrics.json and the best checkpoint's model item of `run` into target."""
+    """run.json, metrics.jsonl, metrics.json, the fitted failure threshold and the best checkpoint's model
+    item of `run` into target."""
     if target.exists():
         shutil.rmtree(target)
     target.mkdir(parents=True)
-    for name in ("run.json", "metrics.jsonl", "metrics.json"):
+    for name in ("run.json", "metrics.jsonl", "metrics.json", THRESHOLD_FILE):
         if (run / name).exists():  # metrics.json only once the run has finished
             shutil.copy2(run / name, target / name)
     for step in (run / "checkpoints" / "best").iterdir():

@@ -98,7 +98,8 @@ def built_report(collections, models, tmp_path_factory):
     lines = [{"epoch": e, "round": (e - 1) // 2, "train_loss": 5.0 / e, "val_loss": 6.0 / e, "val_f1": 0.5 + 0.1 * e,
               "val_final_error_m": 1.0 / e, "val_const_vel_final_error_m": 1.4} for e in range(1, 5)]
     (fdm_run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
-    (fdm_run / "failure_threshold.json").write_text(json.dumps({"threshold": 0.05}))  # flags every window
+    # Flags every window; the stand-in run has no checkpoint, so the threshold was fitted on none.
+    (fdm_run / "failure_threshold.json").write_text(json.dumps({"threshold": 0.05, "checkpoint_epoch": None}))
     out = tmp_path_factory.mktemp("report")
     args = report.EvalArgs(run=tuple(runs), test=tuple(test_dirs), out=out, batch_size=BATCH_SIZE,
                            examples_per_world=3)

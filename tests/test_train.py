@@ -72,9 +72,13 @@ def test_failure_head_learns_a_visible_wall(tmp_path):
     assert runs.read_failure_threshold(run_dir) == fitted["threshold"]
     at_fitted = failure_scores(predicted_failing(prob, fitted["threshold"]), truly_failing(windows["future_failure"]))
     assert at_fitted["f1"] > 0.9, at_fitted
-    (run_dir / runs.THRESHOLD_FILE).write_text('{"threshold": 1.5}')
-    with pytest.raises(ValueError, match="not a probability"):
-        runs.read_failure_threshold(run_dir)
+    stamped = json.loads((run_dir / runs.THRESHOLD_FILE).read_text())
+    assert stamped["checkpoint_epoch"] == runs.best_checkpoint_epoch(run_dir) is not None
+    for bad, message in (({"threshold": 1.5}, "not a probability"),
+                         ({"checkpoint_epoch": stamped["checkpoint_epoch"] + 1}, "best checkpoint is now epoch")):
+        (run_dir / runs.THRESHOLD_FILE).write_text(json.dumps({**stamped, **bad}))
+        with pytest.raises(ValueError, match=message):
+            runs.read_failure_threshold(run_dir)
 
 
 def test_run_directory_records_every_epoch(small_run):
@@ -139,6 +143,7 @@ def test_overwrite_replaces_a_run_after_the_inputs_are_checked(small_run, tmp_pa
     run_dir, _ = small_run
     copy = tmp_path / "copy"
     shutil.copytree(run_dir, copy)
+    (copy / runs.THRESHOLD_FILE).write_text('{"threshold": 0.4, "checkpoint_epoch": 2}')  # fitted on the old run
     cfg = TrainConfig(epochs=1, batch_size=32, progress=False)
     train, val = half_command_windows(64, seed=0), with_nan_commands(half_command_windows(16, seed=1), row=0)
     with pytest.raises(NonFiniteInputError):  # a bad input: the old run stays as it was
@@ -147,6 +152,7 @@ def test_overwrite_replaces_a_run_after_the_inputs_are_checked(small_run, tmp_pa
     val = half_command_windows(16, seed=1)
     fit("fdm", SMALL, FDMLossConfig(), cfg, train, np.arange(64), val, np.arange(16), copy, overwrite=True)
     assert len((copy / "metrics.jsonl").read_text().splitlines()) == 1
+    assert not (copy / runs.THRESHOLD_FILE).exists()
     with pytest.raises(ValueError, match="give one of them"):
         fit("fdm", SMALL, FDMLossConfig(), cfg, train, np.arange(64), val, np.arange(16), copy, resume=True,
             overwrite=True)

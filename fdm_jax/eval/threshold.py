@@ -15,7 +15,7 @@ import pathlib
 
 from fdm_jax.eval import metrics as metrics_lib
 from fdm_jax.io import write_json_atomic
-from fdm_jax.models.runs import THRESHOLD_FILE
+from fdm_jax.models.runs import THRESHOLD_FILE, best_checkpoint_epoch
 
 
 class NoFailingWindowsError(ValueError):
@@ -59,7 +59,8 @@ def threshold_main(args: ThresholdArgs) -> dict:
     if windows.platform != model.platform:
         raise ValueError(f"--val {args.val} holds {windows.platform!r} windows but --run {args.run} was trained "
                          f"on {model.platform!r}")
-    fitted = {**fit_failure_threshold(model, windows, args.batch_size), "val": str(args.val), "checkpoint": "best"}
+    fitted = {**fit_failure_threshold(model, windows, args.batch_size), "val": str(args.val),
+              "checkpoint_epoch": best_checkpoint_epoch(args.run)}
     write_json_atomic(pathlib.Path(args.run) / THRESHOLD_FILE, fitted)
     print(f"failure threshold {fitted['threshold']:.3f} (validation F1 {fitted['f1']:.3f}, at 0.5: "
           f"{fitted['f1_at_paper_threshold']:.3f}; {fitted['windows']} windows) -> {args.run / THRESHOLD_FILE}")

@@ -73,18 +73,33 @@ def read_run_meta(run_dir: pathlib.Path) -> dict:
 THRESHOLD_FILE = "failure_threshold.json"  # written by `python -m fdm_jax threshold` (fdm_jax/eval/threshold.py)
 
 
+def best_checkpoint_epoch(run_dir: pathlib.Path) -> int | None:
+    """The epoch of the run's best checkpoint (what `load_model` loads), None before the first one."""
+    if not (pathlib.Path(run_dir) / "checkpoints" / "best").is_dir():
+        return None
+    with _orbax_quiet(), checkpoint_manager(run_dir, "best", read_only=True) as manager:
+        return manager.latest_step()
+
+
 def read_failure_threshold(run_dir: pathlib.Path) -> float | None:
-    """The run's fitted threshold, or None where `threshold` has not been run on it."""
+    """The run's fitted threshold, or None where `threshold` has not been run on it.
+
+    Raises ValueError if the file is corrupt or was fitted on another best checkpoint than the run's now
+    (the run trained on after the fit)."""
     path = pathlib.Path(run_dir) / THRESHOLD_FILE
     if not path.exists():
         return None
+    refit = f"fit it again: python -m fdm_jax threshold --run {run_dir} --val VALIDATION_DIR"
     try:
-        threshold = float(json.loads(path.read_text())["threshold"])
+        fitted = json.loads(path.read_text())
+        threshold, epoch = float(fitted["threshold"]), fitted["checkpoint_epoch"]
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-        raise ValueError(f"{path} is corrupt ({err!r}); fit it again: python -m fdm_jax threshold --run "
-                         f"{run_dir} --val VALIDATION_DIR") from err
+        raise ValueError(f"{path} is corrupt ({err!r}); {refit}") from err
     if not 0.0 < threshold < 1.0:
-        raise ValueError(f"{path} holds threshold {threshold}, not a probability in (0, 1); fit it again")
+        raise ValueError(f"{path} holds threshold {threshold}, not a probability in (0, 1); {refit}")
+    if epoch != (best := best_checkpoint_epoch(run_dir)):
+        raise ValueError(f"{path} was fitted on the checkpoint of epoch {epoch}, but the run's best checkpoint "
+                         f"is now epoch {best}; {refit}")
     return threshold
 
 

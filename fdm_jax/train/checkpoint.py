@@ -10,7 +10,7 @@ import shutil
 import orbax.checkpoint as ocp
 
 from fdm_jax.io import write_json_atomic
-from fdm_jax.models.runs import CHECKPOINT_KINDS, METRICS_FILE, RUN_FILE, checkpoint_manager
+from fdm_jax.models.runs import CHECKPOINT_KINDS, METRICS_FILE, RUN_FILE, THRESHOLD_FILE, checkpoint_manager
 
 SUMMARY_FILE = "metrics.json"
 
@@ -20,10 +20,10 @@ def write_run_meta(run_dir: pathlib.Path, meta: dict) -> None:
 
 
 def clear_run(run_dir: pathlib.Path) -> None:
-    """Removes a run's own files (run.json, the logs, the summary, its checkpoints) from run_dir; anything
-    else there, such as the collections of a rounds run, stays."""
+    """Removes a run's own files (run.json, the logs, the summary, the fitted failure threshold, its
+    checkpoints) from run_dir; anything else there, such as the collections of a rounds run, stays."""
     run_dir = pathlib.Path(run_dir)
-    for name in (RUN_FILE, METRICS_FILE, SUMMARY_FILE):
+    for name in (RUN_FILE, METRICS_FILE, SUMMARY_FILE, THRESHOLD_FILE):
         (run_dir / name).unlink(missing_ok=True)
     for kind in CHECKPOINT_KINDS:
         shutil.rmtree(run_dir / "checkpoints" / kind, ignore_errors=True)
