@@ -256,6 +256,7 @@ def _args(tmp_path, **overrides):
     ({"backend": "gpu"}, "unknown backend"),
     ({"risk_threshold": 1.0}, "--risk-threshold must be a probability"),
     ({"arrival_speed": 0.0}, "--arrival-speed must be a positive speed"),
+    ({"risk_steps": 0}, "--risk-steps must be a positive integer"),
     ({"fitted_threshold": True}, "--fitted-threshold takes the threshold of a trained run"),
     ({"oracle_perturbation": 1e-3}, "--oracle-perturbation is for --planner oracle"),
 ])

@@ -1,5 +1,7 @@
 """The planner's reward terms on constructed candidates."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -36,6 +38,12 @@ def test_pull_makes_the_cost_jump_at_the_threshold():
 def test_risk_cost_charges_any_step_above_the_threshold():
     prob = jnp.array([[0.0] * 9 + [0.51], [0.5] * 10, [0.9] + [0.0] * 9, [0.1] * 10])
     np.testing.assert_array_equal(np.asarray(risk_cost(prob, CFG)), [1000.0, 0.0, 1000.0, 0.0])
+
+
+def test_risk_steps_count_only_the_first_steps():
+    prob = jnp.array([[0.0] * 9 + [0.51], [0.0, 0.0, 0.9] + [0.0] * 7])
+    short = dataclasses.replace(CFG, risk_steps=3)
+    np.testing.assert_array_equal(np.asarray(risk_cost(prob, short)), [0.0, 1000.0])
 
 
 def brute_force_neighbour_cost(path_xy, own, q, floor):
@@ -111,7 +119,8 @@ def test_too_few_candidates_for_the_neighbours_is_an_error():
         candidate_rewards(straight_paths([0.0, 1.0, 2.0]), jnp.zeros((3, 10)), jnp.zeros(2), CFG)
 
 
-@pytest.mark.parametrize("field, value", [("risk_threshold", 1.5), ("neighbours", -1), ("pose_weight", -1.0)])
+@pytest.mark.parametrize("field, value", [("risk_threshold", 1.5), ("neighbours", -1), ("pose_weight", -1.0),
+                                          ("risk_steps", 0)])
 def test_bad_reward_config_is_rejected(field, value):
     with pytest.raises(ValueError, match=field):
         RewardConfig(**{field: value})

@@ -80,6 +80,9 @@ class NavigateArgs:
     paper's terminal-only goal term)."""
     risk_threshold: float | None = None
     """A candidate is risky if any step's failure probability exceeds this (default: the planner's, 0.5)."""
+    risk_steps: int | None = None
+    """Only the first N prediction steps (0.5 s each) count towards the risk term (default: all, the
+    paper's); the planner replans before later ones."""
     fitted_threshold: bool = False
     """fdm, kim: take the risk threshold from the run's failure threshold fitted on its validation set
     (`python -m fdm_jax threshold`) instead of 0.5."""
@@ -101,9 +104,9 @@ def check_args(args: NavigateArgs) -> None:
                         ("backend", BACKEND_NAMES)):
         if not (name == "platform" and args.platform is None) and getattr(args, name) not in valid:
             raise ValueError(f"unknown {name} {getattr(args, name)!r}; valid: {', '.join(valid)}")
-    for name in ("episodes", "batch_envs", "replan_ticks"):
+    for name in ("episodes", "batch_envs", "replan_ticks", "risk_steps"):
         value = getattr(args, name)
-        if name == "replan_ticks" and value is None:
+        if name in ("replan_ticks", "risk_steps") and value is None:
             continue
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
@@ -262,7 +265,7 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
     goals = jittered_goals(tiles.goal_xy[:args.episodes], np.random.default_rng(args.seed), cfg)
     sim = rollout.Simulator(platform, world, args.backend)
     planner = load_planner(args.planner, args.run, sim, args.oracle_perturbation, args.seed)
-    reward_overrides = {"path_weight": args.path_weight}
+    reward_overrides = {"path_weight": args.path_weight, "risk_steps": args.risk_steps}
     if args.risk_threshold is not None:
         reward_overrides["risk_threshold"] = args.risk_threshold
     if args.fitted_threshold:
@@ -319,7 +322,8 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
             "wall_s": round(wall_s, 2),
             "planner": args.planner, "population": row_cfg.population, "iterations": row_cfg.iterations,
             "replan_ticks": bench.replan_ticks, "execute": row_cfg.execute, "path_weight": row_cfg.rewards.path_weight,
-            "risk_threshold": row_cfg.rewards.risk_threshold, "arrival_speed_mps": cfg.arrival_speed_mps,
+            "risk_threshold": row_cfg.rewards.risk_threshold, "risk_steps": row_cfg.rewards.risk_steps,
+            "arrival_speed_mps": cfg.arrival_speed_mps,
             "oracle_perturbation_mps": args.oracle_perturbation if args.planner == "oracle" else None,
             "run": None if args.run is None else str(args.run), "kinds": list(tiles.kind[:n]),
             "params": [float(p) for p in tiles.param[:n]],

@@ -30,6 +30,9 @@ class RewardConfig:
     path_weight: cost per metre of the mean distance to the goal over all steps, beside the terminal term
       (0, the paper's: terminal only). It prefers candidates that get close early, against plans that
       stall while their terminal point already lies within reach.
+    risk_steps: only the first risk_steps prediction steps count towards the risk term (None, the
+      paper's: all). The model forecasts open-loop command sequences, but the planner replans long before
+      a late step: a failure forecast 4 s ahead is one it can still steer away from.
     """
 
     pose_weight: float = 10.0
@@ -40,6 +43,7 @@ class RewardConfig:
     neighbours: int = 3
     neighbour_distance_floor: float = 0.1
     path_weight: float = 0.0
+    risk_steps: int | None = None
 
     def __post_init__(self):
         for name in ("pose_weight", "pull_distance", "pull_factor", "risk_weight", "neighbour_distance_floor",
@@ -50,6 +54,8 @@ class RewardConfig:
             raise ValueError(f"RewardConfig.risk_threshold = {self.risk_threshold}: a probability in [0, 1)")
         if self.neighbours < 0:
             raise ValueError(f"RewardConfig.neighbours = {self.neighbours}: must be 0 (off) or more")
+        if self.risk_steps is not None and self.risk_steps < 1:
+            raise ValueError(f"RewardConfig.risk_steps = {self.risk_steps}: at least 1 step, or None for all")
 
 
 @struct.dataclass
@@ -70,8 +76,9 @@ def pose_cost(terminal_xy: jnp.ndarray, goal_xy: jnp.ndarray, cfg: RewardConfig)
 
 
 def risk_cost(failure_prob: jnp.ndarray, cfg: RewardConfig) -> jnp.ndarray:
-    """failure_prob [K, T] -> cost [K]: risk_weight where any step exceeds the threshold, else 0."""
-    risky = jnp.any(failure_prob > cfg.risk_threshold, axis=-1)
+    """failure_prob [K, T] -> cost [K]: risk_weight where any of the first risk_steps steps (all by default)
+    exceeds the threshold, else 0."""
+    risky = jnp.any(failure_prob[..., :cfg.risk_steps] > cfg.risk_threshold, axis=-1)
     return jnp.where(risky, cfg.risk_weight, 0.0)
 
 
