@@ -82,7 +82,7 @@ class NavigateArgs:
     """A candidate is risky if any step's failure probability exceeds this (default: the planner's, 0.5)."""
     risk_steps: int | None = None
     """Only the first N prediction steps (0.5 s each) count towards the risk term (default: all, the
-    paper's); the planner replans before later ones."""
+    paper's; `RewardConfig.risk_steps`)."""
     fitted_threshold: bool = False
     """fdm, kim: take the risk threshold from the run's failure threshold fitted on its validation set
     (`python -m fdm_jax threshold`) instead of 0.5."""

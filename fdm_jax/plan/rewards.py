@@ -31,8 +31,9 @@ class RewardConfig:
       (0, the paper's: terminal only). It prefers candidates that get close early, against plans that
       stall while their terminal point already lies within reach.
     risk_steps: only the first risk_steps prediction steps count towards the risk term (None, the
-      paper's: all). The model forecasts open-loop command sequences, but the planner replans long before
-      a late step: a failure forecast 4 s ahead is one it can still steer away from.
+      paper's: all). The model forecasts open-loop command sequences while the planner replans long
+      before a late step, so a late forecast failure might be one it can still steer away from; at medium
+      scale it is not (4 or 6 steps cost 25-44 points of nav2d success, experiments/results/medium).
     """
 
     pose_weight: float = 10.0
