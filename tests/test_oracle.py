@@ -64,16 +64,17 @@ def test_oracle_forecast_is_what_the_simulator_does(sim):
 def test_perturbed_oracle_forecasts_robots_indistinguishable_from_the_true_one(sim):
     phys, state = _walking(sim, [[-3.0, -2.0]])
     commands = np.tile(np.array([0.6, 0.0, 0.2], np.float32), (1, 4, HORIZON, 1))
-    spread = {}
+    final_xy = {}
     for push in (0.0, 1e-3):
         oracle = O.SimulatorOracle(sim, perturbation_mps=push, seed=0)
         oracle.set_truth(phys, state)
         pose, failure = oracle.simulate(commands)
         assert not failure.any()
-        spread[push] = np.ptp(pose[0, :, -1, :2], axis=0).max()
-        travelled = np.linalg.norm(pose[0, :, -1, :2], axis=-1)
+        final_xy[push] = pose[0, :, -1, :2]
+    spread = {push: np.ptp(xy, axis=0).max() for push, xy in final_xy.items()}
     assert spread[0.0] == 0.0  # four exact clones, four equal outcomes
-    assert 0.0 < spread[1e-3] < 0.05 * travelled.min()  # four nearby robots, nearby outcomes
+    travelled = np.linalg.norm(final_xy[1e-3], axis=-1).min()
+    assert 0.0 < spread[1e-3] < 0.05 * travelled  # four nearby robots, nearby outcomes
     with pytest.raises(ValueError, match="perturbation must be a speed"):
         O.SimulatorOracle(sim, perturbation_mps=-1.0)
 

@@ -147,7 +147,7 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
       split: {"failing": ..., "not_failing": ...} final-error summaries (`error_summary`) of the windows
       that truly fail and that do not; with `kinds` (`window_kinds`) also breakdown: {kind: summary} over
       the non-failing windows of each kind; with `fitted_threshold` (`fdm_jax.eval.threshold`) also
-      fitted: {threshold, precision, recall, f1, f1_ci95} of the windows flagged at that threshold.
+      fitted: {threshold, precision, recall, accuracy, f1, f1_ci95} of the windows flagged at that threshold.
     """
     errors = np.asarray(errors, np.float64)
     if errors.ndim != 2 or errors.shape[0] == 0:
@@ -160,19 +160,16 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
     final = errors[:, -1]
     failing = truly_failing(future_failure)
     summary = error_summary(final)
-    predicted = predicted_failing(failure_prob)
-    scores = failure_scores(predicted, failing)
     window_score = window_failure_score(failure_prob)
     n = errors.shape[0]
     return {
         "final_error_mean": summary["mean"],
         "final_error_mean_ci95": bootstrap_interval(n, lambda i: float(final[i].mean())),
-        "f1_ci95": bootstrap_interval(n, lambda i: failure_scores(predicted[i], failing[i])["f1"]),
         "final_error_std": summary["std"],
         "final_error_q95": summary["q95"],
         "step_error_mean": np.mean(errors, axis=0).tolist(),
         "step_error_std": np.std(errors, axis=0).tolist(),
-        **{name: scores[name] for name in ("precision", "recall", "accuracy", "f1")},
+        **_scores_at(FAILURE_THRESHOLD, failure_prob, failing),
         "average_precision": precision_recall_curve(window_score, failing)["average_precision"],
         "calibration_error": calibration(window_score, failing)["expected_calibration_error"],
         "windows": int(errors.shape[0]),
@@ -182,12 +179,14 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
         },
         **({"breakdown": {name: error_summary(final[mask & ~failing]) for name, mask in kinds.items()}}
            if kinds is not None else {}),
-        **({"fitted": _scores_at(fitted_threshold, failure_prob, failing)} if fitted_threshold is not None else {}),
+        **({"fitted": {"threshold": fitted_threshold, **_scores_at(fitted_threshold, failure_prob, failing)}}
+           if fitted_threshold is not None else {}),
     }
 
 
 def _scores_at(threshold: float, failure_prob: np.ndarray, failing: np.ndarray) -> dict:
+    """precision, recall, accuracy, f1 and f1_ci95 (95 % bootstrap) of the windows flagged at threshold."""
     predicted = predicted_failing(failure_prob, threshold)
     scores = failure_scores(predicted, failing)
-    return {"threshold": threshold, **{name: scores[name] for name in ("precision", "recall", "f1")},
+    return {**{name: scores[name] for name in ("precision", "recall", "accuracy", "f1")},
             "f1_ci95": bootstrap_interval(len(failing), lambda i: failure_scores(predicted[i], failing[i])["f1"])}

@@ -27,13 +27,14 @@ def fit_failure_threshold(model, windows, batch_size: int = 2048) -> dict:
     """The F1-optimal window threshold of `model` (`predict(windows)`) on a validation set of windows:
     {threshold, f1, f1_at_paper_threshold, windows, failing}."""
     results = predict_world({"model": model}, windows, batch_size, desc="validation")
-    score = metrics_lib.window_failure_score(results.failure_prob["model"])
+    probability = results.failure_prob["model"]
+    score = metrics_lib.window_failure_score(probability)
     failing = metrics_lib.truly_failing(results.future_failure)
     fitted = metrics_lib.f1_optimal_threshold(score, failing)
     if fitted is None:
         raise NoFailingWindowsError(f"the validation set's {len(score)} windows hold no failure: no threshold "
                                     "can be fitted on it; collect the validation set on a world with obstacles")
-    paper = metrics_lib.failure_scores(score > metrics_lib.FAILURE_THRESHOLD, failing)["f1"]
+    paper = metrics_lib.failure_scores(metrics_lib.predicted_failing(probability), failing)["f1"]
     return {"threshold": fitted[0], "f1": fitted[1], "f1_at_paper_threshold": paper,
             "windows": int(len(score)), "failing": int(failing.sum())}
 
