@@ -1,11 +1,14 @@
 """The medium-scale comparison end to end at a tiny size: rounds, Kim et al., the scaling curve, the
 report's scale line, intervals and the stage timings; rerunning continues instead of redoing; publishing
-copies the reports and a loadable model."""
+copies the reports and a loadable model. The navigation rows per scale, navigation pooled over tile sets,
+and the straight stair walks."""
 
 import importlib.util
 import json
 import pathlib
 import sys
+
+import pytest
 
 import fdm_jax
 
@@ -81,3 +84,48 @@ def test_stair_climbs_scores_the_committed_model_on_straight_walks():
             assert all(0.0 <= p <= 1.0 for _, _, p in k) and len(k) == walks["stairs"]["tiles"]
         else:
             assert 0 <= k["climbed"] <= k["tiles"]
+
+
+def _navigation_dir(tmp_path, seed: int, outcomes: dict[str, str], name: str | None = None) -> pathlib.Path:
+    """A navigate output directory for nav3d whose rows ended as ``outcomes`` (S success, F failed, T timed
+    out, one letter per episode), all on the same tiles of ``seed``."""
+    n = len(next(iter(outcomes.values())))
+    runs = {row: {"seed": seed, "kinds": ["stairs", "ramp"] * (n // 2), "params": [0.2, 20.0] * (n // 2),
+                  "success": [c == "S" for c in s], "failed": [c == "F" for c in s]} for row, s in outcomes.items()}
+    out = tmp_path / (name or f"navigation_seed{seed}")
+    out.mkdir()
+    (out / "metrics.json").write_text(json.dumps({"worlds": {"nav3d": {row: {} for row in runs}},
+                                                  "runs": {"nav3d": runs}}))
+    return out
+
+
+def test_pooled_navigation_sums_tile_sets_and_pairs_rows(tmp_path):
+    pool = load_experiment("pool_navigation")
+    dirs = (_navigation_dir(tmp_path, 0, {"heuristic_path_term": "SSFT", "fdm": "SSSS", "only_here": "SSSS"}),
+            _navigation_dir(tmp_path, 1, {"heuristic_path_term": "SFFT", "fdm": "FSTS"}))
+    pooled = pool.main(pool.PoolArgs(dirs=dirs, out=tmp_path / "pooled"))["worlds"]["nav3d"]
+    assert set(pooled) == {"heuristic_path_term", "fdm"}, "rows missing from a tile set are not pooled"
+    fdm = pooled["fdm"]
+    assert fdm["seeds"] == [0, 1] and fdm["episodes"] == 8 and fdm["successes"] == 6
+    assert fdm["failure_rate"] == 1 / 8 and fdm["timeout_rate"] == 1 / 8
+    # Episode by episode: fdm alone solves 4 (seed 0: F, T; seed 1: F, T), the heuristic alone 1 (seed 1's first).
+    assert fdm["vs_reference"]["wins"] == 4 and fdm["vs_reference"]["losses"] == 1
+    assert fdm["vs_reference"]["difference"] == 3 / 8
+    lo, hi = fdm["vs_reference"]["ci95"]
+    assert lo < 3 / 8 < hi
+    assert "vs_reference" not in pooled["heuristic_path_term"]
+    assert "| nav3d | fdm | 0, 1 | 8 | 75.0 [" in (tmp_path / "pooled" / "pooled.md").read_text()
+
+
+def test_pooled_navigation_refuses_repeated_or_unpaired_tiles(tmp_path):
+    pool = load_experiment("pool_navigation")
+    same = (_navigation_dir(tmp_path, 0, {"fdm": "SS"}), _navigation_dir(tmp_path, 0, {"fdm": "SF"}, name="again"))
+    with pytest.raises(ValueError, match="repeat"):
+        pool.main(pool.PoolArgs(dirs=same, out=tmp_path / "pooled"))
+    other = _navigation_dir(tmp_path, 1, {"fdm": "SS", "heuristic_path_term": "SS"})
+    metrics = json.loads((other / "metrics.json").read_text())
+    metrics["runs"]["nav3d"]["heuristic_path_term"]["params"] = [0.3, 20.0]
+    (other / "metrics.json").write_text(json.dumps(metrics))
+    first = _navigation_dir(tmp_path, 2, {"fdm": "SS", "heuristic_path_term": "SS"})
+    with pytest.raises(ValueError, match="different tiles"):
+        pool.main(pool.PoolArgs(dirs=(first, other), out=tmp_path / "pooled"))

@@ -259,6 +259,10 @@ def _args(tmp_path, **overrides):
     ({"risk_steps": 0}, "--risk-steps must be a positive integer"),
     ({"fitted_threshold": True}, "--fitted-threshold takes the threshold of a trained run"),
     ({"oracle_perturbation": 1e-3}, "--oracle-perturbation is for --planner oracle"),
+    ({"oracle_clones": 4}, "--oracle-clones is for --planner oracle with --oracle-perturbation"),
+    ({"planner": "oracle", "backend": "mujoco", "oracle_clones": 4}, "exact clones all do the same"),
+    ({"oracle_clones": 0}, "--oracle-clones must be a positive integer"),
+    ({"population": 0}, "--population must be a positive integer"),
 ])
 def test_bad_arguments_are_refused_before_any_work(tmp_path, overrides, message):
     with pytest.raises(ValueError, match=message):
@@ -270,8 +274,9 @@ def test_navigate_main_writes_metrics_report_and_plots(tmp_path):
     earlier = {"worlds": {"nav3d": {"fdm": dict.fromkeys(N.METRIC_KEYS, 0)}}, "runs": {}}
     (tmp_path / "metrics.json").write_text(json.dumps(earlier))
     short = dataclasses.replace(BENCH, timeout_s=1.0)
-    metrics = N.navigate_main(_args(tmp_path, plot_episodes=1), short)
+    metrics = N.navigate_main(_args(tmp_path, plot_episodes=1, population=16), short)
     row = metrics["worlds"]["nav2d"]["heuristic"]
+    assert metrics["runs"]["nav2d"]["heuristic"]["population"] == 16
     assert set(row) == set(N.METRIC_KEYS) and row["episodes"] == 2
     assert row["success_rate"] == 0.0 and row["mpt_all"] == pytest.approx(1.0)  # 4 m is out of reach in 1 s
     assert metrics["worlds"]["nav3d"] == earlier["worlds"]["nav3d"], "earlier results are kept"

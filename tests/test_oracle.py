@@ -1,5 +1,6 @@
 """The oracle planner: its forecasts are what the simulator does from the robots' true states, it sees a
-wall as a failure, and in the closed loop each robot plans from its own state whatever the batch order."""
+wall as a failure, with several pushed clones per candidate it forecasts their mean and failed share, and in
+the closed loop each robot plans from its own state whatever the batch order."""
 
 import dataclasses
 
@@ -88,6 +89,24 @@ def test_oracle_sees_the_wall_as_a_failure(sim):
     _, failure = oracle.simulate(commands)
     assert failure[0, 0, -1] == 1.0 and not failure[0, 1].any()
     assert np.all(np.diff(failure[0, 0]) >= 0)  # once failed, failed
+
+
+def test_oracle_with_clones_forecasts_their_mean_pose_and_failed_share(sim):
+    phys, state = _walking(sim, [[-0.8, 0.0]], ticks=5)
+    into, away = [1.0, 0.0, 0.0], [-0.1, 0.0, 0.0]
+    commands = np.array([[[into] * HORIZON, [away] * HORIZON]], np.float32)
+    forecasts = {}
+    for clones, push in ((1, 0.0), (3, 1e-3)):
+        oracle = O.SimulatorOracle(sim, perturbation_mps=push, seed=0, clones=clones)
+        oracle.set_truth(phys, state)
+        forecasts[clones] = oracle.simulate(commands)
+    pose, failure = forecasts[3]
+    assert pose.shape == (1, 2, HORIZON, 4) and failure.shape == (1, 2, HORIZON)
+    np.testing.assert_allclose(failure * 3, np.round(failure * 3), atol=1e-6)  # shares of three clones
+    assert failure[0, 0, -1] == 1.0 and not failure[0, 1].any()
+    np.testing.assert_allclose(pose[0, 1], forecasts[1][0][0, 1], atol=0.02)  # three robots as good as one
+    with pytest.raises(ValueError, match="exact clones all do the same"):
+        O.SimulatorOracle(sim, clones=2)
 
 
 def test_each_robot_plans_from_its_own_state_in_any_batch_order(sim):

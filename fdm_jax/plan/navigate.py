@@ -89,6 +89,11 @@ class NavigateArgs:
     oracle_perturbation: float = 0.0
     """Oracle only: push each of its clones by a random horizontal velocity of this size (m/s, normal per
     axis), so that it knows the robot as a model at the predictability floor could (0: exact clones)."""
+    oracle_clones: int = 1
+    """Oracle only, with --oracle-perturbation: pushed clones per candidate; a candidate's failure
+    probability is the share of its clones that fail (`fdm_jax.plan.oracle`)."""
+    population: int | None = None
+    """MPPI candidates per iteration (default: the planner's; the oracle's 32)."""
     arrival_speed: float | None = None
     """If set, success also needs the base slower than this (m/s) within the goal radius (the paper's "and
     slow"); default: arrival alone."""
@@ -104,9 +109,9 @@ def check_args(args: NavigateArgs) -> None:
                         ("backend", BACKEND_NAMES)):
         if not (name == "platform" and args.platform is None) and getattr(args, name) not in valid:
             raise ValueError(f"unknown {name} {getattr(args, name)!r}; valid: {', '.join(valid)}")
-    for name in ("episodes", "batch_envs", "replan_ticks", "risk_steps"):
+    for name in ("episodes", "batch_envs", "replan_ticks", "risk_steps", "population", "oracle_clones"):
         value = getattr(args, name)
-        if name in ("replan_ticks", "risk_steps") and value is None:
+        if name in ("replan_ticks", "risk_steps", "population") and value is None:
             continue
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
@@ -119,6 +124,9 @@ def check_args(args: NavigateArgs) -> None:
         raise ValueError(f"--oracle-perturbation is for --planner oracle, not {args.planner}; leave it out")
     if not args.oracle_perturbation >= 0.0:
         raise ValueError(f"--oracle-perturbation must be a speed >= 0 m/s, got {args.oracle_perturbation}")
+    if args.oracle_clones > 1 and not (args.planner == "oracle" and args.oracle_perturbation):
+        raise ValueError("--oracle-clones is for --planner oracle with --oracle-perturbation > 0 (exact clones "
+                         "all do the same); leave it out")
     if args.arrival_speed is not None and not args.arrival_speed > 0.0:
         raise ValueError(f"--arrival-speed must be a positive speed in m/s, got {args.arrival_speed}")
     if args.plot_episodes < 0:
@@ -264,7 +272,7 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
     world, tiles = benchmark_world(args.world, args.seed, args.episodes)
     goals = jittered_goals(tiles.goal_xy[:args.episodes], np.random.default_rng(args.seed), cfg)
     sim = rollout.Simulator(platform, world, args.backend)
-    planner = load_planner(args.planner, args.run, sim, args.oracle_perturbation, args.seed)
+    planner = load_planner(args.planner, args.run, sim, args.oracle_perturbation, args.seed, args.oracle_clones)
     reward_overrides = {"path_weight": args.path_weight, "risk_steps": args.risk_steps}
     if args.risk_threshold is not None:
         reward_overrides["risk_threshold"] = args.risk_threshold
@@ -274,6 +282,7 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
                              f"python -m fdm_jax threshold --run {args.run} --val VALIDATION_DIR")
         reward_overrides["risk_threshold"] = fitted
     mppi_cfg = dataclasses.replace(planner.mppi, execute=args.execute or planner.mppi.execute,
+                                   population=args.population or planner.mppi.population,
                                    rewards=dataclasses.replace(planner.mppi.rewards, **reward_overrides))
     base_key = jax.random.key(args.seed)
     keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.arange(args.episodes))
@@ -325,6 +334,7 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
             "risk_threshold": row_cfg.rewards.risk_threshold, "risk_steps": row_cfg.rewards.risk_steps,
             "arrival_speed_mps": cfg.arrival_speed_mps,
             "oracle_perturbation_mps": args.oracle_perturbation if args.planner == "oracle" else None,
+            "oracle_clones": args.oracle_clones if args.planner == "oracle" else None,
             "run": None if args.run is None else str(args.run), "kinds": list(tiles.kind[:n]),
             "params": [float(p) for p in tiles.param[:n]],
             "success": results.success.tolist(), "failed": results.failed.tolist(),

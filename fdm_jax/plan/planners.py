@@ -54,18 +54,18 @@ def planner_platform(planner: str, run: pathlib.Path | None, platform: str | Non
 
 
 def load_planner(planner: str, run: pathlib.Path | None, sim: Simulator, oracle_perturbation_mps: float = 0.0,
-                 seed: int = 0) -> BenchmarkPlanner:
+                 seed: int = 0, oracle_clones: int = 1) -> BenchmarkPlanner:
     """The benchmark planner `planner` for the episodes of `sim` (its platform from `planner_platform`).
 
     heuristic: constant velocity on a traversability map; fdm, kim: the model of the training run `run`;
-    oracle: MPPI over the simulator itself (`fdm_jax.plan.oracle`, its clones pushed by
-    oracle_perturbation_mps, seeded by seed), replanning every 0.5 s.
+    oracle: MPPI over the simulator itself (`fdm_jax.plan.oracle`, oracle_clones clones per candidate pushed
+    by oracle_perturbation_mps, seeded by seed), replanning every 0.5 s.
     """
     base = mppi.MPPIConfig.for_platform(sim.platform.name)
     if planner == "heuristic":
         return BenchmarkPlanner(heuristic_model(), heuristic_mppi_config(base))
     if planner == "oracle":
-        oracle = SimulatorOracle(sim, oracle_perturbation_mps, seed)
+        oracle = SimulatorOracle(sim, oracle_perturbation_mps, seed, oracle_clones)
         return BenchmarkPlanner(oracle.planning_model(), oracle_mppi_config(base), ORACLE_REPLAN_TICKS,
                                 oracle.set_truth)
     trained = load_model(run, platform=sim.platform.name)

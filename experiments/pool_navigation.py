@@ -1,0 +1,144 @@
+"""Navigation pooled over tile sets: each row's success, failures and time-outs over every tile set it ran
+on, and its paired difference in success to a reference row on the same episodes.
+
+    python experiments/pool_navigation.py --dirs out/medium/navigation out/medium/navigation_seed1 \
+        --reference heuristic_path_term --out experiments/results/medium/navigation_pooled
+
+A tile set is one `navigate --seed S --episodes N` call (32 episodes give intervals of about +-16 points;
+pooling four sets halves that). Rows are pooled where they ran in every directory, on different seeds. The
+paired difference compares two planners episode by episode on the same tiles, so the tiles' own
+difficulty cancels: its 95 % bootstrap interval resamples episodes. Writes OUT/pooled.json and
+OUT/pooled.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import tyro
+
+from fdm_jax.io import emit_json, write_bytes_atomic
+from fdm_jax.plan.navigate import read_metrics
+from fdm_jax.stats import bootstrap_interval, wilson_interval
+
+
+@dataclasses.dataclass(frozen=True)
+class PoolArgs:
+    dirs: tuple[pathlib.Path, ...]
+    """Navigation output directories (each with the metrics.json of `navigate`), one tile set each."""
+    out: pathlib.Path
+    """Where pooled.json and pooled.md go."""
+    reference: str = "heuristic_path_term"
+    """The row every other row is compared with, episode by episode."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Episodes:
+    """Pooled per-episode outcomes of one row: success [n] bool, failed [n] bool, seeds (one per tile set)."""
+
+    success: np.ndarray
+    failed: np.ndarray
+    seeds: tuple[int, ...]
+    tiles: tuple[tuple, ...]  # (seed, kind, param) per episode: which tile each outcome is on
+
+
+def _tile_set(metrics: dict, path: pathlib.Path, world: str, row: str) -> Episodes:
+    run = metrics["runs"][world][row]
+    n = len(run["success"])
+    if len(run["failed"]) != n or len(run["kinds"]) != n:
+        raise ValueError(f"{path}: runs.{world}.{row} has {n} successes, {len(run['failed'])} failure flags and "
+                         f"{len(run['kinds'])} tile kinds; rerun that row with `navigate`")
+    tiles = tuple((run["seed"], kind, round(param, 6)) for kind, param in zip(run["kinds"], run["params"]))
+    return Episodes(np.asarray(run["success"], bool), np.asarray(run["failed"], bool), (run["seed"],), tiles)
+
+
+def pool_row(sets: list[Episodes], row: str) -> Episodes:
+    """One row's tile sets concatenated; the same seed twice would count the same tiles twice."""
+    seeds = tuple(s for e in sets for s in e.seeds)
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"row {row}: tile-set seeds {seeds} repeat; pool directories of different --seed")
+    return Episodes(np.concatenate([e.success for e in sets]), np.concatenate([e.failed for e in sets]), seeds,
+                    tuple(t for e in sets for t in e.tiles))
+
+
+def summarize(episodes: Episodes) -> dict:
+    """Pooled success rate with its 95 % Wilson interval, failure and time-out rates."""
+    n, ok = len(episodes.success), int(episodes.success.sum())
+    return {"seeds": list(episodes.seeds), "episodes": n, "successes": ok, "success_rate": ok / n,
+            "success_ci95": wilson_interval(ok, n), "failure_rate": float(episodes.failed.mean()),
+            "timeout_rate": float((~episodes.success & ~episodes.failed).mean())}
+
+
+def paired_difference(row: Episodes, reference: Episodes, row_name: str, reference_name: str) -> dict:
+    """Success of ``row`` minus that of ``reference`` on the same episodes, with a 95 % bootstrap interval,
+    and the episodes only one of the two solved (wins: only ``row``, losses: only ``reference``)."""
+    if row.tiles != reference.tiles:
+        raise ValueError(f"rows {row_name} and {reference_name} ran on different tiles (seeds {row.seeds} and "
+                         f"{reference.seeds}); a paired difference needs the same episodes")
+    diff = row.success.astype(float) - reference.success.astype(float)
+    return {"difference": float(diff.mean()),
+            "ci95": bootstrap_interval(len(diff), lambda idx: float(diff[idx].mean())),
+            "wins": int((diff > 0).sum()), "losses": int((diff < 0).sum())}
+
+
+def pool(metrics_by_dir: dict[pathlib.Path, dict], reference: str) -> dict:
+    """{world: {row: summarize(...) + "vs_reference"}} over the rows every directory has, for each world."""
+    pooled = {}
+    worlds = set.intersection(*(set(m["worlds"]) for m in metrics_by_dir.values()))
+    for world in sorted(worlds):
+        rows = set.intersection(*(set(m["runs"][world]) for m in metrics_by_dir.values()))
+        episodes = {row: pool_row([_tile_set(m, p, world, row) for p, m in metrics_by_dir.items()], row)
+                    for row in sorted(rows)}
+        pooled[world] = {}
+        for row, e in episodes.items():
+            pooled[world][row] = summarize(e)
+            if reference in episodes and row != reference:
+                pooled[world][row]["vs_reference"] = paired_difference(e, episodes[reference], row, reference)
+    return {"reference": reference, "worlds": pooled}
+
+
+def _pct(value: float) -> str:
+    return f"{100 * value:.1f}"
+
+
+def pooled_table(pooled: dict) -> str:
+    """The pooled rows as markdown."""
+    ref = pooled["reference"]
+    lines = [f"| world | row | tile sets (seeds) | episodes | success (%) [95 % Wilson] | failed (%) | "
+             f"timed out (%) | success minus {ref} (points) [95 % bootstrap] | only this row / only {ref} |",
+             "|---" * 9 + "|"]
+    for world, rows in pooled["worlds"].items():
+        for row, s in rows.items():
+            lo, hi = s["success_ci95"]
+            vs = s.get("vs_reference")
+            diff = "-" if vs is None else (f"{100 * vs['difference']:+.1f} [{100 * vs['ci95'][0]:+.1f}, "
+                                           f"{100 * vs['ci95'][1]:+.1f}]")
+            wins = "-" if vs is None else f"{vs['wins']} / {vs['losses']}"
+            lines.append(f"| {world} | {row} | {', '.join(map(str, s['seeds']))} | {s['episodes']} | "
+                         f"{_pct(s['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | {_pct(s['failure_rate'])} | "
+                         f"{_pct(s['timeout_rate'])} | {diff} | {wins} |")
+    return "\n".join(lines)
+
+
+def main(args: PoolArgs) -> dict:
+    if len(args.dirs) < 2:
+        raise SystemExit("pool_navigation: give two or more --dirs (one tile set each)")
+    metrics = {}
+    for d in args.dirs:
+        if not (d / "metrics.json").exists():
+            raise SystemExit(f"pool_navigation: {d / 'metrics.json'} does not exist; run `navigate --out {d}` first")
+        metrics[d] = read_metrics(d / "metrics.json")
+    pooled = pool(metrics, args.reference)
+    args.out.mkdir(parents=True, exist_ok=True)
+    emit_json(pooled, args.out / "pooled.json")
+    header = ("# Navigation pooled over tile sets\n\n"
+              f"Directories: {', '.join(str(d) for d in args.dirs)}.\n\n")
+    write_bytes_atomic(args.out / "pooled.md", (header + pooled_table(pooled) + "\n").encode())
+    print(pooled_table(pooled))
+    return pooled
+
+
+if __name__ == "__main__":
+    main(tyro.cli(PoolArgs))
