@@ -6,8 +6,8 @@ on, and its paired difference in success to a reference row on the same episodes
 
 A tile set is one `navigate --seed S --episodes N` call (32 episodes give intervals of about +-16 points;
 pooling four sets halves that). Rows are pooled where they ran in every directory, on different seeds. The
-paired difference compares two planners episode by episode on the same tiles, so the tiles' own
-difficulty cancels: its 95 % bootstrap interval resamples episodes. Writes OUT/pooled.json and
+paired differences (in success and in failures) compare two planners episode by episode on the same
+tiles, so the tiles' own difficulty cancels: their 95 % bootstrap intervals resample episodes. Writes OUT/pooled.json and
 OUT/pooled.md.
 """
 
@@ -73,14 +73,18 @@ def summarize(episodes: Episodes) -> dict:
 
 def paired_difference(row: Episodes, reference: Episodes, row_name: str, reference_name: str) -> dict:
     """Success of ``row`` minus that of ``reference`` on the same episodes, with a 95 % bootstrap interval,
-    and the episodes only one of the two solved (wins: only ``row``, losses: only ``reference``)."""
+    the episodes only one of the two solved (wins: only ``row``, losses: only ``reference``), and the same
+    difference for failures."""
     if row.tiles != reference.tiles:
         raise ValueError(f"rows {row_name} and {reference_name} ran on different tiles (seeds {row.seeds} and "
                          f"{reference.seeds}); a paired difference needs the same episodes")
     diff = row.success.astype(float) - reference.success.astype(float)
+    failed = row.failed.astype(float) - reference.failed.astype(float)
     return {"difference": float(diff.mean()),
             "ci95": bootstrap_interval(len(diff), lambda idx: float(diff[idx].mean())),
-            "wins": int((diff > 0).sum()), "losses": int((diff < 0).sum())}
+            "wins": int((diff > 0).sum()), "losses": int((diff < 0).sum()),
+            "failure_difference": float(failed.mean()),
+            "failure_ci95": bootstrap_interval(len(failed), lambda idx: float(failed[idx].mean()))}
 
 
 def pool(metrics_by_dir: dict[pathlib.Path, dict], reference: str) -> dict:
@@ -103,22 +107,27 @@ def _pct(value: float) -> str:
     return f"{100 * value:.1f}"
 
 
+def _points(difference: float, interval: list[float]) -> str:
+    return f"{100 * difference:+.1f} [{100 * interval[0]:+.1f}, {100 * interval[1]:+.1f}]"
+
+
 def pooled_table(pooled: dict) -> str:
     """The pooled rows as markdown."""
     ref = pooled["reference"]
     lines = [f"| world | row | tile sets (seeds) | episodes | success (%) [95 % Wilson] | failed (%) | "
-             f"timed out (%) | success minus {ref} (points) [95 % bootstrap] | only this row / only {ref} |",
-             "|---" * 9 + "|"]
+             f"timed out (%) | success minus {ref} (points) [95 % bootstrap] | only this row / only {ref} | "
+             f"failed minus {ref} (points) [95 % bootstrap] |",
+             "|---" * 10 + "|"]
     for world, rows in pooled["worlds"].items():
         for row, s in rows.items():
             lo, hi = s["success_ci95"]
             vs = s.get("vs_reference")
-            diff = "-" if vs is None else (f"{100 * vs['difference']:+.1f} [{100 * vs['ci95'][0]:+.1f}, "
-                                           f"{100 * vs['ci95'][1]:+.1f}]")
+            diff = "-" if vs is None else _points(vs["difference"], vs["ci95"])
             wins = "-" if vs is None else f"{vs['wins']} / {vs['losses']}"
+            failed = "-" if vs is None else _points(vs["failure_difference"], vs["failure_ci95"])
             lines.append(f"| {world} | {row} | {', '.join(map(str, s['seeds']))} | {s['episodes']} | "
                          f"{_pct(s['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | {_pct(s['failure_rate'])} | "
-                         f"{_pct(s['timeout_rate'])} | {diff} | {wins} |")
+                         f"{_pct(s['timeout_rate'])} | {diff} | {wins} | {failed} |")
     return "\n".join(lines)
 
 
@@ -130,7 +139,7 @@ def main(args: PoolArgs) -> dict:
         if not (d / "metrics.json").exists():
             raise SystemExit(f"pool_navigation: {d / 'metrics.json'} does not exist; run `navigate --out {d}` first")
         metrics[d] = read_metrics(d / "metrics.json")
-    pooled = pool(metrics, args.reference)
+    pooled = {"dirs": [str(d) for d in args.dirs], **pool(metrics, args.reference)}
     args.out.mkdir(parents=True, exist_ok=True)
     emit_json(pooled, args.out / "pooled.json")
     header = ("# Navigation pooled over tile sets\n\n"

@@ -111,6 +111,7 @@ def test_pooled_navigation_sums_tile_sets_and_pairs_rows(tmp_path):
     # Episode by episode: fdm alone solves 4 (seed 0: F, T; seed 1: F, T), the heuristic alone 1 (seed 1's first).
     assert fdm["vs_reference"]["wins"] == 4 and fdm["vs_reference"]["losses"] == 1
     assert fdm["vs_reference"]["difference"] == 3 / 8
+    assert fdm["vs_reference"]["failure_difference"] == (1 - 3) / 8  # fdm fails once, the heuristic three times
     lo, hi = fdm["vs_reference"]["ci95"]
     assert lo < 3 / 8 < hi
     assert "vs_reference" not in pooled["heuristic_path_term"]
