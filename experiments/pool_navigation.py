@@ -1,13 +1,13 @@
 """Navigation pooled over tile sets: each row's success, failures and time-outs over every tile set it ran
-on, and its paired difference in success to a reference row on the same episodes.
+on, and its paired differences in success and in failures to a reference row on the same episodes.
 
     python experiments/pool_navigation.py --dirs out/medium/navigation out/medium/navigation_seed1 \
         --reference heuristic_path_term --out experiments/results/medium/navigation_pooled
 
 A tile set is one `navigate --seed S --episodes N` call (32 episodes give intervals of about +-16 points;
-pooling four sets halves that). Rows are pooled where they ran in every directory, on different seeds. The
-paired differences (in success and in failures) compare two planners episode by episode on the same
-tiles, so the tiles' own difficulty cancels: their 95 % bootstrap intervals resample episodes. Writes OUT/pooled.json and
+pooling four sets halves that). Rows are pooled where they ran in every directory, on different seeds.
+The paired differences compare two planners episode by episode on the same tiles, so the tiles' own
+difficulty cancels; their 95 % bootstrap intervals resample episodes. Writes OUT/pooled.json and
 OUT/pooled.md.
 """
 
@@ -88,9 +88,10 @@ def paired_difference(row: Episodes, reference: Episodes, row_name: str, referen
 
 
 def pool(metrics_by_dir: dict[pathlib.Path, dict], reference: str) -> dict:
-    """{world: {row: summarize(...) + "vs_reference"}} over the rows every directory has, for each world."""
+    """{"reference": reference, "worlds": {world: {row: summarize(...) with "vs_reference"}}} over the rows
+    every directory has; a reference row that no world has is an error."""
     pooled = {}
-    worlds = set.intersection(*(set(m["worlds"]) for m in metrics_by_dir.values()))
+    worlds = set.intersection(*(set(m["runs"]) for m in metrics_by_dir.values()))
     for world in sorted(worlds):
         rows = set.intersection(*(set(m["runs"][world]) for m in metrics_by_dir.values()))
         episodes = {row: pool_row([_tile_set(m, p, world, row) for p, m in metrics_by_dir.items()], row)
@@ -100,6 +101,10 @@ def pool(metrics_by_dir: dict[pathlib.Path, dict], reference: str) -> dict:
             pooled[world][row] = summarize(e)
             if reference in episodes and row != reference:
                 pooled[world][row]["vs_reference"] = paired_difference(e, episodes[reference], row, reference)
+    if not any(reference in rows for rows in pooled.values()):
+        common = sorted({row for rows in pooled.values() for row in rows})
+        raise ValueError(f"reference row {reference!r} is not among the rows every directory has: "
+                         f"{', '.join(common) or 'none'}; pass one of them as --reference")
     return {"reference": reference, "worlds": pooled}
 
 

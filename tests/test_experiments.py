@@ -123,6 +123,9 @@ def test_pooled_navigation_refuses_repeated_or_unpaired_tiles(tmp_path):
     same = (_navigation_dir(tmp_path, 0, {"fdm": "SS"}), _navigation_dir(tmp_path, 0, {"fdm": "SF"}, name="again"))
     with pytest.raises(ValueError, match="repeat"):
         pool.main(pool.PoolArgs(dirs=same, out=tmp_path / "pooled"))
+    with pytest.raises(ValueError, match="reference row 'heuristic_path_term' is not among the rows"):
+        pool.main(pool.PoolArgs(dirs=same[:1] + (_navigation_dir(tmp_path, 5, {"fdm": "SS"}),),
+                                out=tmp_path / "pooled"))
     other = _navigation_dir(tmp_path, 1, {"fdm": "SS", "heuristic_path_term": "SS"})
     metrics = json.loads((other / "metrics.json").read_text())
     metrics["runs"]["nav3d"]["heuristic_path_term"]["params"] = [0.3, 20.0]
