@@ -259,7 +259,7 @@ def _args(tmp_path, **overrides):
     ({"risk_steps": 0}, "--risk-steps must be a positive integer"),
     ({"fitted_threshold": True}, "--fitted-threshold takes the threshold of a trained run"),
     ({"oracle_perturbation": 1e-3}, "--oracle-perturbation is for --planner oracle"),
-    ({"oracle_clones": 4}, "--oracle-clones is for --planner oracle with --oracle-perturbation"),
+    ({"oracle_clones": 4}, "--oracle-clones is for --planner oracle"),
     ({"planner": "oracle", "backend": "mujoco", "oracle_clones": 4}, "exact clones all do the same"),
     ({"oracle_clones": 0}, "--oracle-clones must be a positive integer"),
     ({"population": 0}, "--population must be a positive integer"),

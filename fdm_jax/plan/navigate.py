@@ -124,9 +124,8 @@ def check_args(args: NavigateArgs) -> None:
         raise ValueError(f"--oracle-perturbation is for --planner oracle, not {args.planner}; leave it out")
     if not args.oracle_perturbation >= 0.0:
         raise ValueError(f"--oracle-perturbation must be a speed >= 0 m/s, got {args.oracle_perturbation}")
-    if args.oracle_clones > 1 and not (args.planner == "oracle" and args.oracle_perturbation):
-        raise ValueError("--oracle-clones is for --planner oracle with --oracle-perturbation > 0 (exact clones "
-                         "all do the same); leave it out")
+    if args.oracle_clones > 1 and args.planner != "oracle":
+        raise ValueError(f"--oracle-clones is for --planner oracle, not {args.planner}; leave it out")
     if args.arrival_speed is not None and not args.arrival_speed > 0.0:
         raise ValueError(f"--arrival-speed must be a positive speed in m/s, got {args.arrival_speed}")
     if args.plot_episodes < 0:
