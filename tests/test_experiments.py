@@ -8,6 +8,7 @@ import json
 import pathlib
 import sys
 
+import numpy as np
 import pytest
 
 import fdm_jax
@@ -133,3 +134,65 @@ def test_pooled_navigation_refuses_repeated_or_unpaired_tiles(tmp_path):
     first = _navigation_dir(tmp_path, 2, {"fdm": "SS", "heuristic_path_term": "SS"})
     with pytest.raises(ValueError, match="different tiles"):
         pool.main(pool.PoolArgs(dirs=(first, other), out=tmp_path / "pooled"))
+
+
+def _probes(candidates_module, fdm_failure, oracle_failure, terminal_xy, labels):
+    """Probes of P events with C + 1 candidates over T = 2 steps whose oracle ends at terminal_xy [P, C+1, 2]
+    (the FDM 0.3 m beside it), goal (4, 0) m ahead."""
+    oracle_pose = np.zeros(np.shape(oracle_failure) + (4,))
+    oracle_pose[..., -1, :2] = terminal_xy
+    fdm_pose = oracle_pose.copy()
+    fdm_pose[..., -1, 1] += 0.3
+    p = len(labels)
+    return candidates_module.Probes(np.array(labels), np.zeros(p), np.tile([4.0, 0.0], (p, 1)),
+                                    np.full((p, 2), np.nan), fdm_pose, np.asarray(fdm_failure, float),
+                                    oracle_pose, np.asarray(oracle_failure, float), 0.5)
+
+
+def test_candidate_scores_worked_example():
+    candidates = load_experiment("candidates")
+    probes = _probes(
+        candidates,
+        # Event 0: the executed plan (first) fails under the oracle; event 1: the FDM flags every candidate.
+        fdm_failure=[[[0.1, 0.2], [0.9, 0.9], [0.1, 0.1], [0.6, 0.7]],
+                     [[0.1, 0.1], [0.8, 0.8], [0.8, 0.95], [0.8, 0.8]]],
+        oracle_failure=[[[0.0, 1.0], [0.0, 1.0], [0.0, 0.0], [0.0, 0.0]],
+                        [[0.0, 0.0], [0.0, 0.0], [0.5, 1.0], [0.0, 0.25]]],
+        terminal_xy=[[[1, 0], [1, 0], [1, 0], [1, 0]], [[1, 0], [3, 0], [1, 0], [1, 0]]],
+        labels=["stairs", "ramp"])
+    scores = candidates.score_by_kind(probes)
+    s = scores["all"]
+    # Random candidates: FDM flags T F T | T T T against the oracle's T F F | F T F.
+    assert (s["candidates"], s["precision"], s["recall"]) == (6, 0.4, 1.0)
+    assert s["f1"] == pytest.approx(4 / 7) and s["false_alarm_rate"] == 0.75
+    assert s["plan_fails"] == 0.5 and s["blocked"] == 0.5 and s["no_safe_candidate"] == 0.0
+    # Event 1's executed plan ends 3 m from the goal, its safe first candidate 1 m.
+    assert s["better_safe_candidate"] == 0.5
+    assert s["terminal_gap_m"]["mean"] == pytest.approx(0.3) and s["oracle_step_gap_m"] is None
+    assert scores["stairs"]["plan_fails"] == 1.0 and scores["ramp"]["blocked"] == 1.0
+    # Flagging above 0.85 (halfway between 0.9 and 0.8) instead of 0.5 keeps both true risks, no false alarm.
+    assert s["f1_optimal_threshold"]["threshold"] == pytest.approx(0.85) and s["f1_optimal_threshold"]["f1"] == 1.0
+    assert "| ramp | 1 |" in candidates.report(scores, candidates.CandidateArgs(run=ROOT, out=ROOT), 1.0)
+
+
+def test_candidates_probe_the_planner_against_the_oracle(tmp_path):
+    candidates = load_experiment("candidates")
+    from fdm_jax.plan.episodes import BenchmarkConfig
+
+    args = candidates.CandidateArgs(run=ROOT / "experiments" / "results" / "medium" / "model", out=ROOT,
+                                    episodes=2, batch_envs=2, replan_ticks=25, every=2, candidates=4, clones=2,
+                                    chunk=2)
+    probes = candidates.probe_candidates(args, BenchmarkConfig(timeout_s=2.0))
+    p = len(probes.label)
+    assert p == 4 and probes.time_s.tolist() == [0.0, 1.0] * 2  # events 0 and 2 of both episodes
+    assert probes.fdm_pose.shape == probes.oracle_pose.shape == (p, 5, 10, 4)
+    shares = probes.oracle_failure
+    assert set(np.unique(shares)) <= {0.0, 0.5, 1.0} and (np.diff(shares, axis=-1) >= 0).all()
+    assert ((0 <= probes.fdm_failure) & (probes.fdm_failure <= 1)).all()
+    # The clones start from the robots' true states at the event: the executed plan's first step is the loop's.
+    assert candidates.score(probes)["oracle_step_gap_m"] < 0.05
+    candidates.write_probes(tmp_path / "probes.npz", probes)
+    again = candidates.read_probes(tmp_path / "probes.npz")
+    assert candidates.score(again) == candidates.score(probes)
+    with pytest.raises(ValueError, match="--perturbation"):
+        candidates.CandidateArgs(run=ROOT, out=ROOT, perturbation=0.0)

@@ -1,0 +1,333 @@
+"""Where the learned planner's decisions go wrong: the FDM's forecasts of the candidates it actually
+weighed, beside what the simulator says those candidates do.
+
+    python experiments/candidates.py --run RUN --world nav3d --episodes 32 --seed 0 --fitted-threshold \\
+        --path-weight 1 --replan-ticks 25 --every 2 --candidates 32 --clones 4 --out DIR
+
+Runs the navigate benchmark's fdm row (the same world, goals and planner settings as `navigate`) and keeps
+every robot's true state at each planning event. At every `every`-th event of an episode still running,
+the event is replayed (`ClosedLoop.replay`: its last MPPI iteration's candidates), and `candidates` of
+them, drawn at random, plus the plan the robot executed are rolled out by the pushed-clone oracle
+(`fdm_jax.plan.oracle`: `clones` clones each, pushed by `perturbation` m/s) from that true state. The
+oracle's verdict is what a model at the predictability floor would say, so the model is scored on the
+distribution it plans on, not on random-command test windows.
+
+Per candidate (the random ones): the FDM's risk flag (the planner's rule, any step above its threshold)
+against the oracle's (more than half its clones failed), their F1, the average precision of the FDM's
+highest step probability, its calibration, the threshold on it with the best F1 (on a validation tile
+set: the planner's risk threshold fitted on the distribution it plans on), and how far the FDM's terminal
+position lies from the clones' mean on candidates no clone failed. Per event, the two decisions that end episodes badly:
+- the executed plan fails under the oracle (the road to a failure);
+- the FDM flags every probed candidate risky while the oracle finds one safe (the road to a time-out).
+Everything is also given per tile kind (stairs and ramps binned by size). Writes OUT/candidates.json,
+OUT/candidates.md and the probes themselves, OUT/probes.npz.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+
+from fdm_jax.eval.metrics import calibration, f1_optimal_threshold, precision_recall_curve, window_failure_score
+from fdm_jax.geometry import pose_in_frame
+from fdm_jax.io import write_bytes_atomic, write_json_atomic
+from fdm_jax.plan import mppi, observe
+from fdm_jax.plan.api import select_inputs
+from fdm_jax.plan.closed_loop import ClosedLoop, history_at, planning_policy
+from fdm_jax.plan.episodes import BenchmarkConfig, run_episodes
+from fdm_jax.plan.navigate import NavigateArgs, setup_benchmark, tile_label
+from fdm_jax.plan.oracle import SimulatorOracle
+from fdm_jax.plan.rewards import pose_cost, risk_cost
+from fdm_jax.sim.env import CONTROL_DT
+from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS
+from fdm_jax.stats import failure_scores
+from fdm_jax.terrain.worlds import NAV_KINDS
+
+ROW = "fdm"
+ORACLE_RISK_THRESHOLD = 0.5  # the oracle planner's own: a candidate is risky where most clones fail
+PROGRESS_MARGIN_M = 0.5  # a safe candidate this much closer to the goal than the executed plan is a better one
+
+
+@dataclasses.dataclass(frozen=True)
+class CandidateArgs:
+    run: pathlib.Path
+    """Training run of the fdm model."""
+    out: pathlib.Path
+    """Where candidates.json and candidates.md go."""
+    world: str = "nav3d"
+    episodes: int = 32
+    batch_envs: int = 32
+    seed: int = 0
+    """The navigate tile set (as `navigate --seed`); also seeds the probed draws and the oracle's pushes."""
+    path_weight: float = 0.0
+    replan_ticks: int | None = None
+    fitted_threshold: bool = False
+    """As `navigate`: the planner's settings."""
+    every: int = 2
+    """Probe every N-th planning event of each episode."""
+    candidates: int = 32
+    """Random candidates of the event's last iteration probed, beside the executed plan."""
+    clones: int = 4
+    perturbation: float = 1e-3
+    """The oracle's pushed clones per candidate and their push, m/s (`navigate --oracle-*`)."""
+    chunk: int = 8
+    """Probed events the oracle simulates at once."""
+
+    def __post_init__(self):
+        if self.world not in NAV_KINDS:
+            raise ValueError(f"--world {self.world!r}: one of {', '.join(NAV_KINDS)}")
+        for name in ("every", "candidates", "clones", "chunk"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be a positive integer, got {getattr(self, name)}")
+        if not self.perturbation > 0.0:
+            raise ValueError(f"--perturbation must be > 0 m/s (exact clones all do the same), got {self.perturbation}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Probes:
+    """P probed planning events, each with C + 1 candidates (index 0: the executed plan).
+
+    label [P] tile kind; time_s [P]; goal [P, 2] robot frame m; executed_xy [P, 2] where the robot really
+    was one command step (0.5 s) after the event, robot frame at the event (NaN where the loop replanned
+    within the step or the records end sooner); fdm_pose, oracle_pose [P, C+1, T, 4] robot frame at the
+    event (the oracle's: its clones' mean); fdm_failure [P, C+1, T] probabilities; oracle_failure
+    [P, C+1, T] the share of clones failed by each step; threshold: the planner's risk threshold."""
+
+    label: np.ndarray
+    time_s: np.ndarray
+    goal: np.ndarray
+    executed_xy: np.ndarray
+    fdm_pose: np.ndarray
+    fdm_failure: np.ndarray
+    oracle_pose: np.ndarray
+    oracle_failure: np.ndarray
+    threshold: float
+
+    def subset(self, mask: np.ndarray) -> "Probes":
+        return Probes(**{f.name: getattr(self, f.name) if f.name == "threshold" else getattr(self, f.name)[mask]
+                         for f in dataclasses.fields(self)})
+
+
+def navigate_args(args: CandidateArgs) -> NavigateArgs:
+    """The navigate call whose fdm row this probes."""
+    return NavigateArgs(world=args.world, planner="fdm", out=args.out, run=args.run, episodes=args.episodes,
+                        batch_envs=args.batch_envs, backend="mujoco", seed=args.seed,
+                        replan_ticks=args.replan_ticks, path_weight=args.path_weight,
+                        fitted_threshold=args.fitted_threshold, progress=False)
+
+
+class TruthRecorder:
+    """`ClosedLoop(on_decide=...)`: the envs' true states (physics [N, nstate], env state [N]) per event."""
+
+    def __init__(self):
+        self.events: list[tuple[np.ndarray, object]] = []
+
+    def __call__(self, phys, state) -> None:
+        self.events.append((np.array(phys), state))
+
+    def truth(self, pairs: list[tuple[int, int]]):
+        """(physics [P, nstate], env state [P]) of (event, env) pairs, stacked."""
+        phys = np.stack([self.events[e][0][i] for e, i in pairs])
+        states = [jax.tree.map(lambda x, i=i: x[i], self.events[e][1]) for e, i in pairs]
+        return phys, jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+
+
+def probe_candidates(args: CandidateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> Probes:
+    """Runs the fdm row and probes its planning events (module docstring)."""
+    bench = setup_benchmark(navigate_args(args), cfg)
+    model, mppi_cfg = bench.planner.model, bench.rows[ROW]
+    recorder = TruthRecorder()
+    loop = ClosedLoop(bench.sim, planning_policy(model, mppi_cfg), bench.replan_ticks, on_decide=recorder)
+    oracle = SimulatorOracle(bench.sim, args.perturbation, args.seed, args.clones)
+    rng = np.random.default_rng(args.seed)
+    grid = bench.sim.terrain.grid
+
+    @jax.jit
+    def forecast(history, commands):
+        inputs = select_inputs(model, observe.observation_from_history(history, grid, loop.obs_cfg), ())
+        return mppi.rollout(model, model.params, inputs, commands)
+
+    parts = []
+    for lo in range(0, args.episodes, args.batch_envs):
+        hi = min(lo + args.batch_envs, args.episodes)
+        recorder.events.clear()
+        results, result = run_episodes(loop, model, mppi_cfg, bench.tiles.start_xy[lo:hi],
+                                       bench.tiles.start_yaw[lo:hi], bench.goals[lo:hi], bench.keys[lo:hi], cfg)
+        end_tick = np.round(results.path_time / CONTROL_DT).astype(int)
+        pairs = [(e, i) for i in range(hi - lo) for e in range(0, len(recorder.events), args.every)
+                 if e * loop.replan_ticks < end_tick[i]]
+        commands, fdm_pose, fdm_failure, goals, executed = [], [], [], [], []
+        for e, i in pairs:
+            _, info = loop.replay(model.params, result, bench.keys[lo:hi], i, e)
+            pick = rng.choice(len(info.commands), args.candidates, replace=False)
+            probed = np.concatenate([info.plan[None], info.commands[pick]])
+            history = history_at(result.records, i, e * loop.replan_ticks, loop.obs_cfg)
+            pose, failure = forecast(history, jnp.asarray(probed))
+            record = jax.tree.map(lambda x: x[-1], history)
+            commands.append(probed)
+            fdm_pose.append(np.asarray(pose))
+            fdm_failure.append(np.asarray(failure))
+            goals.append(np.asarray(observe.goal_in_robot_frame(jnp.asarray(bench.goals[lo + i]), record)))
+            executed.append(executed_step(result.records, i, e * loop.replan_ticks, loop.replan_ticks, record))
+        oracle_pose, oracle_failure = simulate_in_chunks(oracle, recorder, pairs, np.stack(commands), args.chunk)
+        labels = [tile_label(bench.tiles.kind[lo + i], bench.tiles.param[lo + i]) for _, i in pairs]
+        parts.append(Probes(np.array(labels), np.array([e * loop.replan_ticks * CONTROL_DT for e, _ in pairs]),
+                            np.stack(goals), np.stack(executed), np.stack(fdm_pose), np.stack(fdm_failure), oracle_pose, oracle_failure,
+                            mppi_cfg.rewards.risk_threshold))
+    return Probes(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Probes)
+                    if f.name != "threshold"), threshold=parts[0].threshold)
+
+
+def executed_step(records: dict[str, np.ndarray], env: int, tick: int, replan_ticks: int, record) -> np.ndarray:
+    """[2]: env's position COMMAND_HOLD_TICKS after `tick`, in the frame of `record` (its pose at `tick`);
+    NaN where the loop replanned within that step or its records end sooner."""
+    after = tick + COMMAND_HOLD_TICKS
+    if replan_ticks != COMMAND_HOLD_TICKS or after >= records["pos_world"].shape[1]:
+        return np.full(2, np.nan, np.float32)
+    xy = jnp.asarray(records["pos_world"][env, after, :2])
+    return np.asarray(pose_in_frame(xy, jnp.zeros(()), record.pos_world[:2], record.yaw)[:2])
+
+
+def simulate_in_chunks(oracle: SimulatorOracle, recorder: TruthRecorder, pairs, commands: np.ndarray,
+                       chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    """The oracle's (pose [P, K, T, 4], failure [P, K, T]) of commands [P, K, T, 3] from the pairs' true
+    states, `chunk` events at a time (the last chunk padded, so the clones' tick compiles once)."""
+    poses, failures = [], []
+    for lo in range(0, len(pairs), chunk):
+        part = pairs[lo:lo + chunk]
+        padded = part + [part[-1]] * (chunk - len(part))
+        oracle.set_truth(*recorder.truth(padded))
+        batch = commands[lo:lo + chunk]
+        batch = np.concatenate([batch, np.repeat(batch[-1:], chunk - len(part), axis=0)])
+        pose, failure = oracle.simulate(batch)
+        poses.append(pose[:len(part)])
+        failures.append(failure[:len(part)])
+    return np.concatenate(poses), np.concatenate(failures)
+
+
+def write_probes(path: pathlib.Path, probes: Probes) -> None:
+    """The probes as .npz (one array per field), written atomically, to score again without simulating."""
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **dataclasses.asdict(probes))
+    write_bytes_atomic(path, buffer.getvalue())
+
+
+def read_probes(path: pathlib.Path) -> Probes:
+    with np.load(path) as arrays:
+        return Probes(**{f.name: arrays[f.name] if f.name != "threshold" else float(arrays[f.name])
+                         for f in dataclasses.fields(Probes)})
+
+
+def risky(failure: np.ndarray, threshold: float) -> np.ndarray:
+    """[..., K, T] -> [..., K] bool: the planner's risk rule (`rewards.risk_cost`) at `threshold`."""
+    cfg = mppi.MPPIConfig().rewards
+    return np.asarray(risk_cost(jnp.asarray(failure), dataclasses.replace(cfg, risk_threshold=threshold))) > 0
+
+
+def score(probes: Probes) -> dict:
+    """Candidate- and decision-level scores of probed events (module docstring)."""
+    n = len(probes.label)
+    if n == 0:
+        return {"events": 0}
+    fdm_risky = risky(probes.fdm_failure, probes.threshold)
+    oracle_risky = risky(probes.oracle_failure, ORACLE_RISK_THRESHOLD)
+    # Candidates: the random ones only (index 0, the executed plan, is what MPPI picked, not a sample).
+    flags, truth = fdm_risky[:, 1:].ravel(), oracle_risky[:, 1:].ravel()
+    fdm_score = window_failure_score(probes.fdm_failure[:, 1:].reshape(-1, probes.fdm_failure.shape[-1]))
+    safe = (probes.oracle_failure[:, 1:, -1] == 0).ravel()
+    gap = np.linalg.norm(probes.fdm_pose[:, 1:, -1, :2] - probes.oracle_pose[:, 1:, -1, :2], axis=-1).ravel()
+    # Decisions: where the oracle's terminal goal distance of safe candidates beats the executed plan's.
+    distance = np.asarray(pose_cost(jnp.asarray(probes.oracle_pose[..., -1, :2]), jnp.asarray(probes.goal)[:, None],
+                                    dataclasses.replace(mppi.MPPIConfig().rewards, pose_weight=1.0, pull_factor=1.0)))
+    best_safe = np.where(oracle_risky[:, 1:], np.inf, distance[:, 1:]).min(axis=1)
+    plan_safe = ~oracle_risky[:, 0]
+    candidates = failure_scores(flags, truth)
+    # The oracle's first step of the executed plan against what the robot did: how faithful the clones are.
+    step_gap = np.linalg.norm(probes.oracle_pose[:, 0, 0, :2] - probes.executed_xy, axis=-1)
+    step_gap = step_gap[np.isfinite(step_gap)]
+    return {
+        "events": n,
+        "candidates": int(flags.size),
+        "oracle_risky_share": float(truth.mean()),
+        "fdm_risky_share": float(flags.mean()),
+        "f1": candidates["f1"], "precision": candidates["precision"], "recall": candidates["recall"],
+        "false_alarm_rate": None if truth.all() else float(flags[~truth].mean()),
+        "average_precision": precision_recall_curve(fdm_score, truth)["average_precision"],
+        "calibration": calibration(fdm_score, truth),
+        "f1_optimal_threshold": None if (best := f1_optimal_threshold(fdm_score, truth)) is None
+        else {"threshold": best[0], "f1": best[1]},
+        "terminal_gap_m": None if not safe.any() else {"mean": float(gap[safe].mean()),
+                                                      "median": float(np.median(gap[safe]))},
+        "oracle_step_gap_m": float(step_gap.mean()) if step_gap.size else None,
+        "plan_fails": float((~plan_safe).mean()),
+        "blocked": float((fdm_risky[:, 1:].all(axis=1) & ~oracle_risky[:, 1:].all(axis=1)).mean()),
+        "no_safe_candidate": float(oracle_risky[:, 1:].all(axis=1).mean()),
+        "better_safe_candidate": float((plan_safe & (best_safe < distance[:, 0] - PROGRESS_MARGIN_M)).mean()),
+    }
+
+
+def score_by_kind(probes: Probes) -> dict:
+    """{"all": score, tile label: score}."""
+    scores = {"all": score(probes)}
+    for label in sorted(set(probes.label.tolist())):
+        scores[label] = score(probes.subset(probes.label == label))
+    return scores
+
+
+def _pct(value) -> str:
+    return "-" if value is None else f"{100 * value:.1f}"
+
+
+def _step_gap(s: dict) -> str:
+    gap = s.get("oracle_step_gap_m")
+    return "" if gap is None else (f" The oracle's first step of the executed plan ends {gap:.3f} m from where "
+                                   "the robot really was.")
+
+
+def report(scores: dict, args: CandidateArgs, wall_s: float) -> str:
+    """candidates.md: one row per tile kind."""
+    lines = [f"# The FDM's candidates against the pushed-clone oracle ({args.world}, seed {args.seed})", "",
+             f"`{args.episodes}` episodes of the fdm row of run `{args.run}`; every {args.every}. planning event "
+             f"probed with {args.candidates} random candidates and the executed plan, {args.clones} clones each "
+             f"pushed by {args.perturbation:g} m/s ({wall_s:.0f} s).{_step_gap(scores['all'])}", "",
+             "| tiles | events | oracle risky (%) | FDM risky (%) | F1 | precision | recall | false alarms (%) | "
+             "AP | terminal gap, safe (m) | plan fails (%) | blocked (%) | no safe candidate (%) | "
+             "better safe candidate (%) |", "|---" * 14 + "|"]
+    for label, s in scores.items():
+        if not s["events"]:
+            continue
+        gap = "-" if s["terminal_gap_m"] is None else f"{s['terminal_gap_m']['mean']:.2f}"
+        ap = "-" if s["average_precision"] is None else f"{s['average_precision']:.2f}"
+        f1, precision, recall = ("-" if s[k] is None else f"{s[k]:.2f}" for k in ("f1", "precision", "recall"))
+        lines.append(f"| {label} | {s['events']} | {_pct(s['oracle_risky_share'])} | {_pct(s['fdm_risky_share'])} | "
+                     f"{f1} | {precision} | {recall} | {_pct(s['false_alarm_rate'])} | {ap} | {gap} | "
+                     f"{_pct(s['plan_fails'])} | {_pct(s['blocked'])} | {_pct(s['no_safe_candidate'])} | "
+                     f"{_pct(s['better_safe_candidate'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(args: CandidateArgs) -> dict:
+    started = time.perf_counter()
+    probes = probe_candidates(args)
+    scores = score_by_kind(probes)
+    wall_s = time.perf_counter() - started
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_probes(out / "probes.npz", probes)
+    result = {"args": {k: str(v) if isinstance(v, pathlib.Path) else v for k, v in dataclasses.asdict(args).items()},
+              "wall_s": round(wall_s, 1), "scores": scores}
+    write_json_atomic(out / "candidates.json", result)
+    write_bytes_atomic(out / "candidates.md", report(scores, args, wall_s).encode())
+    print(report(scores, args, wall_s))
+    return result
+
+
+if __name__ == "__main__":
+    main(tyro.cli(CandidateArgs))
