@@ -123,6 +123,25 @@ def test_resume_continues_as_if_uninterrupted(small_run, tmp_path):
     assert epochs == [1, 2, 3]
 
 
+def test_fine_tuning_starts_from_the_init_runs_weights_and_normaliser(small_run, tmp_path):
+    run_dir, _ = small_run
+    base = runs.load_model(run_dir)
+    other = half_command_windows(128, seed=5)  # other windows: a normaliser fitted on them would differ
+    cfg = TrainConfig(epochs=1, batch_size=64, progress=False,
+                      optim=OptimConfig(learning_rate=1e-8, min_learning_rate=1e-10))
+    args = ("fdm", SMALL, FDMLossConfig(), cfg, other, np.arange(len(other)), other, np.arange(64))
+    fit(*args, tmp_path / "tuned", init=run_dir)
+    tuned = runs.load_model(tmp_path / "tuned")
+    jax.tree.map(np.testing.assert_array_equal, tuned.normalizer, base.normalizer)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, atol=1e-6), tuned.variables, base.variables)
+    assert runs.read_run_meta(tmp_path / "tuned")["init"] == str(run_dir)
+    fresh = fit(*args, tmp_path / "fresh")
+    assert fresh["best_val_loss"] > 1.5 * runs.read_history(tmp_path / "tuned")[-1]["val_loss"]
+    with pytest.raises(runs.CheckpointError, match="--init .* model config"):
+        fit("fdm", FDMConfig(), *args[2:], tmp_path / "bigger", init=run_dir)
+    assert not (tmp_path / "bigger").exists(), "refused before anything is written"
+
+
 def test_an_existing_run_is_not_overwritten(small_run):
     run_dir, _ = small_run
     with pytest.raises(runs.CheckpointError, match="--resume to continue it, --overwrite"):
@@ -311,6 +330,8 @@ def test_train_cli_needs_data_or_rounds(tmp_path):
 
     with pytest.raises(ValueError, match="--data"):
         train_main(TrainArgs(out=tmp_path / "run"))
+    with pytest.raises(ValueError, match="--init fine-tunes on collected windows"):
+        train_main(TrainArgs(out=tmp_path / "run", rounds=2, init=tmp_path / "base"))
 
 
 def test_occlusion_hides_what_lies_behind_a_wall():

@@ -97,6 +97,9 @@ class TrainArgs:
     starts afresh)."""
     overwrite: bool = False
     """Replace the run in --out (with --rounds, its collections too), once the inputs are checked."""
+    init: pathlib.Path | None = None
+    """Fine-tune: start from the best weights and input normaliser of this training run (the same model
+    and inputs) instead of a fresh initialisation; with --data only."""
     tensorboard: pathlib.Path | None = None
     """Also write the per-epoch scalars (losses, validation error, F1, learning rate) as TensorBoard
     events to this directory."""
@@ -197,7 +200,7 @@ def _train_on_data(args: TrainArgs, family, model_config, on_epoch) -> dict:
                args.out, resume=args.resume, overwrite=args.overwrite,
                data_id={"data": _resolved(args.data), "val": _resolved(args.val), "val_fraction": args.val_fraction,
                         "max_windows": args.max_windows},
-               on_epoch=on_epoch)
+               on_epoch=on_epoch, init=args.init)
 
 
 def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int, on_epoch) -> dict:
@@ -250,6 +253,8 @@ def train_main(args: TrainArgs) -> dict:
         raise ValueError(f"--rounds must be >= 0, got {rounds}")
     if bool(rounds) == bool(args.data):
         raise ValueError("give either --data DIR (train on collected windows) or --rounds R (collect and train)")
+    if rounds and args.init is not None:
+        raise ValueError("--init fine-tunes on collected windows: give it with --data, not --rounds")
     if args.resume and args.overwrite:
         raise ValueError("--resume continues the run in --out and --overwrite replaces it: give one of them")
     finished = pathlib.Path(args.out) / "metrics.json"

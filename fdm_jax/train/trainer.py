@@ -214,6 +214,7 @@ def fit(
     overwrite: bool = False,
     data_id: dict | None = None,
     on_epoch: Callable[[dict], None] | None = None,
+    init: pathlib.Path | None = None,
 ) -> dict:
     """Trains until `cfg.epochs` epochs are done in `run_dir` (a resumed run continues from its last epoch).
 
@@ -228,6 +229,10 @@ def fit(
       data_id: what identifies the data (e.g. the collection paths), stored in run.json; resuming with
         other data is refused.
       on_epoch: called with each epoch's metrics line once it is logged (e.g. a TensorBoard writer).
+      init: fine-tuning: a run whose best weights and input normaliser this run starts from (a fresh
+        optimiser and schedule), instead of a new initialisation and a normaliser fitted on train_data.
+        Its family, platform, model config and input shapes must be this run's. A resumed run continues
+        from its own last checkpoint.
 
     Returns:
       summary: run_dir, epochs, best_epoch, best_val_loss, last (the last epoch's metrics line), num_params.
@@ -253,12 +258,15 @@ def fit(
     module = family.model.build(model_config, shapes)
     optimizer = make_optimizer(cfg.optim)
     plateau = make_plateau(cfg.optim)
-    meta = {**_run_meta(family, model_config, loss_config, cfg, platform, shapes), "data": data_id}
+    meta = {**_run_meta(family, model_config, loss_config, cfg, platform, shapes), "data": data_id,
+            "init": None if init is None else str(init)}
     init_key, step_key = jax.random.split(jax.random.key(cfg.seed))
 
     if resume and overwrite:
         raise ValueError("--resume continues the run in --out and --overwrite replaces it: give one of them")
     resume = resume and (run_dir / runs.RUN_FILE).exists()
+    warm = None if init is None or resume else warm_start(init, family, model_config, platform, shapes, optimizer,
+                                                           plateau)
     if resume:
         _check_resumable(runs.read_run_meta(run_dir), meta, run_dir)
         template = initial_state(family, module, runs.example_windows(shapes), optimizer, plateau, init_key, abstract=True)
@@ -270,8 +278,11 @@ def fit(
                                        "to replace it, or use a new --out")
         ckpt.clear_run(run_dir)  # a replaced run, or what a run stopped in its first epoch left
         run_dir.mkdir(parents=True, exist_ok=True)
-        normalizer = family.fit_normalizer(train_data, train_indices)
-        state = initial_state(family, module, probe, optimizer, plateau, init_key)
+        if warm is None:
+            normalizer = family.fit_normalizer(train_data, train_indices)
+            state = initial_state(family, module, probe, optimizer, plateau, init_key)
+        else:
+            state, normalizer = warm
         progress = {"epoch": 0, "best_epoch": None, "best_val_loss": None}
 
     train_step = make_train_step(family, module, loss_config, optimizer, cfg.augment)
@@ -354,6 +365,26 @@ def initial_state(family, module, windows, optimizer, plateau, key, abstract: bo
         )
 
     return jax.eval_shape(build) if abstract else jax.jit(build)()
+
+
+def warm_start(init: pathlib.Path, family, model_config, platform: str, shapes: dict, optimizer,
+               plateau) -> tuple[TrainState, Any]:
+    """(state, normaliser) of a run fine-tuned from the run `init`: its best variables and input
+    normaliser, a fresh optimiser and plateau schedule at step 0. Raises CheckpointError where `init`
+    holds another model than this run trains."""
+    trained = runs.load_model(init, platform=platform)
+    mine = {"family": family.name, "model config": runs.config_to_dict(model_config), "input shapes": shapes}
+    theirs = {"family": trained.family.name, "model config": runs.config_to_dict(trained.config),
+              "input shapes": trained.input_shapes}
+    for what in mine:
+        if mine[what] != theirs[what]:
+            raise runs.CheckpointError(
+                f"--init {init}: its {what} is {theirs[what]!r}, this run's is {mine[what]!r}; fine-tune with "
+                "the same --model and --ablation on windows of the same layout")
+    params = trained.variables["params"]
+    state = TrainState(variables=trained.variables, opt_state=optimizer.init(params),
+                       plateau_state=plateau.init(params), step=jnp.zeros((), jnp.int32))
+    return state, trained.normalizer
 
 
 def _train_epoch(train_step, state, normalizer, dataset, indices, batch_size, rng, key, family, epoch, progress):
