@@ -96,7 +96,8 @@ class Probes:
 
     label [P] tile kind; time_s [P]; goal [P, 2] robot frame m; executed_xy [P, 2] where the robot really
     was one command step (0.5 s) after the event, robot frame at the event (NaN where the loop replanned
-    within the step or the records end sooner); fdm_pose, oracle_pose [P, C+1, T, 4] robot frame at the
+    within the step or the records end sooner); commands [P, C+1, T, 3] the probed command sequences
+    (vx, vy, yaw rate per 0.5 s step); fdm_pose, oracle_pose [P, C+1, T, 4] robot frame at the
     event (the oracle's: its clones' mean); fdm_failure [P, C+1, T] probabilities; oracle_failure
     [P, C+1, T] the share of clones failed by each step; threshold: the planner's risk threshold."""
 
@@ -104,6 +105,7 @@ class Probes:
     time_s: np.ndarray
     goal: np.ndarray
     executed_xy: np.ndarray
+    commands: np.ndarray
     fdm_pose: np.ndarray
     fdm_failure: np.ndarray
     oracle_pose: np.ndarray
@@ -176,10 +178,11 @@ def probe_candidates(args: CandidateArgs, cfg: BenchmarkConfig = BenchmarkConfig
             fdm_failure.append(np.asarray(failure))
             goals.append(np.asarray(observe.goal_in_robot_frame(jnp.asarray(bench.goals[lo + i]), record)))
             executed.append(executed_step(result.records, i, e * loop.replan_ticks, loop.replan_ticks, record))
-        oracle_pose, oracle_failure = simulate_in_chunks(oracle, recorder, pairs, np.stack(commands), args.chunk)
+        commands = np.stack(commands)
+        oracle_pose, oracle_failure = simulate_in_chunks(oracle, recorder, pairs, commands, args.chunk)
         labels = [tile_label(bench.tiles.kind[lo + i], bench.tiles.param[lo + i]) for _, i in pairs]
         parts.append(Probes(np.array(labels), np.array([e * loop.replan_ticks * CONTROL_DT for e, _ in pairs]),
-                            np.stack(goals), np.stack(executed), np.stack(fdm_pose), np.stack(fdm_failure), oracle_pose, oracle_failure,
+                            np.stack(goals), np.stack(executed), commands, np.stack(fdm_pose), np.stack(fdm_failure), oracle_pose, oracle_failure,
                             mppi_cfg.rewards.risk_threshold))
     return Probes(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Probes)
                     if f.name != "threshold"), threshold=parts[0].threshold)

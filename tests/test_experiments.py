@@ -145,7 +145,7 @@ def _probes(candidates_module, fdm_failure, oracle_failure, terminal_xy, labels)
     fdm_pose[..., -1, 1] += 0.3
     p = len(labels)
     return candidates_module.Probes(np.array(labels), np.zeros(p), np.tile([4.0, 0.0], (p, 1)),
-                                    np.full((p, 2), np.nan), fdm_pose, np.asarray(fdm_failure, float),
+                                    np.full((p, 2), np.nan), np.zeros(oracle_pose.shape[:-1] + (3,)), fdm_pose, np.asarray(fdm_failure, float),
                                     oracle_pose, np.asarray(oracle_failure, float), 0.5)
 
 
@@ -186,6 +186,7 @@ def test_candidates_probe_the_planner_against_the_oracle(tmp_path):
     p = len(probes.label)
     assert p == 4 and probes.time_s.tolist() == [0.0, 1.0] * 2  # events 0 and 2 of both episodes
     assert probes.fdm_pose.shape == probes.oracle_pose.shape == (p, 5, 10, 4)
+    assert probes.commands.shape == (p, 5, 10, 3)
     shares = probes.oracle_failure
     assert set(np.unique(shares)) <= {0.0, 0.5, 1.0} and (np.diff(shares, axis=-1) >= 0).all()
     assert ((0 <= probes.fdm_failure) & (probes.fdm_failure <= 1)).all()
