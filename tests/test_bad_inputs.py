@@ -44,6 +44,7 @@ ROWS = [
     (COLLECT + ["--out", "{d}/x", "--seconds", "inf"], 2, "--seconds must be positive and finite, got inf"),
     (COLLECT + ["--out", "{d}/x", "--planner-share", "1.5"], 2, "--planner-share must be in [0, 1]"),
     (COLLECT + ["--out", "{d}/x", "--planner-share", "0.5"], 2, "needs --planner-run"),
+    (COLLECT + ["--out", "{d}/x", "--planner-explore", "-0.1"], 2, "--planner-explore must be a probability"),
     (COLLECT + ["--out", "{d}/x", "--platform", "hexapod"], 2, "invalid choice 'hexapod'"),
     (COLLECT + ["--out", "{d}/x", "--world", "mars"], 2, "mars"),
     (COLLECT + ["--out", "{d}/x", "--backend", "gpu"], 2, "gpu"),

@@ -94,6 +94,23 @@ def test_mppi_converges_to_the_optimum_of_a_quadratic():
     assert float(last.weights.sum()) == pytest.approx(1.0, rel=1e-5)
 
 
+def test_exploring_executes_a_random_candidate_that_often():
+    cfg = MPPIConfig(population=64, iterations=1, explore=0.3)
+
+    def evaluate(commands):
+        return -jnp.sum(commands ** 2, axis=(1, 2)), ()
+
+    @jax.jit
+    def explored(key):
+        plan, last = optimize(evaluate, jnp.zeros((10, 3)), key, cfg)
+        best = last.commands[jnp.argmax(last.reward)]
+        return ~jnp.all(plan == best), jnp.any(jnp.all(plan == last.commands, axis=(1, 2)))
+
+    away, among = jax.vmap(explored)(jax.random.split(jax.random.key(0), 400))
+    assert bool(among.all()), "an explored plan is one of the candidates"
+    assert 0.22 < float(away.mean()) < 0.38  # 0.3, less the draws that hit the best one (1 in 64)
+
+
 @pytest.fixture(scope="module")
 def const_vel_planner():
     return make_planner(constant_velocity_model(), SMALL)
@@ -327,6 +344,7 @@ def test_a_model_breaking_the_protocol_is_named():
         ({"time_correlation": 1.0}, "time_correlation"),
         ({"command_low": (1.5, 0.0, 0.0)}, "range"),
         ({"temperature": 0.0}, "temperature"),
+        ({"explore": 1.5}, "explore"),
     ],
 )
 def test_bad_planner_config_is_rejected(overrides, field):

@@ -390,8 +390,8 @@ def test_planner_driven_collection_uses_the_current_model(tmp_path):
     out = tmp_path / "mixed"
     meta = collect_main(CollectArgs(platform="quadruped", world="plane", out=out, envs=4, seconds=6.0,
                                     batch_envs=4, backend="mujoco", planner_share=0.5, planner_run=run,
-                                    progress=False), rollout_for=collection_rollout)
-    assert meta["planner_share"] == 0.5 and len(open_dataset(out)) >= 0
+                                    planner_explore=0.2, progress=False), rollout_for=collection_rollout)
+    assert meta["planner_share"] == 0.5 and meta["planner_explore"] == 0.2 and len(open_dataset(out)) >= 0
     commands = np.asarray(open_store(out)["trajectories"]["command"])  # [envs, T, 3]
     random_envs, planned_envs = commands[:2], commands[2:]
     # The planner's commands stay in its own ranges and are held for one 0.5 s prediction step each.

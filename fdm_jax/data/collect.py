@@ -96,6 +96,9 @@ class CollectArgs:
     planner_population: int = 128
     """Candidates per planning call of planner-driven envs, one MPPI iteration (the benchmark plans with 512
     x 2: data needs plausible plans towards goals, at a quarter of the cost or less)."""
+    planner_explore: float = 0.0
+    """Probability that a planner-driven env executes a random candidate of its planning call instead of
+    the plan (`MPPIConfig.explore`): the candidates its model rates risky get labelled too."""
     respawn: bool = True
     """Restart an env that failed or left the world at a new spawn point (a new episode in its slot);
     --no-respawn keeps it frozen to the end of its batch."""
@@ -129,6 +132,8 @@ def resolve_args(args: CollectArgs) -> CollectArgs:
         raise ValueError(f"--planner-population must be at least 2, got {args.planner_population}")
     if not 0.0 <= args.planner_share <= 1.0:
         raise ValueError(f"--planner-share must be in [0, 1], got {args.planner_share}")
+    if not 0.0 <= args.planner_explore <= 1.0:
+        raise ValueError(f"--planner-explore must be a probability in [0, 1], got {args.planner_explore}")
     if args.planner_share > 0 and args.planner_run is None:
         raise ValueError("--planner-share > 0 needs --planner-run RUN_DIR (the model the planner plans with)")
     if not 0 <= args.windows_per_env_s < float("inf"):

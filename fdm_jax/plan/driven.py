@@ -72,7 +72,8 @@ def collection_rollout(args: collect.CollectArgs, world: World) -> collect.Simul
         return random_commands
     model = planning_model(load_model(args.planner_run, which="last", platform=args.platform))
     mppi_cfg = dataclasses.replace(mppi.MPPIConfig.for_platform(args.platform),
-                                   population=args.planner_population, iterations=1)
+                                   population=args.planner_population, iterations=1,
+                                   explore=args.planner_explore)
 
     def mixed(platform, world, backend, key, n_envs, seconds, progress=None):
         n_planned = int(round(args.planner_share * n_envs))

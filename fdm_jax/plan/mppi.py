@@ -44,6 +44,9 @@ class MPPIConfig:
       weighted mean); its first command is returned and it is the next call's warm start.
     shared_encoding: encode the observation once for all candidates (True) or once per candidate (False,
       the naive rollout, kept to measure what the sharing saves).
+    explore: probability that a call executes a candidate of its last iteration drawn uniformly instead of
+      its plan (0, the benchmark's: never). For planner-driven data: a planner only executes what its
+      model rates safe, so the candidates the model wrongly rates risky would never be labelled.
     rewards: the reward's weights and thresholds.
     """
 
@@ -58,6 +61,7 @@ class MPPIConfig:
     temperature: float = 1.0
     execute: str = "best"
     shared_encoding: bool = True
+    explore: float = 0.0
     rewards: RewardConfig = RewardConfig()
 
     def __post_init__(self):
@@ -76,6 +80,8 @@ class MPPIConfig:
             raise ValueError(f"MPPIConfig.time_correlation = {self.time_correlation}: must lie in [0, 1)")
         if self.temperature <= 0:
             raise ValueError(f"MPPIConfig.temperature = {self.temperature}: must be positive")
+        if not 0.0 <= self.explore <= 1.0:
+            raise ValueError(f"MPPIConfig.explore = {self.explore}: a probability in [0, 1]")
         if self.execute not in EXECUTE_CHOICES:
             raise ValueError(f"MPPIConfig.execute = {self.execute!r}: choose one of {EXECUTE_CHOICES}")
         if self.population <= self.rewards.neighbours:
@@ -206,12 +212,19 @@ def optimize(
         best_commands = jnp.where(improved, commands[top], best_commands)
         return (new_mean, best_reward, best_commands), Population(commands, reward, weights, aux)
 
+    if cfg.explore:
+        # Split only when exploring, so that every other planner draws the same candidates as before.
+        key, explore_key = jax.random.split(key)
     init = (mean, jnp.array(-jnp.inf, mean.dtype), mean)
     (final_mean, _, best_commands), populations = jax.lax.scan(
         iteration, init, jax.random.split(key, cfg.iterations)
     )
     last = jax.tree_util.tree_map(lambda x: x[-1], populations)
     plan = best_commands if cfg.execute == "best" else final_mean
+    if cfg.explore:
+        coin_key, pick_key = jax.random.split(explore_key)
+        drawn = last.commands[jax.random.randint(pick_key, (), 0, last.commands.shape[0])]
+        plan = jnp.where(jax.random.uniform(coin_key) < cfg.explore, drawn, plan)
     return plan, last
 
 
