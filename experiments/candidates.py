@@ -145,6 +145,9 @@ def probe_candidates(args: CandidateArgs, cfg: BenchmarkConfig = BenchmarkConfig
     """Runs the fdm row and probes its planning events (module docstring)."""
     bench = setup_benchmark(navigate_args(args), cfg)
     model, mppi_cfg = bench.planner.model, bench.rows[ROW]
+    if args.candidates > mppi_cfg.population:
+        raise ValueError(f"--candidates {args.candidates}: the planner samples only {mppi_cfg.population} per "
+                         "iteration; probe that many or fewer")
     recorder = TruthRecorder()
     loop = ClosedLoop(bench.sim, planning_policy(model, mppi_cfg), bench.replan_ticks, on_decide=recorder)
     oracle = SimulatorOracle(bench.sim, args.perturbation, args.seed, args.clones)
@@ -181,8 +184,9 @@ def probe_candidates(args: CandidateArgs, cfg: BenchmarkConfig = BenchmarkConfig
         commands = np.stack(commands)
         oracle_pose, oracle_failure = simulate_in_chunks(oracle, recorder, pairs, commands, args.chunk)
         labels = [tile_label(bench.tiles.kind[lo + i], bench.tiles.param[lo + i]) for _, i in pairs]
-        parts.append(Probes(np.array(labels), np.array([e * loop.replan_ticks * CONTROL_DT for e, _ in pairs]),
-                            np.stack(goals), np.stack(executed), commands, np.stack(fdm_pose), np.stack(fdm_failure), oracle_pose, oracle_failure,
+        times = np.array([e * loop.replan_ticks * CONTROL_DT for e, _ in pairs])
+        parts.append(Probes(np.array(labels), times, np.stack(goals), np.stack(executed), commands,
+                            np.stack(fdm_pose), np.stack(fdm_failure), oracle_pose, oracle_failure,
                             mppi_cfg.rewards.risk_threshold))
     return Probes(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Probes)
                     if f.name != "threshold"), threshold=parts[0].threshold)

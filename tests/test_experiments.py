@@ -3,6 +3,7 @@ report's scale line, intervals and the stage timings; rerunning continues instea
 copies the reports and a loadable model. The navigation rows per scale, navigation pooled over tile sets,
 and the straight stair walks."""
 
+import dataclasses
 import importlib.util
 import json
 import pathlib
@@ -144,8 +145,9 @@ def _probes(candidates_module, fdm_failure, oracle_failure, terminal_xy, labels)
     fdm_pose = oracle_pose.copy()
     fdm_pose[..., -1, 1] += 0.3
     p = len(labels)
+    commands = np.zeros(oracle_pose.shape[:-1] + (3,))
     return candidates_module.Probes(np.array(labels), np.zeros(p), np.tile([4.0, 0.0], (p, 1)),
-                                    np.full((p, 2), np.nan), np.zeros(oracle_pose.shape[:-1] + (3,)), fdm_pose, np.asarray(fdm_failure, float),
+                                    np.full((p, 2), np.nan), commands, fdm_pose, np.asarray(fdm_failure, float),
                                     oracle_pose, np.asarray(oracle_failure, float), 0.5)
 
 
@@ -197,3 +199,5 @@ def test_candidates_probe_the_planner_against_the_oracle(tmp_path):
     assert candidates.score(again) == candidates.score(probes)
     with pytest.raises(ValueError, match="--perturbation"):
         candidates.CandidateArgs(run=ROOT, out=ROOT, perturbation=0.0)
+    with pytest.raises(ValueError, match="--candidates 600: the planner samples only 512"):
+        candidates.probe_candidates(dataclasses.replace(args, candidates=600))
