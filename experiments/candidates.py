@@ -35,7 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from fdm_jax.eval.metrics import calibration, f1_optimal_threshold, precision_recall_curve, window_failure_score
+from fdm_jax.eval.metrics import (calibration, f1_optimal_threshold, position_errors, precision_recall_curve,
+                                  predicted_failing, window_failure_score)
 from fdm_jax.geometry import pose_in_frame
 from fdm_jax.io import write_bytes_atomic, write_json_atomic
 from fdm_jax.plan import mppi, observe
@@ -44,11 +45,9 @@ from fdm_jax.plan.closed_loop import ClosedLoop, history_at, planning_policy
 from fdm_jax.plan.episodes import BenchmarkConfig, run_episodes
 from fdm_jax.plan.navigate import NavigateArgs, setup_benchmark, tile_label
 from fdm_jax.plan.oracle import SimulatorOracle
-from fdm_jax.plan.rewards import pose_cost, risk_cost
 from fdm_jax.sim.env import CONTROL_DT
 from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS
 from fdm_jax.stats import failure_scores
-from fdm_jax.terrain.worlds import NAV_KINDS
 
 ROW = "fdm"
 ORACLE_RISK_THRESHOLD = 0.5  # the oracle planner's own: a candidate is risky where most clones fail
@@ -81,8 +80,6 @@ class CandidateArgs:
     """Probed events the oracle simulates at once."""
 
     def __post_init__(self):
-        if self.world not in NAV_KINDS:
-            raise ValueError(f"--world {self.world!r}: one of {', '.join(NAV_KINDS)}")
         for name in ("every", "candidates", "clones", "chunk"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name} must be a positive integer, got {getattr(self, name)}")
@@ -232,27 +229,18 @@ def read_probes(path: pathlib.Path) -> Probes:
                          for f in dataclasses.fields(Probes)})
 
 
-def risky(failure: np.ndarray, threshold: float) -> np.ndarray:
-    """[..., K, T] -> [..., K] bool: the planner's risk rule (`rewards.risk_cost`) at `threshold`."""
-    cfg = mppi.MPPIConfig().rewards
-    return np.asarray(risk_cost(jnp.asarray(failure), dataclasses.replace(cfg, risk_threshold=threshold))) > 0
-
-
 def score(probes: Probes) -> dict:
     """Candidate- and decision-level scores of probed events (module docstring)."""
-    n = len(probes.label)
-    if n == 0:
-        return {"events": 0}
-    fdm_risky = risky(probes.fdm_failure, probes.threshold)
-    oracle_risky = risky(probes.oracle_failure, ORACLE_RISK_THRESHOLD)
+    # Both flagged by the planner's risk rule (`rewards.risk_cost`, all steps): some step above the threshold.
+    fdm_risky = predicted_failing(probes.fdm_failure, probes.threshold)
+    oracle_risky = predicted_failing(probes.oracle_failure, ORACLE_RISK_THRESHOLD)
     # Candidates: the random ones only (index 0, the executed plan, is what MPPI picked, not a sample).
     flags, truth = fdm_risky[:, 1:].ravel(), oracle_risky[:, 1:].ravel()
     fdm_score = window_failure_score(probes.fdm_failure[:, 1:].reshape(-1, probes.fdm_failure.shape[-1]))
     safe = (probes.oracle_failure[:, 1:, -1] == 0).ravel()
-    gap = np.linalg.norm(probes.fdm_pose[:, 1:, -1, :2] - probes.oracle_pose[:, 1:, -1, :2], axis=-1).ravel()
+    gap = position_errors(probes.fdm_pose[:, 1:, -1], probes.oracle_pose[:, 1:, -1]).ravel()
     # Decisions: where the oracle's terminal goal distance of safe candidates beats the executed plan's.
-    distance = np.asarray(pose_cost(jnp.asarray(probes.oracle_pose[..., -1, :2]), jnp.asarray(probes.goal)[:, None],
-                                    dataclasses.replace(mppi.MPPIConfig().rewards, pose_weight=1.0, pull_factor=1.0)))
+    distance = np.linalg.norm(probes.oracle_pose[..., -1, :2] - probes.goal[:, None], axis=-1)
     best_safe = np.where(oracle_risky[:, 1:], np.inf, distance[:, 1:]).min(axis=1)
     plan_safe = ~oracle_risky[:, 0]
     candidates = failure_scores(flags, truth)
@@ -260,7 +248,7 @@ def score(probes: Probes) -> dict:
     step_gap = np.linalg.norm(probes.oracle_pose[:, 0, 0, :2] - probes.executed_xy, axis=-1)
     step_gap = step_gap[np.isfinite(step_gap)]
     return {
-        "events": n,
+        "events": len(probes.label),
         "candidates": int(flags.size),
         "oracle_risky_share": float(truth.mean()),
         "fdm_risky_share": float(flags.mean()),
@@ -308,8 +296,6 @@ def report(scores: dict, args: CandidateArgs, wall_s: float) -> str:
              "AP | terminal gap, safe (m) | plan fails (%) | blocked (%) | no safe candidate (%) | "
              "better safe candidate (%) |", "|---" * 14 + "|"]
     for label, s in scores.items():
-        if not s["events"]:
-            continue
         gap = "-" if s["terminal_gap_m"] is None else f"{s['terminal_gap_m']['mean']:.2f}"
         ap = "-" if s["average_precision"] is None else f"{s['average_precision']:.2f}"
         f1, precision, recall = ("-" if s[k] is None else f"{s[k]:.2f}" for k in ("f1", "precision", "recall"))
@@ -331,8 +317,9 @@ def main(args: CandidateArgs) -> dict:
     result = {"args": {k: str(v) if isinstance(v, pathlib.Path) else v for k, v in dataclasses.asdict(args).items()},
               "wall_s": round(wall_s, 1), "scores": scores}
     write_json_atomic(out / "candidates.json", result)
-    write_bytes_atomic(out / "candidates.md", report(scores, args, wall_s).encode())
-    print(report(scores, args, wall_s))
+    markdown = report(scores, args, wall_s)
+    write_bytes_atomic(out / "candidates.md", markdown.encode())
+    print(markdown)
     return result
 
 
