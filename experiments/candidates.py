@@ -20,12 +20,23 @@ position lies from the clones' mean on candidates no clone failed. Per event, th
 - the executed plan fails under the oracle (the road to a failure);
 - the FDM flags every probed candidate risky while the oracle finds one safe (the road to a time-out).
 Everything is also given per tile kind (stairs and ramps binned by size). Writes OUT/candidates.json,
-OUT/candidates.md and the probes themselves, OUT/probes.npz.
+OUT/candidates.md and the probes themselves, OUT/probes.npz (with every event's observation).
+
+Two uses of saved probes:
+- `--probes DIR` forecasts the probes an earlier call wrote to DIR with another model (`--run`), without
+  simulating: every model is scored on the same candidates and the same oracle verdicts, which tells
+  models apart with far less noise than navigation episodes do (the states are those the earlier call's
+  planner led its robots into).
+- `--windows DIR` (with `--clones 1`) also writes every probed candidate as a training window: the
+  event's observation, the candidate's commands and what the simulator did with them. Training on them
+  labels the commands a planner weighs from the states it leads its robots into, which random-command and
+  planner-driven collection never do (the executed commands of a replanning robot are no one candidate).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import pathlib
 import time
@@ -35,6 +46,9 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
+from fdm_jax.data.collect import package_versions
+from fdm_jax.data.storage import read_json, write_collection
+from fdm_jax.data.windows import WindowConfig
 from fdm_jax.eval.metrics import (calibration, f1_optimal_threshold, position_errors, precision_recall_curve,
                                   predicted_failing, window_failure_score)
 from fdm_jax.geometry import pose_in_frame
@@ -43,7 +57,8 @@ from fdm_jax.plan import mppi, observe
 from fdm_jax.plan.api import select_inputs
 from fdm_jax.plan.closed_loop import ClosedLoop, history_at, planning_policy
 from fdm_jax.plan.episodes import BenchmarkConfig, run_episodes
-from fdm_jax.plan.navigate import NavigateArgs, setup_benchmark, tile_label
+from fdm_jax.plan.navigate import NavigateArgs, benchmark_world, setup_benchmark, tile_label
+from fdm_jax.plan.planners import planner_platform
 from fdm_jax.plan.oracle import SimulatorOracle
 from fdm_jax.sim.env import CONTROL_DT
 from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS
@@ -78,6 +93,12 @@ class CandidateArgs:
     """The oracle's pushed clones per candidate and their push, m/s (`navigate --oracle-*`)."""
     chunk: int = 8
     """Probed events the oracle simulates at once."""
+    probes: pathlib.Path | None = None
+    """An earlier call's --out: forecast its probes again with --run's model instead of probing anew (no
+    simulation; world, seed, episodes and the probing settings are that call's, from its candidates.json)."""
+    windows: pathlib.Path | None = None
+    """Also write every probed candidate as a training window to this collection directory (needs --clones
+    1: a window is one simulated outcome)."""
 
     def __post_init__(self):
         for name in ("every", "candidates", "clones", "chunk"):
@@ -85,6 +106,11 @@ class CandidateArgs:
                 raise ValueError(f"--{name} must be a positive integer, got {getattr(self, name)}")
         if not self.perturbation > 0.0:
             raise ValueError(f"--perturbation must be > 0 m/s (exact clones all do the same), got {self.perturbation}")
+        if self.probes is not None and pathlib.Path(self.probes).resolve() == pathlib.Path(self.out).resolve():
+            raise ValueError(f"--out {self.out} is --probes: write the new forecasts elsewhere, the probes stay")
+        if self.windows is not None and self.clones != 1:
+            raise ValueError(f"--windows needs --clones 1 (a window is one simulated outcome; the probes of "
+                             f"{self.clones} clones hold their mean), got --clones {self.clones}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,7 +122,10 @@ class Probes:
     within the step or the records end sooner); commands [P, C+1, T, 3] the probed command sequences
     (vx, vy, yaw rate per 0.5 s step); fdm_pose, oracle_pose [P, C+1, T, 4] robot frame at the
     event (the oracle's: its clones' mean); fdm_failure [P, C+1, T] probabilities; oracle_failure
-    [P, C+1, T] the share of clones failed by each step; threshold: the planner's risk threshold."""
+    [P, C+1, T] the share of clones failed by each step; episode [P] the event's episode; pose_world [P, 3]
+    the robot's x, y, yaw at the event; observation: field -> [P, ...], the planner's observation at the
+    event (`observe.observation_from_history`), so any model can forecast the same candidates again
+    (`forecast_probes`); threshold: the planner's risk threshold."""
 
     label: np.ndarray
     time_s: np.ndarray
@@ -107,11 +136,17 @@ class Probes:
     fdm_failure: np.ndarray
     oracle_pose: np.ndarray
     oracle_failure: np.ndarray
+    episode: np.ndarray
+    pose_world: np.ndarray
+    observation: dict[str, np.ndarray]
     threshold: float
 
     def subset(self, mask: np.ndarray) -> "Probes":
-        return Probes(**{f.name: getattr(self, f.name) if f.name == "threshold" else getattr(self, f.name)[mask]
-                         for f in dataclasses.fields(self)})
+        return jax.tree.map(lambda x: x[mask], self)
+
+
+jax.tree_util.register_dataclass(Probes, data_fields=[f.name for f in dataclasses.fields(Probes)
+                                                      if f.name != "threshold"], meta_fields=["threshold"])
 
 
 def navigate_args(args: CandidateArgs) -> NavigateArgs:
@@ -151,11 +186,8 @@ def probe_candidates(args: CandidateArgs, cfg: BenchmarkConfig = BenchmarkConfig
     rng = np.random.default_rng(args.seed)
     grid = bench.sim.terrain.grid
 
-    @jax.jit
-    def forecast(history, commands):
-        inputs = select_inputs(model, observe.observation_from_history(history, grid, loop.obs_cfg), ())
-        return mppi.rollout(model, model.params, inputs, commands)
-
+    observe_fn = jax.jit(lambda history: observe.observation_from_history(history, grid, loop.obs_cfg))
+    forecast = jax.jit(functools.partial(forecast_one, model))
     parts = []
     for lo in range(0, args.episodes, args.batch_envs):
         hi = min(lo + args.batch_envs, args.episodes)
@@ -165,28 +197,92 @@ def probe_candidates(args: CandidateArgs, cfg: BenchmarkConfig = BenchmarkConfig
         end_tick = np.round(results.path_time / CONTROL_DT).astype(int)
         pairs = [(e, i) for i in range(hi - lo) for e in range(0, len(recorder.events), args.every)
                  if e * loop.replan_ticks < end_tick[i]]
-        commands, fdm_pose, fdm_failure, goals, executed = [], [], [], [], []
+        commands, fdm_pose, fdm_failure, goals, executed, poses, observations = [], [], [], [], [], [], []
         for e, i in pairs:
             _, info = loop.replay(model.params, result, bench.keys[lo:hi], i, e)
             pick = rng.choice(len(info.commands), args.candidates, replace=False)
             probed = np.concatenate([info.plan[None], info.commands[pick]])
             history = history_at(result.records, i, e * loop.replan_ticks, loop.obs_cfg)
-            pose, failure = forecast(history, jnp.asarray(probed))
+            observation = observe_fn(history)
+            pose, failure = forecast(observation, jnp.asarray(probed))
             record = jax.tree.map(lambda x: x[-1], history)
             commands.append(probed)
             fdm_pose.append(np.asarray(pose))
             fdm_failure.append(np.asarray(failure))
             goals.append(np.asarray(observe.goal_in_robot_frame(jnp.asarray(bench.goals[lo + i]), record)))
             executed.append(executed_step(result.records, i, e * loop.replan_ticks, loop.replan_ticks, record))
+            poses.append(np.append(np.asarray(record.pos_world[:2]), np.asarray(record.yaw)))
+            observations.append(jax.tree.map(np.asarray, observation))
         commands = np.stack(commands)
         oracle_pose, oracle_failure = simulate_in_chunks(oracle, recorder, pairs, commands, args.chunk)
         labels = [tile_label(bench.tiles.kind[lo + i], bench.tiles.param[lo + i]) for _, i in pairs]
         times = np.array([e * loop.replan_ticks * CONTROL_DT for e, _ in pairs])
         parts.append(Probes(np.array(labels), times, np.stack(goals), np.stack(executed), commands,
                             np.stack(fdm_pose), np.stack(fdm_failure), oracle_pose, oracle_failure,
+                            np.array([lo + i for _, i in pairs]), np.stack(poses).astype(np.float32),
+                            jax.tree.map(lambda *xs: np.stack(xs), *observations),
                             mppi_cfg.rewards.risk_threshold))
-    return Probes(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Probes)
-                    if f.name != "threshold"), threshold=parts[0].threshold)
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+
+
+def forecast_one(model, observation: dict, commands: jnp.ndarray):
+    """One event's forecast (pose [K, T, 4], failure [K, T]) of commands [K, T, 3] from its observation."""
+    return mppi.rollout(model, model.params, select_inputs(model, observation, ()), commands)
+
+
+# Settings of the earlier call that --probes takes over: the probes are its, whatever this call's flags say.
+PROBING_SETTINGS = ("world", "episodes", "batch_envs", "seed", "path_weight", "replan_ticks", "every",
+                    "candidates", "clones", "perturbation")
+
+
+def reforecast(args: CandidateArgs) -> tuple[CandidateArgs, Probes]:
+    """(args with the probing settings of the call that wrote args.probes, its probes forecast by args.run's
+    model under this call's threshold rule)."""
+    earlier = read_json(args.probes / "candidates.json")["args"]
+    args = dataclasses.replace(args, **{name: earlier[name] for name in PROBING_SETTINGS})
+    probes = read_probes(args.probes / "probes.npz")
+    if not probes.observation:
+        raise ValueError(f"{args.probes / 'probes.npz'} holds no observations (written by an older "
+                         "candidates.py), so no other model can forecast its candidates; probe again")
+    bench = setup_benchmark(navigate_args(args))
+    model = bench.planner.model
+    pose, failure = jax.jit(jax.vmap(functools.partial(forecast_one, model)))(
+        probes.observation, jnp.asarray(probes.commands))
+    return args, dataclasses.replace(probes, fdm_pose=np.asarray(pose), fdm_failure=np.asarray(failure),
+                                     threshold=bench.rows[ROW].rewards.risk_threshold)
+
+
+def candidate_windows(probes: Probes) -> dict[str, np.ndarray]:
+    """Every probed candidate as a training window ([P * (C + 1), ...], the fields `collect` writes): the
+    event's observation, the candidate's commands and the oracle's outcome of it (one clone: the pose it
+    reached after each step, frozen at its failure as the env freezes, and whether it had failed)."""
+    k = probes.commands.shape[1]
+
+    def per_candidate(x):
+        return np.repeat(x, k, axis=0)
+
+    def flat(x):
+        return x.reshape((-1,) + x.shape[2:])
+
+    return {**{name: per_candidate(value) for name, value in probes.observation.items()},
+            "commands": flat(probes.commands).astype(np.float32),
+            "future_pose": flat(probes.oracle_pose).astype(np.float32),
+            "future_failure": flat(probes.oracle_failure) > ORACLE_RISK_THRESHOLD,
+            "env_id": per_candidate(probes.episode).astype(np.int32),
+            "t0": per_candidate(np.round(probes.time_s / CONTROL_DT)).astype(np.int32),
+            "pose_world_t0": per_candidate(probes.pose_world).astype(np.float32)}
+
+
+def write_windows(args: CandidateArgs, probes: Probes) -> dict:
+    """args.windows: the probed candidates as a collection (`candidate_windows`) of the benchmark's world."""
+    world, _ = benchmark_world(args.world, args.seed, args.episodes)
+    windows = candidate_windows(probes)
+    metadata = {"source": "candidates", "platform": planner_platform("fdm", args.run), "world": args.world,
+                "seed": args.seed, "planner_run": str(args.run), "episodes": args.episodes, "every": args.every,
+                "candidates": args.candidates, "perturbation": args.perturbation, "dt": CONTROL_DT,
+                "history_stride": WindowConfig().history_stride, "window_config": dataclasses.asdict(WindowConfig()),
+                "proprio_dim": int(windows["history_proprio"].shape[-1]), "versions": package_versions()}
+    return write_collection(args.windows, world, windows, metadata)
 
 
 def executed_step(records: dict[str, np.ndarray], env: int, tick: int, replan_ticks: int, record) -> np.ndarray:
@@ -216,17 +312,29 @@ def simulate_in_chunks(oracle: SimulatorOracle, recorder: TruthRecorder, pairs, 
     return np.concatenate(poses), np.concatenate(failures)
 
 
+OBSERVATION_PREFIX = "observation."
+
+
 def write_probes(path: pathlib.Path, probes: Probes) -> None:
-    """The probes as .npz (one array per field), written atomically, to score again without simulating."""
+    """The probes as .npz (one array per field, the observation's as observation.NAME), written atomically,
+    to score again without simulating."""
+    arrays = {f.name: getattr(probes, f.name) for f in dataclasses.fields(Probes) if f.name != "observation"}
+    arrays.update({OBSERVATION_PREFIX + name: value for name, value in probes.observation.items()})
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, **dataclasses.asdict(probes))
+    np.savez_compressed(buffer, **arrays)
     write_bytes_atomic(path, buffer.getvalue())
 
 
 def read_probes(path: pathlib.Path) -> Probes:
     with np.load(path) as arrays:
-        return Probes(**{f.name: arrays[f.name] if f.name != "threshold" else float(arrays[f.name])
-                         for f in dataclasses.fields(Probes)})
+        missing = [f.name for f in dataclasses.fields(Probes) if f.name != "observation" and f.name not in arrays]
+        if missing:
+            raise ValueError(f"{path} lacks {missing}: it was written by an older candidates.py; probe again")
+        fields = {f.name: arrays[f.name] for f in dataclasses.fields(Probes) if f.name != "observation"}
+        fields["observation"] = {name[len(OBSERVATION_PREFIX):]: arrays[name] for name in arrays.files
+                                 if name.startswith(OBSERVATION_PREFIX)}
+        fields["threshold"] = float(fields["threshold"])
+        return Probes(**fields)
 
 
 def score(probes: Probes) -> dict:
@@ -306,9 +414,16 @@ def report(scores: dict, args: CandidateArgs, wall_s: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(args: CandidateArgs) -> dict:
+def main(args: CandidateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> dict:
     started = time.perf_counter()
-    probes = probe_candidates(args)
+    if args.windows is not None and pathlib.Path(args.windows).exists():
+        raise ValueError(f"--windows {args.windows} exists; name a new directory (or remove it)")
+    if args.probes is None:
+        probes = probe_candidates(args, cfg)
+    else:
+        args, probes = reforecast(args)
+    if args.windows is not None:
+        write_windows(args, probes)
     scores = score_by_kind(probes)
     wall_s = time.perf_counter() - started
     out = pathlib.Path(args.out)

@@ -148,7 +148,8 @@ def _probes(candidates_module, fdm_failure, oracle_failure, terminal_xy, labels)
     commands = np.zeros(oracle_pose.shape[:-1] + (3,))
     return candidates_module.Probes(np.array(labels), np.zeros(p), np.tile([4.0, 0.0], (p, 1)),
                                     np.full((p, 2), np.nan), commands, fdm_pose, np.asarray(fdm_failure, float),
-                                    oracle_pose, np.asarray(oracle_failure, float), 0.5)
+                                    oracle_pose, np.asarray(oracle_failure, float), np.arange(p),
+                                    np.zeros((p, 3)), {}, 0.5)
 
 
 def test_candidate_scores_worked_example():
@@ -197,7 +198,46 @@ def test_candidates_probe_the_planner_against_the_oracle(tmp_path):
     candidates.write_probes(tmp_path / "probes.npz", probes)
     again = candidates.read_probes(tmp_path / "probes.npz")
     assert candidates.score(again) == candidates.score(probes)
+    assert again.observation["height_scan"].shape == (p, 60, 46) and again.pose_world.shape == (p, 3)
     with pytest.raises(ValueError, match="--perturbation"):
         candidates.CandidateArgs(run=ROOT, out=ROOT, perturbation=0.0)
+    with pytest.raises(ValueError, match="--windows needs --clones 1"):
+        candidates.CandidateArgs(run=ROOT, out=ROOT, windows=tmp_path / "w")
     with pytest.raises(ValueError, match="--candidates 600: the planner samples only 512"):
         candidates.probe_candidates(dataclasses.replace(args, candidates=600))
+
+
+def test_candidates_forecast_again_and_become_training_windows(tmp_path):
+    candidates = load_experiment("candidates")
+    from fdm_jax.data import open_dataset
+    from fdm_jax.plan.episodes import BenchmarkConfig
+
+    args = candidates.CandidateArgs(run=ROOT / "experiments" / "results" / "medium" / "model",
+                                    out=tmp_path / "first", episodes=2, batch_envs=2, replan_ticks=25, every=2,
+                                    candidates=4, clones=1, chunk=2, windows=tmp_path / "windows")
+    first = candidates.main(args, BenchmarkConfig(timeout_s=2.0))
+    probes = candidates.read_probes(tmp_path / "first" / "probes.npz")
+    # The saved observations give the same forecasts the planning loop's histories gave.
+    again = candidates.main(dataclasses.replace(args, out=tmp_path / "again", probes=tmp_path / "first",
+                                                windows=None, every=99))
+    assert again["args"]["every"] == 2  # the probing settings are the earlier call's
+    forecast = candidates.read_probes(tmp_path / "again" / "probes.npz")
+    np.testing.assert_allclose(forecast.fdm_failure, probes.fdm_failure, atol=1e-5)
+    np.testing.assert_allclose(forecast.fdm_pose, probes.fdm_pose, atol=1e-4)
+    assert again["scores"]["all"]["oracle_risky_share"] == first["scores"]["all"]["oracle_risky_share"]
+    # Every probed candidate is one window: observation, commands, the single clone's outcome.
+    windows = open_dataset(tmp_path / "windows")
+    p, k = probes.commands.shape[:2]
+    assert len(windows) == p * k and windows.platform == "quadruped"
+    assert set(windows.fields) == {"t0", "env_id", "pose_world_t0", "commands", "future_pose", "future_failure",
+                                   "history_state", "history_proprio", "history_base_vel", "height_scan", "lidar"}
+    row = 1 * k + 3  # event 1, candidate 3
+    np.testing.assert_array_equal(windows.column("commands")[row], probes.commands[1, 3])
+    np.testing.assert_array_equal(windows.column("future_pose")[row], probes.oracle_pose[1, 3])
+    np.testing.assert_array_equal(windows.column("height_scan")[row], probes.observation["height_scan"][1])
+    assert windows.column("t0")[row] == 50 and windows.column("env_id")[row] == probes.episode[1]
+    np.testing.assert_array_equal(windows.column("future_failure"), probes.oracle_failure.reshape(p * k, -1) > 0.5)
+    with pytest.raises(ValueError, match="--windows .* exists"):
+        candidates.main(args)
+    with pytest.raises(ValueError, match="is --probes"):
+        candidates.CandidateArgs(run=ROOT, out=tmp_path / "first", probes=tmp_path / "first")

@@ -25,6 +25,7 @@ import pathlib
 import numpy as np
 import zarr
 
+from fdm_jax.io import write_json_atomic
 from fdm_jax.terrain.grid import World
 
 STORE_NAME = "collection.zarr"
@@ -95,6 +96,16 @@ def append_windows(root: zarr.Group, windows: dict[str, np.ndarray]) -> int:
                                    chunks=(WINDOW_CHUNK,) + values.shape[1:])
             group[name].append(values)
     return count_windows(root)
+
+
+def write_collection(out_dir: pathlib.Path, world: World, windows: dict[str, np.ndarray], metadata: dict) -> dict:
+    """A complete collection of windows (dict of [N, ...] arrays) made at once, without trajectories: the
+    store, then metadata.json (metadata, the window count, fields and integrity) written last, as `collect`
+    marks completion. Returns what metadata.json holds."""
+    root = create_store(out_dir, world)
+    metadata = {**metadata, "windows": append_windows(root, windows), **window_record(root)}
+    write_json_atomic(pathlib.Path(out_dir) / METADATA_NAME, metadata)
+    return metadata
 
 
 def count_windows(root: zarr.Group) -> int:
