@@ -95,7 +95,8 @@ class CandidateArgs:
     """Probed events the oracle simulates at once."""
     probes: pathlib.Path | None = None
     """An earlier call's --out: forecast its probes again with --run's model instead of probing anew (no
-    simulation; world, seed, episodes and the probing settings are that call's, from its candidates.json)."""
+    simulation; world, seed, episodes and the probing settings, --clones among them, are that call's, from
+    its candidates.json)."""
     windows: pathlib.Path | None = None
     """Also write every probed candidate as a training window to this collection directory (needs --clones
     1: a window is one simulated outcome)."""
@@ -108,9 +109,17 @@ class CandidateArgs:
             raise ValueError(f"--perturbation must be > 0 m/s (exact clones all do the same), got {self.perturbation}")
         if self.probes is not None and pathlib.Path(self.probes).resolve() == pathlib.Path(self.out).resolve():
             raise ValueError(f"--out {self.out} is --probes: write the new forecasts elsewhere, the probes stay")
-        if self.windows is not None and self.clones != 1:
+        if self.windows is not None and self.probes is None and self.clones != 1:
             raise ValueError(f"--windows needs --clones 1 (a window is one simulated outcome; the probes of "
                              f"{self.clones} clones hold their mean), got --clones {self.clones}")
+
+    def probing(self, earlier: dict) -> "CandidateArgs":
+        """These args with the probing settings of the call whose args (candidates.json) are `earlier`."""
+        args = dataclasses.replace(self, **{name: earlier[name] for name in PROBING_SETTINGS})
+        if args.windows is not None and args.clones != 1:
+            raise ValueError(f"--windows needs probes of one clone per candidate (a window is one simulated "
+                             f"outcome); {self.probes} holds {args.clones} clones per candidate")
+        return args
 
 
 @dataclasses.dataclass(frozen=True)
@@ -238,8 +247,7 @@ PROBING_SETTINGS = ("world", "episodes", "batch_envs", "seed", "path_weight", "r
 def reforecast(args: CandidateArgs) -> tuple[CandidateArgs, Probes]:
     """(args with the probing settings of the call that wrote args.probes, its probes forecast by args.run's
     model under this call's threshold rule)."""
-    earlier = read_json(args.probes / "candidates.json")["args"]
-    args = dataclasses.replace(args, **{name: earlier[name] for name in PROBING_SETTINGS})
+    args = args.probing(read_json(args.probes / "candidates.json")["args"])
     probes = read_probes(args.probes / "probes.npz")
     if not probes.observation:
         raise ValueError(f"{args.probes / 'probes.npz'} holds no observations (written by an older "

@@ -239,5 +239,8 @@ def test_candidates_forecast_again_and_become_training_windows(tmp_path):
     np.testing.assert_array_equal(windows.column("future_failure"), probes.oracle_failure.reshape(p * k, -1) > 0.5)
     with pytest.raises(ValueError, match="--windows .* exists"):
         candidates.main(args)
+    with pytest.raises(ValueError, match="holds 4 clones per candidate"):
+        candidates.CandidateArgs(run=ROOT, out=ROOT, probes=tmp_path / "first",
+                                 windows=tmp_path / "w").probing({**first["args"], "clones": 4})
     with pytest.raises(ValueError, match="is --probes"):
         candidates.CandidateArgs(run=ROOT, out=tmp_path / "first", probes=tmp_path / "first")
