@@ -19,6 +19,10 @@ set: the planner's risk threshold fitted on the distribution it plans on), and h
 position lies from the clones' mean on candidates no clone failed. Per event, the two decisions that end episodes badly:
 - the executed plan fails under the oracle (the road to a failure);
 - the FDM flags every probed candidate risky while the oracle finds one safe (the road to a time-out).
+And the pick among the probed candidates alone that the planner's rule would make (the one the FDM rates
+safe and forecasts nearest the goal): how often the oracle says it fails and how much nearer the goal it
+really ends, beside the progress of the oracle's own pick. Unlike the executed plan's, these follow the
+model being scored, so they compare models on the same probes (`--probes`).
 Everything is also given per tile kind (stairs and ramps binned by size). Writes OUT/candidates.json,
 OUT/candidates.md and the probes themselves, OUT/probes.npz (with every event's observation).
 
@@ -359,6 +363,16 @@ def score(probes: Probes) -> dict:
     distance = np.linalg.norm(probes.oracle_pose[..., -1, :2] - probes.goal[:, None], axis=-1)
     best_safe = np.where(oracle_risky[:, 1:], np.inf, distance[:, 1:]).min(axis=1)
     plan_safe = ~oracle_risky[:, 0]
+    # What the planner's rule would pick from the probed candidates alone: the one the FDM rates safe that
+    # it forecasts nearest the goal (the terminal goal term and the risk constraint of the reward).
+    fdm_distance = np.linalg.norm(probes.fdm_pose[:, 1:, -1, :2] - probes.goal[:, None], axis=-1)
+    accepted = ~fdm_risky[:, 1:]
+    picks = accepted.any(axis=1)
+    pick = np.where(accepted, fdm_distance, np.inf).argmin(axis=1)
+    pick_risky = np.take_along_axis(oracle_risky[:, 1:], pick[:, None], axis=1)[:, 0]
+    goal_distance = np.linalg.norm(probes.goal, axis=-1)
+    pick_progress = goal_distance - np.take_along_axis(distance[:, 1:], pick[:, None], axis=1)[:, 0]
+    oracle_picks = np.isfinite(best_safe)
     candidates = failure_scores(flags, truth)
     # The oracle's first step of the executed plan against what the robot did: how faithful the clones are.
     step_gap = np.linalg.norm(probes.oracle_pose[:, 0, 0, :2] - probes.executed_xy, axis=-1)
@@ -381,6 +395,9 @@ def score(probes: Probes) -> dict:
         "blocked": float((fdm_risky[:, 1:].all(axis=1) & ~oracle_risky[:, 1:].all(axis=1)).mean()),
         "no_safe_candidate": float(oracle_risky[:, 1:].all(axis=1).mean()),
         "better_safe_candidate": float((plan_safe & (best_safe < distance[:, 0] - PROGRESS_MARGIN_M)).mean()),
+        "pick_fails": float(pick_risky[picks].mean()) if picks.any() else None,
+        "pick_progress_m": float(pick_progress[picks].mean()) if picks.any() else None,
+        "oracle_pick_progress_m": float((goal_distance - best_safe)[oracle_picks].mean()) if oracle_picks.any() else None,
     }
 
 
@@ -394,6 +411,10 @@ def score_by_kind(probes: Probes) -> dict:
 
 def _pct(value) -> str:
     return "-" if value is None else f"{100 * value:.1f}"
+
+
+def _m(value) -> str:
+    return "-" if value is None else f"{value:.2f}"
 
 
 def _step_gap(s: dict) -> str:
@@ -410,7 +431,8 @@ def report(scores: dict, args: CandidateArgs, wall_s: float) -> str:
              f"pushed by {args.perturbation:g} m/s ({wall_s:.0f} s).{_step_gap(scores['all'])}", "",
              "| tiles | events | oracle risky (%) | FDM risky (%) | F1 | precision | recall | false alarms (%) | "
              "AP | terminal gap, safe (m) | plan fails (%) | blocked (%) | no safe candidate (%) | "
-             "better safe candidate (%) |", "|---" * 14 + "|"]
+             "better safe candidate (%) | pick fails (%) | pick progress (m) | oracle's pick progress (m) |",
+             "|---" * 17 + "|"]
     for label, s in scores.items():
         gap = "-" if s["terminal_gap_m"] is None else f"{s['terminal_gap_m']['mean']:.2f}"
         ap = "-" if s["average_precision"] is None else f"{s['average_precision']:.2f}"
@@ -418,7 +440,8 @@ def report(scores: dict, args: CandidateArgs, wall_s: float) -> str:
         lines.append(f"| {label} | {s['events']} | {_pct(s['oracle_risky_share'])} | {_pct(s['fdm_risky_share'])} | "
                      f"{f1} | {precision} | {recall} | {_pct(s['false_alarm_rate'])} | {ap} | {gap} | "
                      f"{_pct(s['plan_fails'])} | {_pct(s['blocked'])} | {_pct(s['no_safe_candidate'])} | "
-                     f"{_pct(s['better_safe_candidate'])} |")
+                     f"{_pct(s['better_safe_candidate'])} | {_pct(s['pick_fails'])} | {_m(s['pick_progress_m'])} | "
+                     f"{_m(s['oracle_pick_progress_m'])} |")
     return "\n".join(lines) + "\n"
 
 

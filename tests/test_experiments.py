@@ -173,6 +173,10 @@ def test_candidate_scores_worked_example():
     assert s["better_safe_candidate"] == 0.5
     assert s["terminal_gap_m"]["mean"] == pytest.approx(0.3) and s["oracle_step_gap_m"] is None
     assert scores["stairs"]["plan_fails"] == 1.0 and scores["ramp"]["blocked"] == 1.0
+    # Event 0's one accepted candidate (the second random one) is safe and ends 1 m nearer the goal; event 1
+    # has none. The oracle picks 1 m and 3 m of progress.
+    assert s["pick_fails"] == 0.0 and s["pick_progress_m"] == pytest.approx(1.0)
+    assert s["oracle_pick_progress_m"] == pytest.approx(2.0) and scores["ramp"]["pick_fails"] is None
     # Flagging above 0.85 (halfway between 0.9 and 0.8) instead of 0.5 keeps both true risks, no false alarm.
     assert s["f1_optimal_threshold"]["threshold"] == pytest.approx(0.85) and s["f1_optimal_threshold"]["f1"] == 1.0
     assert "| ramp | 1 |" in candidates.report(scores, candidates.CandidateArgs(run=ROOT, out=ROOT), 1.0)
