@@ -101,6 +101,9 @@ class CandidateArgs:
     """An earlier call's --out: forecast its probes again with --run's model instead of probing anew (no
     simulation; world, seed, episodes and the probing settings, --clones among them, are that call's, from
     its candidates.json)."""
+    thresholds: tuple[float, ...] = ()
+    """Also score the planner's rule at each of these risk thresholds (candidates, blocked events, the
+    pick), to choose a threshold on a validation tile set's probes."""
     windows: pathlib.Path | None = None
     """Also write every probed candidate as a training window to this collection directory (needs --clones
     1: a window is one simulated outcome)."""
@@ -111,6 +114,8 @@ class CandidateArgs:
                 raise ValueError(f"--{name} must be a positive integer, got {getattr(self, name)}")
         if not self.perturbation > 0.0:
             raise ValueError(f"--perturbation must be > 0 m/s (exact clones all do the same), got {self.perturbation}")
+        if not all(0.0 < t < 1.0 for t in self.thresholds):
+            raise ValueError(f"--thresholds must be failure probabilities in (0, 1), got {self.thresholds}")
         if self.probes is not None and pathlib.Path(self.probes).resolve() == pathlib.Path(self.out).resolve():
             raise ValueError(f"--out {self.out} is --probes: write the new forecasts elsewhere, the probes stay")
         if self.windows is not None and self.probes is None and self.clones != 1:
@@ -445,6 +450,17 @@ def report(scores: dict, args: CandidateArgs, wall_s: float) -> str:
     return "\n".join(lines) + "\n"
 
 
+def sweep_report(sweep: dict) -> str:
+    """The --thresholds table ("" without one)."""
+    if not sweep:
+        return ""
+    lines = ["", "## The planner's rule at other risk thresholds", "",
+             "| threshold | FDM risky (%) | F1 | blocked (%) | pick fails (%) | pick progress (m) |", "|---" * 6 + "|"]
+    lines += [f"| {t} | {_pct(s['fdm_risky_share'])} | {_m(s['f1'])} | {_pct(s['blocked'])} | {_pct(s['pick_fails'])} | "
+              f"{_m(s['pick_progress_m'])} |" for t, s in sweep.items()]
+    return "\n".join(lines) + "\n"
+
+
 def main(args: CandidateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> dict:
     started = time.perf_counter()
     if args.windows is not None and pathlib.Path(args.windows).exists():
@@ -456,14 +472,15 @@ def main(args: CandidateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> dict:
     if args.windows is not None:
         write_windows(args, probes)
     scores = score_by_kind(probes)
+    sweep = {f"{t:g}": score(dataclasses.replace(probes, threshold=t)) for t in args.thresholds}
     wall_s = time.perf_counter() - started
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_probes(out / "probes.npz", probes)
     result = {"args": {k: str(v) if isinstance(v, pathlib.Path) else v for k, v in dataclasses.asdict(args).items()},
-              "wall_s": round(wall_s, 1), "scores": scores}
+              "wall_s": round(wall_s, 1), "scores": scores, "threshold_sweep": sweep}
     write_json_atomic(out / "candidates.json", result)
-    markdown = report(scores, args, wall_s)
+    markdown = report(scores, args, wall_s) + sweep_report(sweep)
     write_bytes_atomic(out / "candidates.md", markdown.encode())
     print(markdown)
     return result

@@ -223,8 +223,11 @@ def test_candidates_forecast_again_and_become_training_windows(tmp_path):
     probes = candidates.read_probes(tmp_path / "first" / "probes.npz")
     # The saved observations give the same forecasts the planning loop's histories gave.
     again = candidates.main(dataclasses.replace(args, out=tmp_path / "again", probes=tmp_path / "first",
-                                                windows=None, every=99))
+                                                windows=None, every=99, thresholds=(0.01, 0.99)))
     assert again["args"]["every"] == 2  # the probing settings are the earlier call's
+    low, high = again["threshold_sweep"]["0.01"], again["threshold_sweep"]["0.99"]
+    assert low["fdm_risky_share"] >= again["scores"]["all"]["fdm_risky_share"] >= high["fdm_risky_share"]
+    assert "| 0.99 |" in (tmp_path / "again" / "candidates.md").read_text()
     forecast = candidates.read_probes(tmp_path / "again" / "probes.npz")
     np.testing.assert_allclose(forecast.fdm_failure, probes.fdm_failure, atol=1e-5)
     np.testing.assert_allclose(forecast.fdm_pose, probes.fdm_pose, atol=1e-4)
@@ -246,5 +249,7 @@ def test_candidates_forecast_again_and_become_training_windows(tmp_path):
     with pytest.raises(ValueError, match="holds 4 clones per candidate"):
         candidates.CandidateArgs(run=ROOT, out=ROOT, probes=tmp_path / "first",
                                  windows=tmp_path / "w").probing({**first["args"], "clones": 4})
+    with pytest.raises(ValueError, match="--thresholds"):
+        candidates.CandidateArgs(run=ROOT, out=ROOT, thresholds=(1.5,))
     with pytest.raises(ValueError, match="is --probes"):
         candidates.CandidateArgs(run=ROOT, out=tmp_path / "first", probes=tmp_path / "first")
