@@ -87,6 +87,7 @@ class CandidateArgs:
     path_weight: float = 0.0
     replan_ticks: int | None = None
     fitted_threshold: bool = False
+    risk_threshold: float | None = None
     """As `navigate`: the planner's settings."""
     every: int = 2
     """Probe every N-th planning event of each episode."""
@@ -172,7 +173,8 @@ def navigate_args(args: CandidateArgs) -> NavigateArgs:
     return NavigateArgs(world=args.world, planner="fdm", out=args.out, run=args.run, episodes=args.episodes,
                         batch_envs=args.batch_envs, backend="mujoco", seed=args.seed,
                         replan_ticks=args.replan_ticks, path_weight=args.path_weight,
-                        fitted_threshold=args.fitted_threshold, progress=False)
+                        fitted_threshold=args.fitted_threshold, risk_threshold=args.risk_threshold,
+                        progress=False)
 
 
 class TruthRecorder:
