@@ -253,3 +253,17 @@ def test_candidates_forecast_again_and_become_training_windows(tmp_path):
         candidates.CandidateArgs(run=ROOT, out=ROOT, thresholds=(1.5,))
     with pytest.raises(ValueError, match="is --probes"):
         candidates.CandidateArgs(run=ROOT, out=tmp_path / "first", probes=tmp_path / "first")
+
+
+def test_committed_models_load_and_the_candidate_model_is_a_fine_tune_of_the_prediction_model():
+    import jax
+
+    medium = ROOT / "experiments" / "results" / "medium"
+    prediction, planning = fdm_jax.load_model(medium / "model"), fdm_jax.load_model(medium / "model_candidates")
+    assert prediction.num_params == planning.num_params == 1_076_172
+    assert prediction.input_shapes == planning.input_shapes and planning.config == prediction.config
+    run = json.loads((medium / "model_candidates" / "run.json").read_text())
+    assert run["init"].endswith("runs/fdm")  # fine-tuned from the committed model's run
+    differ = jax.tree.map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))), prediction.variables,
+                          planning.variables)
+    assert any(jax.tree.leaves(differ))
