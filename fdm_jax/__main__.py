@@ -6,6 +6,7 @@ run without the training package.
 
 from __future__ import annotations
 
+import _thread
 import dataclasses
 import importlib
 import sys
@@ -105,6 +106,15 @@ def usage() -> str:
     return "\n".join(lines)
 
 
+def redeliver_interrupts(unraisable, default=sys.unraisablehook) -> None:
+    """`sys.unraisablehook`: a Ctrl-C that lands inside a garbage-collection callback (jax registers one)
+    is printed and dropped by Python, and the command would run on to its end; deliver it again instead."""
+    if isinstance(unraisable.exc_value, KeyboardInterrupt):
+        _thread.interrupt_main()
+    else:
+        default(unraisable)
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv[:1]
@@ -121,6 +131,7 @@ def main(argv: list[str] | None = None) -> None:
     absl_logging.set_verbosity(absl_logging.ERROR)
     target, run, text = COMMANDS[argv[0]]
     args = tyro.cli(_load(target), args=argv[1:], prog=f"{PROG} {argv[0]}", description=text)
+    sys.unraisablehook = redeliver_interrupts
     try:
         run(args)
     except KeyboardInterrupt:

@@ -88,3 +88,18 @@ def test_sigterm_stops_a_training_and_resume_gives_the_uninterrupted_weights(tmp
     np.testing.assert_allclose(flat(a), flat(b), rtol=1e-5, atol=1e-6)
     epochs = [json.loads(line)["epoch"] for line in log.read_text().splitlines()]
     assert epochs == [1, 2]
+
+
+def test_an_interrupt_dropped_inside_a_gc_callback_is_delivered_again():
+    from types import SimpleNamespace
+
+    from fdm_jax.__main__ import redeliver_interrupts
+
+    seen = []
+    redeliver_interrupts(SimpleNamespace(exc_value=ValueError("x")), default=seen.append)
+    assert len(seen) == 1  # other unraisable exceptions go to the default hook
+    with pytest.raises(KeyboardInterrupt):
+        redeliver_interrupts(SimpleNamespace(exc_value=KeyboardInterrupt()), default=seen.append)
+        for _ in range(100):  # the main thread raises it at its next check
+            time.sleep(0.01)
+    assert len(seen) == 1
