@@ -98,8 +98,13 @@ def test_an_interrupt_dropped_inside_a_gc_callback_is_delivered_again():
     seen = []
     redeliver_interrupts(SimpleNamespace(exc_value=ValueError("x")), default=seen.append)
     assert len(seen) == 1  # other unraisable exceptions go to the default hook
-    with pytest.raises(KeyboardInterrupt):
-        redeliver_interrupts(SimpleNamespace(exc_value=KeyboardInterrupt()), default=seen.append)
-        for _ in range(100):  # the main thread raises it at its next check
-            time.sleep(0.01)
+    # Python's own SIGINT handler, as in a process started from a terminal (a background job ignores SIGINT).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            redeliver_interrupts(SimpleNamespace(exc_value=KeyboardInterrupt()), default=seen.append)
+            for _ in range(100):  # the main thread raises it at its next check
+                time.sleep(0.01)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert len(seen) == 1
