@@ -144,7 +144,7 @@ class Probes:
     [P, C+1, T] the share of clones failed by each step; episode [P] the event's episode; pose_world [P, 3]
     the robot's x, y, yaw at the event; observation: field -> [P, ...], the planner's observation at the
     event (`observe.observation_from_history`), so any model can forecast the same candidates again
-    (`forecast_probes`); threshold: the planner's risk threshold."""
+    (`reforecast`); threshold: the planner's risk threshold."""
 
     label: np.ndarray
     time_s: np.ndarray
