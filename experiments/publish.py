@@ -16,13 +16,9 @@ import shutil
 
 import tyro
 
-from fdm_jax.models.runs import THRESHOLD_FILE
+from fdm_jax.models.runs import copy_model
 
 REPORT_SUFFIXES = (".md", ".json", ".png")
-# A checkpoint step without its "train" item (the optimiser state, twice the model's size).
-CHECKPOINT_KEEP = ("model", "progress", "_CHECKPOINT_METADATA", "commit_success.txt")
-
-
 @dataclasses.dataclass(frozen=True)
 class PublishArgs:
     out: pathlib.Path
@@ -44,27 +40,13 @@ def _copy_reports(source: pathlib.Path, target: pathlib.Path) -> list[pathlib.Pa
     return copied
 
 
-def copy_model(run: pathlib.Path, target: pathlib.Path) -> None:
-    """run.json, metrics.jsonl, metrics.json, the fitted failure threshold and the best checkpoint's model
-    item of `run` into target."""
-    if target.exists():
-        shutil.rmtree(target)
-    target.mkdir(parents=True)
-    for name in ("run.json", "metrics.jsonl", "metrics.json", THRESHOLD_FILE):
-        if (run / name).exists():  # metrics.json only once the run has finished
-            shutil.copy2(run / name, target / name)
-    for step in (run / "checkpoints" / "best").iterdir():
-        for item in CHECKPOINT_KEEP:
-            source, dest = step / item, target / "checkpoints" / "best" / step.name / item
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            (shutil.copytree if source.is_dir() else shutil.copy2)(source, dest)
-
-
 def publish(args: PublishArgs) -> None:
     copied = []
     for part in args.reports:
         if (args.out / part).is_dir():
             copied += _copy_reports(args.out / part, args.to / part)
+    if (args.to / "model").exists():
+        shutil.rmtree(args.to / "model")
     copy_model(args.out / "runs" / "fdm", args.to / "model")
     size = sum(p.stat().st_size for p in args.to.rglob("*") if p.is_file())
     print(f"copied {len(copied)} report files and the model to {args.to} ({size / 1e6:.1f} MB in all)")

@@ -1,4 +1,4 @@
-"""Command line: python -m fdm_jax {collect,train,eval,threshold,navigate,view,export,bench} ... (each command's --help lists its fields).
+"""Command line: python -m fdm_jax {collect,train,ensemble,eval,threshold,navigate,view,export,bench} ... (each command's --help lists its fields).
 
 Each command imports only the layers it needs (`docs/architecture.md`): `navigate`, `eval` and `collect`
 run without the training package.
@@ -37,6 +37,11 @@ def _collect(args):
 def _train(args):
     from fdm_jax.train.cli import train_main
     return train_main(args)
+
+
+def _ensemble(args):
+    from fdm_jax.models.runs import ensemble_main
+    return ensemble_main(args)
 
 
 def _eval(args):
@@ -80,6 +85,8 @@ def _bench(args: BenchArgs):
 COMMANDS = {
     "collect": ("fdm_jax.data.collect:CollectArgs", _collect, "simulate robots on a world and store training windows"),
     "train": ("fdm_jax.train.cli:TrainArgs", _train, "train a forward dynamics model (fdm, kim, ablations)"),
+    "ensemble": ("fdm_jax.models.runs:EnsembleArgs", _ensemble,
+                 "combine trained runs (e.g. training seeds) into one run predicting their mean"),
     "eval": ("fdm_jax.eval.report:EvalArgs", _eval, "compare trained models and baselines on test sets"),
     "threshold": ("fdm_jax.eval.threshold:ThresholdArgs", _threshold,
                   "fit a run's failure threshold (best F1) on a validation set"),

@@ -91,3 +91,12 @@ def integrate_velocities(vel_base: jnp.ndarray, dt: float) -> jnp.ndarray:
     x = jnp.cumsum(cos_start * step_x - sin_start * step_y, axis=-1)
     y = jnp.cumsum(sin_start * step_x + cos_start * step_y, axis=-1)
     return jnp.stack([x, y, jnp.sin(yaw_end), jnp.cos(yaw_end)], axis=-1)
+
+
+def mean_pose(poses: jnp.ndarray) -> jnp.ndarray:
+    """The mean of K SE(2) poses [K, ..., 4] (x, y, sin yaw, cos yaw) -> [..., 4]: the mean position and the
+    circular mean heading (the mean unit vector, normalised; averaging angles would wrap at +-pi)."""
+    xy = jnp.mean(poses[..., :2], axis=0)
+    heading = jnp.mean(poses[..., 2:4], axis=0)
+    heading = heading / jnp.maximum(jnp.linalg.norm(heading, axis=-1, keepdims=True), 1e-6)
+    return jnp.concatenate([xy, heading], axis=-1)

@@ -1,4 +1,4 @@
-"""Atomic file writes: a reader never sees a half-written file."""
+"""Files: atomic writes (a reader never sees a half-written file) and the command line's path lists."""
 
 from __future__ import annotations
 
@@ -7,6 +7,12 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+# A flag taking several paths, one per repetition (`--data A --data B`).
+Paths = Annotated[tuple[Path, ...], tyro.conf.UseAppendAction]
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:

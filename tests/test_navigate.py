@@ -270,6 +270,18 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path, overrides, message)
     assert not (tmp_path / "out").exists()
 
 
+def test_a_sampling_seed_redraws_the_planner_on_the_same_tiles_and_goals(tmp_path):
+    base = N.setup_benchmark(_args(tmp_path, seed=3))
+    same = N.setup_benchmark(_args(tmp_path, seed=3, sampling_seed=3))
+    other = N.setup_benchmark(_args(tmp_path, seed=3, sampling_seed=4))
+    for bench in (same, other):
+        np.testing.assert_array_equal(bench.goals, base.goals)
+        np.testing.assert_array_equal(bench.tiles.start_xy, base.tiles.start_xy)
+    key_data = lambda bench: np.asarray(jax.random.key_data(bench.keys))
+    np.testing.assert_array_equal(key_data(same), key_data(base))
+    assert not np.array_equal(key_data(other), key_data(base))
+
+
 def test_navigate_main_writes_metrics_report_and_plots(tmp_path):
     earlier = {"worlds": {"nav3d": {"fdm": dict.fromkeys(N.METRIC_KEYS, 0)}}, "runs": {}}
     (tmp_path / "metrics.json").write_text(json.dumps(earlier))

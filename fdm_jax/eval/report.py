@@ -21,16 +21,15 @@ import dataclasses
 import pathlib
 import re
 from collections.abc import Callable, Mapping
-from typing import Annotated, NamedTuple, Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
-import tyro
 from tqdm import tqdm
 
 from fdm_jax.eval import metrics as metrics_lib
 from fdm_jax import paper
 from fdm_jax.eval import plots
-from fdm_jax.io import png_bytes, write_bytes_atomic, write_json_atomic
+from fdm_jax.io import Paths, png_bytes, write_bytes_atomic, write_json_atomic
 from fdm_jax.models.integrate import PREDICTION_DT_S
 
 METHODS_ENV = ("const_vel", "kim", "fdm")  # rows of the paper's table methods_env
@@ -415,7 +414,6 @@ def evaluate(
     return metrics
 
 
-Paths = Annotated[tuple[pathlib.Path, ...], tyro.conf.UseAppendAction]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,6 +9,13 @@ RUN_DIR/checkpoints/best/E  at the best validation loss so far
 "model" holds the variables and the input normalisation (all a predictor needs), "train" the optimiser
 and schedule state (what `--resume` also needs), "progress" the epoch counters as JSON. Training
 (`fdm_jax.train.checkpoint`) writes this format; nothing here imports training code.
+
+An ensemble (`python -m fdm_jax ensemble`, `write_ensemble`) is a run directory of its own, loaded by
+`load_model` like any run and predicting the mean of its members (a deep ensemble, e.g. training seeds):
+```
+ENSEMBLE_DIR/run.json            family "ensemble", platform, members (paths relative to ENSEMBLE_DIR)
+ENSEMBLE_DIR/members/I/          member I, a run directory without the optimiser state (`copy_model`)
+```
 """
 
 import contextlib
@@ -16,6 +23,8 @@ import dataclasses
 import functools
 import json
 import pathlib
+import shutil
+import tempfile
 import typing
 
 import jax
@@ -24,11 +33,14 @@ import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging as absl_logging
 
+from fdm_jax.geometry import mean_pose
+from fdm_jax.io import Paths
 from fdm_jax.models.families import ModelFamily, check_window_shapes, get_family
 from fdm_jax.models.fdm import count_params
 
 RUN_FILE = "run.json"
 METRICS_FILE = "metrics.jsonl"
+ENSEMBLE_FAMILY = "ensemble"
 CHECKPOINT_KINDS = ("best", "last")
 PREDICT_CHUNK = 2048
 
@@ -191,6 +203,10 @@ class TrainedModel:
 
     For planners: `module` (flax module with `encode_observation` / `forecast`), `variables`, and
     `normalize(windows)` for the inputs they feed it.
+
+    members: 0 for one model; K for an ensemble of K models of this family, configuration and input layout,
+    whose `variables` and `normalizer` are the members' stacked on a leading axis [K, ...] and whose
+    prediction is the members' mean (`ensemble_mean`).
     """
 
     family: ModelFamily
@@ -201,6 +217,7 @@ class TrainedModel:
     platform: str
     input_shapes: dict
     run_dir: str
+    members: int = 0
 
     @property
     def num_params(self) -> int:
@@ -212,7 +229,7 @@ class TrainedModel:
     def pure_predict(self):
         """`predict` as a pure JAX function of raw windows {field: [N, ...]} -> (future_pose, failure_prob),
         the weights and normalisation its constants (for jit and `jax.export`)."""
-        return functools.partial(_predict, self.family, self.module, self.variables, self.normalizer)
+        return functools.partial(_predict, self.family, self.module, self.members, self.variables, self.normalizer)
 
     def predict(self, windows: dict) -> tuple[np.ndarray, np.ndarray]:
         """windows: dict of [N, ...] arrays as `open_dataset` yields them (raw, not normalised).
@@ -234,18 +251,29 @@ class TrainedModel:
             part = {k: v[start : start + chunk] for k, v in inputs.items()}
             rows = len(part[self.family.input_fields[0]])
             padded = {k: np.concatenate([v, np.repeat(v[:1], chunk - rows, axis=0)]) for k, v in part.items()}
-            pose, prob = _predict_jit(self.family, self.module, self.variables, self.normalizer, padded)
+            pose, prob = _predict_jit(self.family, self.module, self.members, self.variables, self.normalizer,
+                                      padded)
             poses.append(np.asarray(pose)[:rows])
             probs.append(np.asarray(prob)[:rows])
         return np.concatenate(poses), np.concatenate(probs)
 
 
-def _predict(family, module, variables, normalizer, windows):
-    outputs = family.apply_eval(module, variables, family.normalize(windows, normalizer))
-    return family.predict(outputs)
+def ensemble_mean(poses: jnp.ndarray, failure_prob: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The ensemble's prediction from its K members' (poses [K, ..., 4], failure_prob [K, ...]): the mean pose
+    (`geometry.mean_pose`) and the mean failure probability."""
+    return mean_pose(poses), jnp.mean(failure_prob, axis=0)
 
 
-_predict_jit = jax.jit(_predict, static_argnums=(0, 1))
+def _predict(family, module, members, variables, normalizer, windows):
+    def one(variables, normalizer):
+        return family.predict(family.apply_eval(module, variables, family.normalize(windows, normalizer)))
+
+    if not members:
+        return one(variables, normalizer)
+    return ensemble_mean(*jax.vmap(one)(variables, normalizer))
+
+
+_predict_jit = jax.jit(_predict, static_argnums=(0, 1, 2))
 
 
 def load_model(run_dir, which: str = "best", platform: str | None = None) -> TrainedModel:
@@ -263,6 +291,11 @@ def load_model(run_dir, which: str = "best", platform: str | None = None) -> Tra
     meta = read_run_meta(run_dir)
     if platform is not None and meta["platform"] != platform:
         raise CheckpointError(f"{run_dir} holds a model of platform {meta['platform']!r}, not {platform!r}")
+    if meta["family"] == ENSEMBLE_FAMILY:
+        if which != "best":
+            raise CheckpointError(f"{run_dir} is an ensemble, which keeps only its members' best checkpoints, "
+                                  f"not {which!r}")
+        return _load_ensemble(run_dir, [run_dir / member for member in meta["members"]])
     family = get_family(meta["family"])
     config = config_from_dict(family.config_type, meta["model_config"])
     input_shapes = {name: tuple(shape) for name, shape in meta["input_shapes"].items()}
@@ -282,3 +315,94 @@ def load_model(run_dir, which: str = "best", platform: str | None = None) -> Tra
         input_shapes=input_shapes,
         run_dir=str(run_dir),
     )
+
+
+def _describe(model: TrainedModel) -> dict:
+    return {"family": model.family.name, "model config": config_to_dict(model.config),
+            "input shapes": model.input_shapes, "platform": model.platform}
+
+
+def _load_ensemble(run_dir: pathlib.Path, member_dirs: list[pathlib.Path]) -> TrainedModel:
+    """The members' best models stacked into one `TrainedModel` (members=K); raises CheckpointError naming a
+    member that is an ensemble itself or differs from the first in family, configuration, inputs or platform."""
+    if len(member_dirs) < 2:
+        raise CheckpointError(f"an ensemble needs two members or more, {run_dir} names {len(member_dirs)}")
+    models = []
+    for path in member_dirs:
+        if read_run_meta(path)["family"] == ENSEMBLE_FAMILY:
+            raise CheckpointError(f"{path} is an ensemble itself; name its members instead")
+        models.append(load_model(path))
+    first = _describe(models[0])
+    for path, model in zip(member_dirs[1:], models[1:]):
+        for what, value in _describe(model).items():
+            if value != first[what]:
+                raise CheckpointError(f"ensemble member {path}: its {what} is {value!r}, that of {member_dirs[0]} "
+                                      f"is {first[what]!r}; an ensemble's members differ only in their weights")
+    stack = lambda *leaves: jnp.stack(leaves)
+    return dataclasses.replace(
+        models[0], variables=jax.tree_util.tree_map(stack, *(m.variables for m in models)),
+        normalizer=jax.tree_util.tree_map(stack, *(m.normalizer for m in models)), run_dir=str(run_dir),
+        members=len(models))
+
+
+# What a copy of a run keeps: its records and its best checkpoint without the "train" item (the optimiser
+# state, twice the model's size), which only resuming training needs.
+RUN_RECORDS = (RUN_FILE, METRICS_FILE, "metrics.json", THRESHOLD_FILE)
+CHECKPOINT_KEEP = ("model", "progress", "_CHECKPOINT_METADATA", "commit_success.txt")
+
+
+def copy_model(run: pathlib.Path, target: pathlib.Path) -> None:
+    """Copies what `load_model` and a reader of `run` need into the new directory `target`: the records in
+    RUN_RECORDS that exist and the best checkpoint's items in CHECKPOINT_KEEP."""
+    run, target = pathlib.Path(run), pathlib.Path(target)
+    target.mkdir(parents=True)
+    for name in RUN_RECORDS:
+        if (run / name).exists():  # metrics.json only once the run has finished
+            shutil.copy2(run / name, target / name)
+    for step in (run / "checkpoints" / "best").iterdir():
+        for item in CHECKPOINT_KEEP:
+            source, dest = step / item, target / "checkpoints" / "best" / step.name / item
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            (shutil.copytree if source.is_dir() else shutil.copy2)(source, dest)
+
+
+def write_ensemble(out: pathlib.Path, member_runs: list[pathlib.Path]) -> TrainedModel:
+    """Writes the ensemble of `member_runs` (training runs, each contributing its best checkpoint) to `out`,
+    a new directory (layout in the module docstring), and returns it loaded. The members are checked before
+    anything is written; `out` appears complete or not at all (written under a temporary name, renamed)."""
+    out = pathlib.Path(out)
+    if out.exists():
+        raise FileExistsError(f"{out} exists; name a new directory for the ensemble")
+    member_runs = [pathlib.Path(path) for path in member_runs]
+    model = _load_ensemble(out, member_runs)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        names = [f"members/{i}" for i in range(len(member_runs))]
+        for name, source in zip(names, member_runs):
+            copy_model(source, staging / name)
+        meta = {"family": ENSEMBLE_FAMILY, "platform": model.platform, "members": names,
+                "member_runs": [str(path) for path in member_runs]}
+        (staging / RUN_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+        staging.rename(out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return dataclasses.replace(model, run_dir=str(out))
+
+
+@dataclasses.dataclass(frozen=True)
+class EnsembleArgs:
+    """Combine trained runs of one model (e.g. training seeds) into an ensemble run that predicts their mean."""
+
+    out: pathlib.Path
+    """New ensemble directory; every command that takes a run (eval, threshold, navigate, export) reads it."""
+    member: Paths
+    """Training runs (two or more; repeat --member), of one family, configuration, input layout and platform."""
+
+
+def ensemble_main(args: EnsembleArgs) -> TrainedModel:
+    model = write_ensemble(args.out, list(args.member))
+    print(f"ensemble of {model.members} {model.family.name} models ({model.num_params:,} parameters in all) "
+          f"-> {args.out}")
+    return model

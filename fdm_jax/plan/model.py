@@ -12,8 +12,8 @@ A planning model is two pure functions over its parameters (`PlanningModel`):
         broadcast over the K candidates, which is what makes thousands of candidates affordable.
 
 Models provided here: `constant_velocity_model` (no observation, never fails), `planning_model_from_fdm`
-(the learned FDM); `fdm_jax.plan.heuristic.heuristic_model` (constant velocity on a height-scan
-traversability map).
+(the learned FDM), `ensemble_planning_model` (the mean of a trained ensemble's members);
+`fdm_jax.plan.heuristic.heuristic_model` (constant velocity on a height-scan traversability map).
 
 The planner over them: `fdm_jax.plan.api.make_planner`.
 """
@@ -119,10 +119,28 @@ def planning_model_from_kim(module, variables, input_shapes: dict) -> PlanningMo
     return PlanningModel(encode, forecast, params=variables, inputs=inputs, name="kim")
 
 
+def ensemble_planning_model(member: PlanningModel) -> PlanningModel:
+    """An ensemble's planning model from `member`, the planning model of one member whose params are all
+    members' stacked on a leading axis [K, ...]: each member encodes and forecasts, and the planner sees their
+    mean (`fdm_jax.models.runs.ensemble_mean`)."""
+    from fdm_jax.models.runs import ensemble_mean
+
+    def encode(params, observation):
+        return jax.vmap(member.encode, in_axes=(0, None))(params, observation)
+
+    def forecast(params, encoding, commands):
+        return ensemble_mean(*jax.vmap(member.forecast, in_axes=(0, 0, None))(params, encoding, commands))
+
+    return dataclasses.replace(member, encode=encode, forecast=forecast, name=f"{member.name}_ensemble")
+
+
 def planning_model(trained) -> PlanningModel:
-    """The planning model of a trained run (`fdm_jax.load_model(RUN_DIR)`), by its model family."""
+    """The planning model of a trained run (`fdm_jax.load_model(RUN_DIR)`), by its model family; an
+    ensemble run's plans on its members' mean forecast."""
     if trained.family.name == "fdm":
-        return planning_model_from_fdm(trained.module, trained.variables, trained.normalizer)
-    if trained.family.name == "kim":
-        return planning_model_from_kim(trained.module, trained.variables, trained.input_shapes)
-    raise ValueError(f"no planning adapter for model family {trained.family.name!r} (known: fdm, kim)")
+        model = planning_model_from_fdm(trained.module, trained.variables, trained.normalizer)
+    elif trained.family.name == "kim":
+        model = planning_model_from_kim(trained.module, trained.variables, trained.input_shapes)
+    else:
+        raise ValueError(f"no planning adapter for model family {trained.family.name!r} (known: fdm, kim)")
+    return ensemble_planning_model(model) if trained.members else model

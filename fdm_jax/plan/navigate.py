@@ -67,6 +67,9 @@ class NavigateArgs:
     """Physics backend; auto: mjx on an accelerator, mujoco on a CPU."""
     seed: int = 0
     """Seeds the world, the goal jitter and the planners' sampling."""
+    sampling_seed: int | None = None
+    """Seeds only the planners' sampling (and the oracle's pushes), default --seed: the same tiles and goals
+    with another draw, which measures how much a row's success owes to the planner's chance."""
     risk_ablation: bool = False
     """Also run the planner with lambda_risk = 0 (row PLANNER_no_risk)."""
     replan_ticks: int | None = None
@@ -271,7 +274,8 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
     world, tiles = benchmark_world(args.world, args.seed, args.episodes)
     goals = jittered_goals(tiles.goal_xy[:args.episodes], np.random.default_rng(args.seed), cfg)
     sim = rollout.Simulator(platform, world, args.backend)
-    planner = load_planner(args.planner, args.run, sim, args.oracle_perturbation, args.seed, args.oracle_clones)
+    sampling_seed = args.seed if args.sampling_seed is None else args.sampling_seed
+    planner = load_planner(args.planner, args.run, sim, args.oracle_perturbation, sampling_seed, args.oracle_clones)
     reward_overrides = {"path_weight": args.path_weight, "risk_steps": args.risk_steps}
     if args.risk_threshold is not None:
         reward_overrides["risk_threshold"] = args.risk_threshold
@@ -283,7 +287,7 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
     mppi_cfg = dataclasses.replace(planner.mppi, execute=args.execute or planner.mppi.execute,
                                    population=args.population or planner.mppi.population,
                                    rewards=dataclasses.replace(planner.mppi.rewards, **reward_overrides))
-    base_key = jax.random.key(args.seed)
+    base_key = jax.random.key(sampling_seed)
     keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.arange(args.episodes))
     rows = {args.row or args.planner: mppi_cfg}
     if args.risk_ablation:
@@ -327,7 +331,7 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
         rows_done[row] = benchmark_metrics(results)
         runs_done[row] = {
             "platform": bench.sim.platform.name, "backend": bench.sim.backend.name, "seed": args.seed,
-            "wall_s": round(wall_s, 2),
+            "sampling_seed": args.sampling_seed, "wall_s": round(wall_s, 2),
             "planner": args.planner, "population": row_cfg.population, "iterations": row_cfg.iterations,
             "replan_ticks": bench.replan_ticks, "execute": row_cfg.execute, "path_weight": row_cfg.rewards.path_weight,
             "risk_threshold": row_cfg.rewards.risk_threshold, "risk_steps": row_cfg.rewards.risk_steps,

@@ -13,12 +13,11 @@ import json
 import pathlib
 import shutil
 import time
-from typing import Annotated, Literal
+from typing import Literal
 
 import numpy as np
-import tyro
 
-from fdm_jax.io import write_json_atomic
+from fdm_jax.io import Paths, write_json_atomic
 from fdm_jax.models.fdm import ABLATIONS
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.terrain import WORLD_NAMES
@@ -29,7 +28,6 @@ from fdm_jax.train.loader import ConcatDataset, holdout_split
 from fdm_jax.train.optim import OptimConfig
 from fdm_jax.train.trainer import TrainConfig, fit, format_score
 
-Paths = Annotated[tuple[pathlib.Path, ...], tyro.conf.UseAppendAction]
 # The rounds' validation world: a seed no round uses (rounds use seed, seed + 1, ...; test sets seed + 1000).
 VALIDATION_SEED_OFFSET = 500
 

@@ -373,6 +373,9 @@ def warm_start(init: pathlib.Path, family, model_config, platform: str, shapes: 
     normaliser, a fresh optimiser and plateau schedule at step 0. Raises CheckpointError where `init`
     holds another model than this run trains."""
     trained = runs.load_model(init, platform=platform)
+    if trained.members:
+        raise runs.CheckpointError(f"--init {init} is an ensemble of {trained.members} models; fine-tune from one "
+                                   f"of its members ({init}/members/I)")
     mine = {"family": family.name, "model config": runs.config_to_dict(model_config), "input shapes": shapes}
     theirs = {"family": trained.family.name, "model config": runs.config_to_dict(trained.config),
               "input shapes": trained.input_shapes}
