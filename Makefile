@@ -24,12 +24,14 @@ run: setup
 	$(PY) experiments/comparison.py --scale demo --out $(OUT)
 	$(MAKE) --no-print-directory navigate
 
-# About 100k training windows in collect-then-train rounds, the ablations and 32-episode navigation rows:
-# about 7 hours on 2 CPU cores; every stage resumable, rerun to continue.
+# About 100k training windows in collect-then-train rounds, the ablations, 32-episode navigation rows and
+# the fine-tune on the planner's own candidates: about 8.5 hours on 2 CPU cores; every stage resumable,
+# rerun to continue.
 MEDIUM_OUT ?= $(OUT)/medium
 medium: setup
 	$(PY) experiments/comparison.py --scale medium --out $(MEDIUM_OUT)
 	$(PY) experiments/navigation.py --scale medium --out $(MEDIUM_OUT)
+	$(PY) experiments/candidate_training.py --scale medium --out $(MEDIUM_OUT)
 
 collect: setup
 	$(FDM) collect --preset demo --platform quadruped --world train --out $(OUT)/data/train --resume

@@ -7,6 +7,7 @@ import dataclasses
 import importlib.util
 import json
 import pathlib
+import shutil
 import sys
 
 import numpy as np
@@ -23,6 +24,13 @@ def load_experiment(name: str):
     sys.modules[spec.name] = module  # dataclasses look their module up while the file runs
     spec.loader.exec_module(module)
     return module
+
+
+def load_experiment_with_siblings(name: str):
+    """An experiment that imports its siblings in experiments/ (on the path when it runs as a script)."""
+    if str(ROOT / "experiments") not in sys.path:
+        sys.path.insert(0, str(ROOT / "experiments"))
+    return load_experiment(name)
 
 
 def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
@@ -267,3 +275,52 @@ def test_committed_models_load_and_the_candidate_model_is_a_fine_tune_of_the_pre
     differ = jax.tree.map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))), prediction.variables,
                           planning.variables)
     assert any(jax.tree.leaves(differ))
+
+
+def test_the_risk_threshold_is_the_highest_whose_pick_stays_within_the_budget():
+    candidate_training = load_experiment_with_siblings("candidate_training")
+    sweep = {"0.05": {"pick_fails": 0.02}, "0.1": {"pick_fails": 0.04}, "0.15": {"pick_fails": 0.12},
+             "0.2": {"pick_fails": 0.03}, "0.3": {"pick_fails": None}}
+    assert candidate_training.choose_threshold(sweep, budget=0.05) == 0.2
+    assert candidate_training.choose_threshold(sweep, budget=0.01) == 0.05  # none within: the most careful
+
+
+def test_candidate_training_fine_tunes_on_the_planners_candidates_and_navigates(tmp_path):
+    candidate_training = load_experiment_with_siblings("candidate_training")
+    from fdm_jax.data import open_dataset
+    from fdm_jax.data.collect import CollectArgs, collect_main
+    from fdm_jax.models.runs import read_run_meta
+    from fdm_jax.plan.episodes import BenchmarkConfig
+
+    tiny = candidate_training.Scale(episodes=2, candidates=4, validation_every=2, validation_clones=2, val_envs=2,
+                                    val_seconds=6.0, epochs=1, batch_size=16, lr=1e-4)
+    candidate_training.SCALES["tiny"] = tiny
+    base = tmp_path / "runs" / "fdm"
+    shutil.copytree(ROOT / "experiments" / "results" / "medium" / "model", base)  # with its fitted threshold
+    # Planner-driven collection plans with a run's last weights; the committed model keeps only its best.
+    shutil.copytree(base / "checkpoints" / "best", base / "checkpoints" / "last")
+    for name, seed in (("round_0", 0), ("round_1", 1), ("validation", 500)):
+        collect_main(CollectArgs(platform="quadruped", world="train", out=base / "rounds" / name, envs=2,
+                                 seconds=6.0, backend="mujoco", seed=seed, progress=False))
+    args = candidate_training.CandidateTrainingArgs(out=tmp_path, scale="tiny", backend="mujoco")
+    result = candidate_training.run_candidate_training(args, BenchmarkConfig(timeout_s=2.0))
+    tuned = read_run_meta(tmp_path / "runs" / "fdm_candidates")
+    assert tuned["init"] == str(base)
+    assert tuned["data"]["data"] == [str(base / "rounds" / "round_1"), str(tmp_path / "data" / "candidates_s200"),
+                                     str(tmp_path / "data" / "candidates_s201")]
+    assert tuned["data"]["val"] == [str(base / "rounds" / "validation"), str(tmp_path / "data" / "nav3d_val")]
+    assert len(open_dataset(tmp_path / "data" / "candidates_s200")) % (tiny.candidates + 1) == 0
+    choice = json.loads((tmp_path / "candidates" / "risk_threshold.json").read_text())
+    assert result["risk_threshold"] == choice["risk_threshold"] == candidate_training.choose_threshold(
+        json.loads((tmp_path / "candidates" / "validation_s100_fdm_candidates" / "candidates.json").read_text())[
+            "threshold_sweep"])
+    runs = json.loads((tmp_path / "navigation" / "metrics.json").read_text())["runs"]
+    for world in ("nav2d", "nav3d"):
+        row = runs[world][candidate_training.ROW]
+        assert row["risk_threshold"] == result["risk_threshold"] and row["run"] == str(tmp_path / "runs" / "fdm_candidates")
+        assert result["rows"][world]["episodes"] == 2
+    stages = json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"]
+    assert {"collect nav3d_val", "probe candidates_s201", "train fdm_candidates", "navigate nav3d " +
+            candidate_training.ROW} <= set(stages)
+    candidate_training.run_candidate_training(args, BenchmarkConfig(timeout_s=2.0))  # complete: nothing is redone
+    assert json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"] == stages
