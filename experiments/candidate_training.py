@@ -61,6 +61,7 @@ class Scale:
     validation_clones: int  # ...with this many pushed clones per candidate
     val_envs: int
     val_seconds: float
+    val_windows_per_env_s: float  # denser than training's 0.4: a short collection still gives enough windows
     epochs: int
     batch_size: int
     lr: float
@@ -69,7 +70,7 @@ class Scale:
 SCALES = {
     # About 20k candidate windows per tile set (15 min each on a core), 62k windows to fine-tune on (13 min).
     "medium": Scale(episodes=32, candidates=24, validation_every=4, validation_clones=4, val_envs=16,
-                    val_seconds=120.0, epochs=4, batch_size=2048, lr=1e-4),
+                    val_seconds=120.0, val_windows_per_env_s=1.0, epochs=4, batch_size=2048, lr=1e-4),
 }
 
 
@@ -117,8 +118,9 @@ def run_candidate_training(args: CandidateTrainingArgs, cfg: BenchmarkConfig = B
     nav3d_val = args.out / "data" / "nav3d_val"
     stages.run("collect nav3d_val", (nav3d_val / "metadata.json").exists(), lambda: collect_main(CollectArgs(
         platform="quadruped", world="nav3d", out=nav3d_val, envs=scale.val_envs, seconds=scale.val_seconds,
-        backend=args.backend, seed=NAV3D_VALIDATION_SEED, planner_share=0.4, planner_run=base,
-        resume=nav3d_val.exists(), progress=False), rollout_for=collection_rollout))
+        windows_per_env_s=scale.val_windows_per_env_s, backend=args.backend, seed=NAV3D_VALIDATION_SEED,
+        planner_share=0.4, planner_run=base, resume=nav3d_val.exists(), progress=False),
+        rollout_for=collection_rollout))
     windows = []
     for tile_set in TRAIN_TILE_SETS:
         windows.append(args.out / "data" / f"candidates_s{tile_set}")

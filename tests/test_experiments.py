@@ -293,7 +293,7 @@ def test_candidate_training_fine_tunes_on_the_planners_candidates_and_navigates(
     from fdm_jax.plan.episodes import BenchmarkConfig
 
     tiny = candidate_training.Scale(episodes=2, candidates=4, validation_every=2, validation_clones=2, val_envs=2,
-                                    val_seconds=6.0, epochs=1, batch_size=16, lr=1e-4)
+                                    val_seconds=6.0, val_windows_per_env_s=1.0, epochs=1, batch_size=16, lr=1e-4)
     candidate_training.SCALES["tiny"] = tiny
     base = tmp_path / "runs" / "fdm"
     shutil.copytree(ROOT / "experiments" / "results" / "medium" / "model", base)  # with its fitted threshold
