@@ -7,8 +7,12 @@ on, and its paired differences in success and in failures to a reference row on 
 A tile set is one `navigate --seed S --episodes N` call (32 episodes give intervals of about +-16 points;
 pooling four sets halves that). Rows are pooled where they ran in every directory, on different seeds.
 The paired differences compare two planners episode by episode on the same tiles, so the tiles' own
-difficulty cancels; their 95 % bootstrap intervals resample episodes. Writes OUT/pooled.json and
-OUT/pooled.md.
+difficulty cancels; their 95 % bootstrap intervals resample episodes.
+
+`--draws _draw1 _draw2` also pools rows ROW_draw1, ROW_draw2 (`navigate --sampling-seed`: the same tiles,
+another draw of the planner's samples) into ROW where every directory has them: each tile then counts
+with the mean of its draws' outcomes, and the intervals (bootstrap, also for the success rate) resample
+tiles, since draws on one tile are not independent. Writes OUT/pooled.json and OUT/pooled.md.
 """
 
 from __future__ import annotations
@@ -32,16 +36,23 @@ class PoolArgs:
     """Where pooled.json and pooled.md go."""
     reference: str = "heuristic_path_term"
     """The row every other row is compared with, episode by episode."""
+    draws: tuple[str, ...] = ()
+    """Row-name suffixes of other draws of a row on the same tiles, pooled into it (module docstring)."""
 
 
 @dataclasses.dataclass(frozen=True)
 class Episodes:
-    """Pooled per-episode outcomes of one row: success [n] bool, failed [n] bool, seeds (one per tile set)."""
+    """Pooled outcomes of one row on n tiles, d draws each (d = 1 without --draws): success [n, d] bool,
+    failed [n, d] bool, seeds (one per tile set)."""
 
     success: np.ndarray
     failed: np.ndarray
     seeds: tuple[int, ...]
-    tiles: tuple[tuple, ...]  # (seed, kind, param) per episode: which tile each outcome is on
+    tiles: tuple[tuple, ...]  # (seed, kind, param) per tile: which tile each outcome is on
+
+    @property
+    def draws(self) -> int:
+        return self.success.shape[1]
 
 
 def _tile_set(metrics: dict, path: pathlib.Path, world: str, row: str) -> Episodes:
@@ -51,7 +62,18 @@ def _tile_set(metrics: dict, path: pathlib.Path, world: str, row: str) -> Episod
         raise ValueError(f"{path}: runs.{world}.{row} has {n} successes, {len(run['failed'])} failure flags and "
                          f"{len(run['kinds'])} tile kinds; rerun that row with `navigate`")
     tiles = tuple((run["seed"], kind, round(param, 6)) for kind, param in zip(run["kinds"], run["params"]))
-    return Episodes(np.asarray(run["success"], bool), np.asarray(run["failed"], bool), (run["seed"],), tiles)
+    return Episodes(np.asarray(run["success"], bool)[:, None], np.asarray(run["failed"], bool)[:, None],
+                    (run["seed"],), tiles)
+
+
+def with_draws(row: Episodes, draws: list[Episodes], name: str) -> Episodes:
+    """A row's outcomes with those of its other draws on the same tiles beside them ([n, 1 + len(draws)])."""
+    for draw in draws:
+        if draw.tiles != row.tiles:
+            raise ValueError(f"a draw of row {name} ran on other tiles (seeds {draw.seeds}); draws differ only in "
+                             "--sampling-seed")
+    return Episodes(np.concatenate([row.success] + [d.success for d in draws], axis=1),
+                    np.concatenate([row.failed] + [d.failed for d in draws], axis=1), row.seeds, row.tiles)
 
 
 def pool_row(sets: list[Episodes], row: str) -> Episodes:
@@ -64,22 +86,26 @@ def pool_row(sets: list[Episodes], row: str) -> Episodes:
 
 
 def summarize(episodes: Episodes) -> dict:
-    """Pooled success rate with its 95 % Wilson interval, failure and time-out rates."""
-    n, ok = len(episodes.success), int(episodes.success.sum())
-    return {"seeds": list(episodes.seeds), "episodes": n, "successes": ok, "success_rate": ok / n,
-            "success_ci95": wilson_interval(ok, n), "failure_rate": float(episodes.failed.mean()),
+    """Pooled success rate with its 95 % interval (Wilson for one draw, else a bootstrap over tiles), failure
+    and time-out rates."""
+    n, ok = episodes.success.size, int(episodes.success.sum())
+    per_tile = episodes.success.mean(axis=1)
+    interval = (wilson_interval(ok, n) if episodes.draws == 1 else
+                bootstrap_interval(len(per_tile), lambda idx: float(per_tile[idx].mean())))
+    return {"seeds": list(episodes.seeds), "episodes": n, "draws": episodes.draws, "successes": ok,
+            "success_rate": ok / n, "success_ci95": interval, "failure_rate": float(episodes.failed.mean()),
             "timeout_rate": float((~episodes.success & ~episodes.failed).mean())}
 
 
 def paired_difference(row: Episodes, reference: Episodes, row_name: str, reference_name: str) -> dict:
-    """Success of ``row`` minus that of ``reference`` on the same episodes, with a 95 % bootstrap interval,
-    the episodes only one of the two solved (wins: only ``row``, losses: only ``reference``), and the same
-    difference for failures."""
+    """Success of ``row`` minus that of ``reference`` on the same tiles (each tile's mean over its draws),
+    with a 95 % bootstrap interval over tiles, the tiles where one of the two did better (wins: ``row``,
+    losses: ``reference``), and the same difference for failures."""
     if row.tiles != reference.tiles:
         raise ValueError(f"rows {row_name} and {reference_name} ran on different tiles (seeds {row.seeds} and "
                          f"{reference.seeds}); a paired difference needs the same episodes")
-    diff = row.success.astype(float) - reference.success.astype(float)
-    failed = row.failed.astype(float) - reference.failed.astype(float)
+    diff = row.success.mean(axis=1) - reference.success.mean(axis=1)
+    failed = row.failed.mean(axis=1) - reference.failed.mean(axis=1)
     return {"difference": float(diff.mean()),
             "ci95": bootstrap_interval(len(diff), lambda idx: float(diff[idx].mean())),
             "wins": int((diff > 0).sum()), "losses": int((diff < 0).sum()),
@@ -87,15 +113,20 @@ def paired_difference(row: Episodes, reference: Episodes, row_name: str, referen
             "failure_ci95": bootstrap_interval(len(failed), lambda idx: float(failed[idx].mean()))}
 
 
-def pool(metrics_by_dir: dict[pathlib.Path, dict], reference: str) -> dict:
+def pool(metrics_by_dir: dict[pathlib.Path, dict], reference: str, draws: tuple[str, ...] = ()) -> dict:
     """{"reference": reference, "worlds": {world: {row: summarize(...) with "vs_reference"}}} over the rows
-    every directory has; a reference row that no world has is an error."""
+    every directory has, each with those of its `draws` every directory has too; a reference row that no
+    world has is an error."""
     pooled = {}
     worlds = set.intersection(*(set(m["runs"]) for m in metrics_by_dir.values()))
     for world in sorted(worlds):
         rows = set.intersection(*(set(m["runs"][world]) for m in metrics_by_dir.values()))
         episodes = {row: pool_row([_tile_set(m, p, world, row) for p, m in metrics_by_dir.items()], row)
                     for row in sorted(rows)}
+        for row in [r for r in episodes if not r.endswith(draws)]:
+            others = [episodes.pop(row + suffix) for suffix in draws if row + suffix in episodes]
+            if others:
+                episodes[row] = with_draws(episodes[row], others, row)
         pooled[world] = {}
         for row, e in episodes.items():
             pooled[world][row] = summarize(e)
@@ -119,9 +150,9 @@ def _points(difference: float, interval: list[float]) -> str:
 def pooled_table(pooled: dict) -> str:
     """The pooled rows as markdown."""
     ref = pooled["reference"]
-    lines = [f"| world | row | tile sets (seeds) | episodes | success (%) [95 % Wilson] | failed (%) | "
-             f"timed out (%) | success minus {ref} (points) [95 % bootstrap] | only this row / only {ref} | "
-             f"failed minus {ref} (points) [95 % bootstrap] |",
+    lines = [f"| world | row | tile sets (seeds) | episodes (draws per tile) | success (%) [95 %: Wilson, one "
+             f"draw; bootstrap over tiles, more] | failed (%) | timed out (%) | success minus {ref} (points) [95 % "
+             f"bootstrap] | tiles better for this row / for {ref} | failed minus {ref} (points) [95 % bootstrap] |",
              "|---" * 10 + "|"]
     for world, rows in pooled["worlds"].items():
         for row, s in rows.items():
@@ -130,7 +161,7 @@ def pooled_table(pooled: dict) -> str:
             diff = "-" if vs is None else _points(vs["difference"], vs["ci95"])
             wins = "-" if vs is None else f"{vs['wins']} / {vs['losses']}"
             failed = "-" if vs is None else _points(vs["failure_difference"], vs["failure_ci95"])
-            lines.append(f"| {world} | {row} | {', '.join(map(str, s['seeds']))} | {s['episodes']} | "
+            lines.append(f"| {world} | {row} | {', '.join(map(str, s['seeds']))} | {s['episodes']} ({s['draws']}) | "
                          f"{_pct(s['success_rate'])} [{_pct(lo)}, {_pct(hi)}] | {_pct(s['failure_rate'])} | "
                          f"{_pct(s['timeout_rate'])} | {diff} | {wins} | {failed} |")
     return "\n".join(lines)
@@ -144,7 +175,8 @@ def main(args: PoolArgs) -> dict:
         if not (d / "metrics.json").exists():
             raise SystemExit(f"pool_navigation: {d / 'metrics.json'} does not exist; run `navigate --out {d}` first")
         metrics[d] = read_metrics(d / "metrics.json")
-    pooled = {"dirs": [str(d) for d in args.dirs], **pool(metrics, args.reference)}
+    pooled = {"dirs": [str(d) for d in args.dirs], "draws": list(args.draws),
+              **pool(metrics, args.reference, args.draws)}
     args.out.mkdir(parents=True, exist_ok=True)
     emit_json(pooled, args.out / "pooled.json")
     header = ("# Navigation pooled over tile sets\n\n"

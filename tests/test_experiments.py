@@ -125,7 +125,32 @@ def test_pooled_navigation_sums_tile_sets_and_pairs_rows(tmp_path):
     lo, hi = fdm["vs_reference"]["ci95"]
     assert lo < 3 / 8 < hi
     assert "vs_reference" not in pooled["heuristic_path_term"]
-    assert "| nav3d | fdm | 0, 1 | 8 | 75.0 [" in (tmp_path / "pooled" / "pooled.md").read_text()
+    assert "| nav3d | fdm | 0, 1 | 8 (1) | 75.0 [" in (tmp_path / "pooled" / "pooled.md").read_text()
+
+
+def test_pooled_navigation_averages_a_rows_draws_per_tile(tmp_path):
+    pool = load_experiment("pool_navigation")
+    dirs = (_navigation_dir(tmp_path, 0, {"heuristic_path_term": "SSFF", "fdm": "SSSF", "fdm_draw1": "SFST"}),
+            _navigation_dir(tmp_path, 1, {"heuristic_path_term": "SFFT", "fdm": "FSTS", "fdm_draw1": "FSSS"}))
+    pooled = pool.main(pool.PoolArgs(dirs=dirs, out=tmp_path / "pooled", draws=("_draw1",)))["worlds"]["nav3d"]
+    assert set(pooled) == {"heuristic_path_term", "fdm"}, "a draw pools into its row"
+    fdm = pooled["fdm"]
+    assert fdm["episodes"] == 16 and fdm["draws"] == 2 and fdm["successes"] == 10
+    assert fdm["failure_rate"] == 4 / 16 and fdm["timeout_rate"] == 2 / 16
+    # Per tile, fdm's mean over its two draws minus the heuristic's one: 1-1, .5-1, 1-0, 0-0 on seed 0,
+    # 0-1, 1-0, .5-0, 1-0 on seed 1.
+    assert fdm["vs_reference"]["difference"] == pytest.approx((0 - .5 + 1 + 0 - 1 + 1 + .5 + 1) / 8)
+    assert fdm["vs_reference"]["wins"] == 4 and fdm["vs_reference"]["losses"] == 2
+    lo, hi = fdm["success_ci95"]
+    assert lo < 10 / 16 < hi
+    assert pooled["heuristic_path_term"]["draws"] == 1
+    moved = _navigation_dir(tmp_path, 2, {"fdm": "SS", "fdm_draw1": "SS"})
+    metrics = json.loads((moved / "metrics.json").read_text())
+    metrics["runs"]["nav3d"]["fdm_draw1"]["params"] = [0.3, 20.0]
+    (moved / "metrics.json").write_text(json.dumps(metrics))
+    with pytest.raises(ValueError, match="a draw of row fdm ran on other tiles"):
+        pool.main(pool.PoolArgs(dirs=(moved, _navigation_dir(tmp_path, 3, {"fdm": "SS", "fdm_draw1": "SS"})),
+                                out=tmp_path / "pooled", reference="fdm", draws=("_draw1",)))
 
 
 def test_pooled_navigation_refuses_repeated_or_unpaired_tiles(tmp_path):
