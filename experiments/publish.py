@@ -19,6 +19,8 @@ import tyro
 from fdm_jax.models.runs import copy_model
 
 REPORT_SUFFIXES = (".md", ".json", ".png")
+
+
 @dataclasses.dataclass(frozen=True)
 class PublishArgs:
     out: pathlib.Path

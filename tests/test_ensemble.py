@@ -65,7 +65,8 @@ def test_an_ensemble_predicts_the_mean_of_its_members(members, ensemble):
 
 def test_the_ensemble_plans_on_the_mean_forecast(members, ensemble):
     windows = half_command_windows(1, seed=3)[np.arange(1)]
-    ens = planning_model(runs.load_model(ensemble))
+    trained = runs.load_model(ensemble)
+    ens = planning_model(trained)
     observation = {name: jnp.asarray(windows[name][0]) for name in ens.inputs}
     commands = jnp.asarray(half_command_windows(5, seed=4)[np.arange(5)]["commands"])
     models = [ens] + [planning_model(runs.load_model(path)) for path in members]
@@ -74,7 +75,7 @@ def test_the_ensemble_plans_on_the_mean_forecast(members, ensemble):
     want_pose, want_prob = member_mean([f[0] for f in forecasts[1:]], [f[1] for f in forecasts[1:]])
     np.testing.assert_allclose(forecasts[0][0], want_pose, atol=1e-5)
     np.testing.assert_allclose(forecasts[0][1], want_prob, atol=1e-6)
-    planner = make_planner(runs.load_model(ensemble), MPPIConfig(population=8, iterations=1))
+    planner = make_planner(trained, MPPIConfig(population=8, iterations=1))
     _, command, info = planner(planner.init(jax.random.key(0)), observation, jnp.array([2.0, 0.0]),
                                jax.random.key(1))
     assert command.shape == (3,) and np.isfinite(np.asarray(info.pose)).all()

@@ -414,8 +414,6 @@ def evaluate(
     return metrics
 
 
-
-
 @dataclasses.dataclass(frozen=True)
 class EvalArgs:
     """Evaluate trained runs (and constant velocity) on test collections; write metrics.json, report.md, plots."""

@@ -317,9 +317,15 @@ def load_model(run_dir, which: str = "best", platform: str | None = None) -> Tra
     )
 
 
+def model_identity(family_name: str, config, input_shapes: dict) -> dict:
+    """What two runs must share to hold the same model up to its weights (an ensemble's members, a fine-tune
+    and its --init): {"family", "model config", "input shapes"}, comparable with ==."""
+    return {"family": family_name, "model config": config_to_dict(config),
+            "input shapes": {name: tuple(shape) for name, shape in input_shapes.items()}}
+
+
 def _describe(model: TrainedModel) -> dict:
-    return {"family": model.family.name, "model config": config_to_dict(model.config),
-            "input shapes": model.input_shapes, "platform": model.platform}
+    return {**model_identity(model.family.name, model.config, model.input_shapes), "platform": model.platform}
 
 
 def _load_ensemble(run_dir: pathlib.Path, member_dirs: list[pathlib.Path]) -> TrainedModel:
@@ -327,11 +333,10 @@ def _load_ensemble(run_dir: pathlib.Path, member_dirs: list[pathlib.Path]) -> Tr
     member that is an ensemble itself or differs from the first in family, configuration, inputs or platform."""
     if len(member_dirs) < 2:
         raise CheckpointError(f"an ensemble needs two members or more, {run_dir} names {len(member_dirs)}")
-    models = []
-    for path in member_dirs:
-        if read_run_meta(path)["family"] == ENSEMBLE_FAMILY:
+    models = [load_model(path) for path in member_dirs]
+    for path, model in zip(member_dirs, models):
+        if model.members:
             raise CheckpointError(f"{path} is an ensemble itself; name its members instead")
-        models.append(load_model(path))
     first = _describe(models[0])
     for path, model in zip(member_dirs[1:], models[1:]):
         for what, value in _describe(model).items():
@@ -388,7 +393,7 @@ def write_ensemble(out: pathlib.Path, member_runs: list[pathlib.Path]) -> Traine
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
-    return dataclasses.replace(model, run_dir=str(out))
+    return model
 
 
 @dataclasses.dataclass(frozen=True)

@@ -376,9 +376,8 @@ def warm_start(init: pathlib.Path, family, model_config, platform: str, shapes: 
     if trained.members:
         raise runs.CheckpointError(f"--init {init} is an ensemble of {trained.members} models; fine-tune from one "
                                    f"of its members ({init}/members/I)")
-    mine = {"family": family.name, "model config": runs.config_to_dict(model_config), "input shapes": shapes}
-    theirs = {"family": trained.family.name, "model config": runs.config_to_dict(trained.config),
-              "input shapes": trained.input_shapes}
+    mine = runs.model_identity(family.name, model_config, shapes)
+    theirs = runs.model_identity(trained.family.name, trained.config, trained.input_shapes)
     for what in mine:
         if mine[what] != theirs[what]:
             raise runs.CheckpointError(
