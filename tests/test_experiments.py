@@ -314,23 +314,31 @@ def test_candidate_training_fine_tunes_on_the_planners_candidates_and_navigates(
     candidate_training = load_experiment_with_siblings("candidate_training")
     from fdm_jax.data import open_dataset
     from fdm_jax.data.collect import CollectArgs, collect_main
-    from fdm_jax.models.runs import read_run_meta
+    from fdm_jax.models.runs import THRESHOLD_FILE, best_checkpoint_epoch, read_run_meta
     from fdm_jax.plan.episodes import BenchmarkConfig
+    from fdm_jax.train.loader import ConcatDataset
+    from fdm_jax.train.losses import FDMLossConfig
+    from fdm_jax.train.synthetic import SMALL_FDM_CONFIG
+    from fdm_jax.train.trainer import TrainConfig, fit
 
     tiny = candidate_training.Scale(episodes=2, candidates=4, validation_every=2, validation_clones=2, val_envs=2,
                                     val_seconds=6.0, val_windows_per_env_s=1.0, epochs=1, batch_size=16, lr=1e-4)
     candidate_training.SCALES["tiny"] = tiny
     base = tmp_path / "runs" / "fdm"
-    shutil.copytree(ROOT / "experiments" / "results" / "medium" / "model", base)  # with its fitted threshold
-    # Planner-driven collection plans with a run's last weights; the committed model keeps only its best.
-    shutil.copytree(base / "checkpoints" / "best", base / "checkpoints" / "last")
     for name, seed in (("round_0", 0), ("round_1", 1), ("validation", 500)):
         collect_main(CollectArgs(platform="quadruped", world="train", out=base / "rounds" / name, envs=2,
                                  seconds=6.0, backend="mujoco", seed=seed, progress=False))
+    # A small rounds model stands in for the medium one: the fine-tune takes its architecture (--init).
+    rounds = ConcatDataset([open_dataset(base / "rounds" / name) for name in ("round_0", "round_1")])
+    validation = open_dataset(base / "rounds" / "validation")
+    fit("fdm", SMALL_FDM_CONFIG, FDMLossConfig(), TrainConfig(epochs=1, batch_size=16, progress=False), rounds,
+        np.arange(len(rounds)), validation, np.arange(len(validation)), base)
+    # The planner's fitted threshold, as `threshold` writes it (these few windows hold no failure to fit on).
+    (base / THRESHOLD_FILE).write_text(json.dumps({"threshold": 0.3, "checkpoint_epoch": best_checkpoint_epoch(base)}))
     args = candidate_training.CandidateTrainingArgs(out=tmp_path, scale="tiny", backend="mujoco")
     result = candidate_training.run_candidate_training(args, BenchmarkConfig(timeout_s=2.0))
     tuned = read_run_meta(tmp_path / "runs" / "fdm_candidates")
-    assert tuned["init"] == str(base)
+    assert tuned["init"] == str(base) and tuned["model_config"] == read_run_meta(base)["model_config"]
     assert tuned["data"]["data"] == [str(base / "rounds" / "round_1"), str(tmp_path / "data" / "candidates_s200"),
                                      str(tmp_path / "data" / "candidates_s201")]
     assert tuned["data"]["val"] == [str(base / "rounds" / "validation"), str(tmp_path / "data" / "nav3d_val")]

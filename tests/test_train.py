@@ -1,5 +1,6 @@
 """Training: learning on synthetic dynamics, checkpoints (save, load, resume, refusals), NaN handling, CLI."""
 
+import dataclasses
 import json
 import shutil
 
@@ -140,6 +141,20 @@ def test_fine_tuning_starts_from_the_init_runs_weights_and_normaliser(small_run,
     with pytest.raises(runs.CheckpointError, match="--init .* model config"):
         fit("fdm", FDMConfig(), *args[2:], tmp_path / "bigger", init=run_dir)
     assert not (tmp_path / "bigger").exists(), "refused before anything is written"
+
+
+def test_a_fine_tune_takes_the_init_runs_architecture(small_run, tmp_path):
+    from fdm_jax.train.cli import TrainArgs, train_main
+
+    run_dir, _ = small_run
+    data = write_collection(tmp_path / "data", half_command_windows(64, seed=6))
+    args = TrainArgs(out=tmp_path / "tuned", data=(data,), init=run_dir, epochs=1, batch_size=32, progress=False)
+    train_main(args)  # no architecture flags: the small model, not the family's default
+    assert runs.read_run_meta(tmp_path / "tuned")["model_config"] == runs.read_run_meta(run_dir)["model_config"]
+    with pytest.raises(ValueError, match="trained with ablation 'none'.* leave --ablation out"):
+        train_main(dataclasses.replace(args, out=tmp_path / "blind", ablation="no_height_scan"))
+    with pytest.raises(ValueError, match="holds a 'fdm' model; fine-tune it with --model fdm, not kim"):
+        train_main(dataclasses.replace(args, out=tmp_path / "kim", model="kim"))
 
 
 def test_an_existing_run_is_not_overwritten(small_run):

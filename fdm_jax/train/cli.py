@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 
 from fdm_jax.io import Paths, write_json_atomic
+from fdm_jax.models.runs import ENSEMBLE_FAMILY, config_from_dict, read_run_meta
 from fdm_jax.models.fdm import ABLATIONS
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.terrain import WORLD_NAMES
@@ -60,7 +61,7 @@ class TrainArgs:
     model: str = "fdm"
     """Model family: fdm or kim (fdm_jax.train.families)."""
     ablation: Literal[ABLATIONS] = "none"
-    """FDM input ablation."""
+    """FDM input ablation (with --init: the init run's, which a given ablation must match)."""
     preset: Literal["demo", "paper"] = "demo"
     epochs: int | None = None
     """Epochs in all (with --rounds: per round); default from --preset."""
@@ -96,8 +97,8 @@ class TrainArgs:
     overwrite: bool = False
     """Replace the run in --out (with --rounds, its collections too), once the inputs are checked."""
     init: pathlib.Path | None = None
-    """Fine-tune: start from the best weights and input normaliser of this training run (the same model
-    and inputs) instead of a fresh initialisation; with --data only."""
+    """Fine-tune: start from the best weights and input normaliser of this training run instead of a fresh
+    initialisation, with its architecture (--model must name its family); with --data only."""
     tensorboard: pathlib.Path | None = None
     """Also write the per-epoch scalars (losses, validation error, F1, learning rate) as TensorBoard
     events to this directory."""
@@ -109,12 +110,31 @@ def _given(value, default):
     return default if value is None else value
 
 
-def _model_config(family, ablation: str):
+def _model_config(family, ablation: str, init: pathlib.Path | None):
+    """The architecture to train: the family's default with the ablation, or, fine-tuning, the --init run's
+    (its size too, so a fine-tune never needs the architecture restated)."""
+    if init is not None:
+        return _init_config(family, ablation, init)
     if ablation == "none":
         return family.model.config_type()
     if "ablation" not in {f.name for f in dataclasses.fields(family.model.config_type)}:
         raise ValueError(f"--ablation {ablation} applies to the fdm model only, not to {family.name!r}")
     return family.model.config_type(ablation=ablation)
+
+
+def _init_config(family, ablation: str, init: pathlib.Path):
+    meta = read_run_meta(init)
+    if meta["family"] == ENSEMBLE_FAMILY:  # its members' architecture; fit then refuses to fine-tune it
+        meta = read_run_meta(pathlib.Path(init) / meta["members"][0])
+    if meta["family"] != family.name:
+        raise ValueError(f"--init {init} holds a {meta['family']!r} model; fine-tune it with --model "
+                         f"{meta['family']}, not {family.name}")
+    config = config_from_dict(family.model.config_type, meta["model_config"])
+    theirs = getattr(config, "ablation", "none")
+    if ablation not in ("none", theirs):
+        raise ValueError(f"--ablation {ablation}: --init {init} was trained with ablation {theirs!r}, and a "
+                         "fine-tune keeps its inputs; leave --ablation out")
+    return config
 
 
 def _train_config(args: TrainArgs, family, epochs: int) -> TrainConfig:
@@ -245,7 +265,6 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int, on_epoc
 def train_main(args: TrainArgs) -> dict:
     """Runs the training described by `args`; writes RUN_DIR/metrics.json and returns the same summary."""
     family = get_training_family(args.model)
-    model_config = _model_config(family, args.ablation)
     rounds = args.rounds or 0
     if rounds < 0:
         raise ValueError(f"--rounds must be >= 0, got {rounds}")
@@ -255,6 +274,7 @@ def train_main(args: TrainArgs) -> dict:
         raise ValueError("--init fine-tunes on collected windows: give it with --data, not --rounds")
     if args.resume and args.overwrite:
         raise ValueError("--resume continues the run in --out and --overwrite replaces it: give one of them")
+    model_config = _model_config(family, args.ablation, args.init)
     finished = pathlib.Path(args.out) / "metrics.json"
     if args.resume and finished.exists():
         # The run is complete: resuming changes nothing (its summary stays the one of the real training).
@@ -271,7 +291,8 @@ def train_main(args: TrainArgs) -> dict:
     finally:
         if on_epoch is not None:
             on_epoch.close()
-    summary = {**summary, "model": family.name, "ablation": args.ablation, "wall_s": time.perf_counter() - started}
+    summary = {**summary, "model": family.name, "ablation": getattr(model_config, "ablation", args.ablation),
+               "wall_s": time.perf_counter() - started}
     write_json_atomic(pathlib.Path(args.out) / "metrics.json", summary)
     _print_summary(summary)
     return summary
