@@ -185,6 +185,42 @@ def test_planner_steers_around_a_wall_the_model_reports_as_failure():
     assert np.abs(visited[:, 1]).max() < 2.5
 
 
+def danger_model(base: float) -> PlanningModel:
+    """Constant velocity whose failure probability is base + 0.3 tanh(x) at every step: highest ahead, least
+    when backing off."""
+
+    def forecast(params, encoding, commands):
+        pose = integrate_velocities(commands)
+        return pose, base + 0.3 * jnp.tanh(pose[..., 0])
+
+    return PlanningModel(lambda params, observation: (), forecast, name="danger")
+
+
+@pytest.mark.parametrize("unsafe_plan", ["stop", "least_risky"])
+def test_a_plan_the_model_rates_risky_is_replaced_where_asked(unsafe_plan):
+    goal, key = jnp.array([3.0, 0.0]), jax.random.key(3)
+    cfg = dataclasses.replace(SMALL, rewards=dataclasses.replace(SMALL.rewards, risk_threshold=0.2))
+
+    def call(model, **overrides):
+        planner = make_planner(model, dataclasses.replace(cfg, **overrides))
+        return planner(planner.init(key), {}, goal, key)
+
+    # Every candidate is risky (the probability never falls below 0.3): the paper's planner heads on.
+    _, paper_command, _ = call(danger_model(0.6))
+    assert paper_command[0] > 0.2
+    state, command, info = call(danger_model(0.6), unsafe_plan=unsafe_plan)
+    if unsafe_plan == "stop":
+        np.testing.assert_array_equal(np.asarray(command), np.zeros(3))
+        np.testing.assert_array_equal(np.asarray(state.mean), np.zeros((10, 3)))
+    else:
+        highest = np.asarray(0.6 + 0.3 * np.tanh(integrate_velocities(info.commands)[..., 0])).max(axis=-1)
+        np.testing.assert_array_equal(np.asarray(info.plan), np.asarray(info.commands)[highest.argmin()])
+        assert command[0] < 0  # backing off
+    # Where the plan is safe nothing changes (a probability below 0.1 at every step).
+    np.testing.assert_array_equal(np.asarray(call(danger_model(-0.2))[1]),
+                                  np.asarray(call(danger_model(-0.2), unsafe_plan=unsafe_plan)[1]))
+
+
 # --- shared encoding ------------------------------------------------------------------------------
 
 
@@ -345,6 +381,7 @@ def test_a_model_breaking_the_protocol_is_named():
         ({"command_low": (1.5, 0.0, 0.0)}, "range"),
         ({"temperature": 0.0}, "temperature"),
         ({"explore": 1.5}, "explore"),
+        ({"unsafe_plan": "pray"}, "unsafe_plan"),
     ],
 )
 def test_bad_planner_config_is_rejected(overrides, field):

@@ -6,7 +6,8 @@ One planner call, for one robot (vmap it for many):
    noise, clipped to the command ranges; the unperturbed mean is candidate 0), forecast their futures,
    score them (`rewards.candidate_rewards`) and move the mean to the exponentially weighted average;
 3. execute the first command of the best candidate seen (the paper) or of the final mean, and keep the
-   executed sequence shifted by one step as the next call's mean (warm start).
+   executed sequence shifted by one step as the next call's mean (warm start); optionally something safer
+   where that plan is one the model itself rates risky (`MPPIConfig.unsafe_plan`).
 
 Everything is a pure function of explicit arrays and keys: no Python-side state, no host callbacks, so a
 step can be jitted, vmapped over robots and run inside `lax.scan`.
@@ -24,9 +25,10 @@ from flax import struct
 
 from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.plan.model import PlanningModel
-from fdm_jax.plan.rewards import RewardConfig, Rewards, candidate_rewards
+from fdm_jax.plan.rewards import RewardConfig, Rewards, candidate_rewards, risk_cost
 
 EXECUTE_CHOICES = ("best", "mean")
+UNSAFE_PLAN_CHOICES = ("execute", "stop", "least_risky")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +49,12 @@ class MPPIConfig:
     explore: probability that a call executes a candidate of its last iteration drawn uniformly instead of
       its plan (0, the benchmark's: never). For planner-driven data: a planner only executes what its
       model rates safe, so the candidates the model wrongly rates risky would never be labelled.
+    unsafe_plan: what a call does where the plan it would execute is risky by the reward's own rule (some
+      step's failure probability above rewards.risk_threshold; never without a risk term): "execute" it
+      all the same (the paper: the risk term only ranks candidates), "stop" (the stop command, and the next
+      call starts from standing still) or "least_risky": execute the last iteration's candidate whose
+      highest step probability is lowest. With the paper's flat risk cost every risky candidate scores
+      alike but for its goal term, so the best of them is the one that heads on into danger.
     rewards: the reward's weights and thresholds.
     """
 
@@ -62,6 +70,7 @@ class MPPIConfig:
     execute: str = "best"
     shared_encoding: bool = True
     explore: float = 0.0
+    unsafe_plan: str = "execute"
     rewards: RewardConfig = RewardConfig()
 
     def __post_init__(self):
@@ -84,6 +93,8 @@ class MPPIConfig:
             raise ValueError(f"MPPIConfig.explore = {self.explore}: a probability in [0, 1]")
         if self.execute not in EXECUTE_CHOICES:
             raise ValueError(f"MPPIConfig.execute = {self.execute!r}: choose one of {EXECUTE_CHOICES}")
+        if self.unsafe_plan not in UNSAFE_PLAN_CHOICES:
+            raise ValueError(f"MPPIConfig.unsafe_plan = {self.unsafe_plan!r}: choose one of {UNSAFE_PLAN_CHOICES}")
         if self.population <= self.rewards.neighbours:
             raise ValueError(
                 f"MPPIConfig.population = {self.population} must exceed rewards.neighbours = {self.rewards.neighbours}"
@@ -233,6 +244,20 @@ def shift_plan(plan: jnp.ndarray) -> jnp.ndarray:
     return jnp.concatenate([plan[1:], plan[-1:]], axis=0)
 
 
+def unless_risky(plan: jnp.ndarray, plan_failure: jnp.ndarray, commands: jnp.ndarray, failure_prob: jnp.ndarray,
+                 cfg: MPPIConfig) -> jnp.ndarray:
+    """The plan [T, 3], or where its forecast plan_failure [1, T] is risky (`rewards.risk_cost`) the
+    alternative `cfg.unsafe_plan` names: the stop sequence, or of the candidates commands [K, T, 3] with
+    failure_prob [K, T] the one whose highest step probability (over the steps the risk term counts) is
+    lowest."""
+    risky = risk_cost(plan_failure, cfg.rewards)[0] > 0
+    if cfg.unsafe_plan == "stop":
+        alternative = initial_mean(cfg)
+    else:
+        alternative = commands[jnp.argmin(failure_prob[:, :cfg.rewards.risk_steps].max(axis=-1))]
+    return jnp.where(risky, alternative, plan)
+
+
 def make_predictor(
     model: "PlanningModel", params: Any, observation: dict, shared_encoding: bool = True
 ) -> Callable[[jnp.ndarray], tuple[jnp.ndarray, jnp.ndarray]]:
@@ -319,6 +344,8 @@ def plan_step(
 
     plan, last = optimize(evaluate, state.mean, key, cfg)
     pose, failure_prob, rewards = last.aux
+    if cfg.unsafe_plan != "execute":
+        plan = unless_risky(plan, predict(plan[None])[1], last.commands, failure_prob, cfg)
     leaves = jax.tree_util.tree_leaves(observation) + [goal_xy]
     valid = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
     info = PlanInfo(commands=last.commands, pose=pose, failure_prob=failure_prob, rewards=rewards,

@@ -78,6 +78,9 @@ class NavigateArgs:
     """Name of the planner's row in metrics.json (default: the planner's name)."""
     execute: Literal["best", "mean"] | None = None
     """Execute the best candidate seen (the paper, the default) or the final MPPI mean."""
+    unsafe_plan: Literal["execute", "stop", "least_risky"] | None = None
+    """Where the plan to execute is one the model rates risky: execute it (the paper, the default), stop,
+    or execute the least risky candidate (`MPPIConfig.unsafe_plan`)."""
     path_weight: float = 0.0
     """Cost per metre of the mean distance to the goal over all steps, beside the terminal term (0: the
     paper's terminal-only goal term)."""
@@ -285,6 +288,7 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
                              f"python -m fdm_jax threshold --run {args.run} --val VALIDATION_DIR")
         reward_overrides["risk_threshold"] = fitted
     mppi_cfg = dataclasses.replace(planner.mppi, execute=args.execute or planner.mppi.execute,
+                                   unsafe_plan=args.unsafe_plan or planner.mppi.unsafe_plan,
                                    population=args.population or planner.mppi.population,
                                    rewards=dataclasses.replace(planner.mppi.rewards, **reward_overrides))
     base_key = jax.random.key(sampling_seed)
@@ -333,7 +337,8 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
             "platform": bench.sim.platform.name, "backend": bench.sim.backend.name, "seed": args.seed,
             "sampling_seed": args.sampling_seed, "wall_s": round(wall_s, 2),
             "planner": args.planner, "population": row_cfg.population, "iterations": row_cfg.iterations,
-            "replan_ticks": bench.replan_ticks, "execute": row_cfg.execute, "path_weight": row_cfg.rewards.path_weight,
+            "replan_ticks": bench.replan_ticks, "execute": row_cfg.execute, "unsafe_plan": row_cfg.unsafe_plan,
+            "path_weight": row_cfg.rewards.path_weight,
             "risk_threshold": row_cfg.rewards.risk_threshold, "risk_steps": row_cfg.rewards.risk_steps,
             "arrival_speed_mps": cfg.arrival_speed_mps,
             "oracle_perturbation_mps": args.oracle_perturbation if args.planner == "oracle" else None,
