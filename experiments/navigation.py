@@ -10,9 +10,16 @@ tiles the platform can solve at all).
     python experiments/navigation.py --scale medium --out out/medium   # 32 episodes per planner and world
     python experiments/navigation.py --scale paper  --out out
 
+One 32-episode row moves by up to 14 points between draws of the planner's samples alone, so from medium
+scale on the rows that compare the planners (each with the per-step goal term: the heuristic, ours and
+Kim et al. at 2 Hz with their fitted thresholds) also run DRAWS - 1 more draws (`navigate --sampling-seed
+1001, 1002, ...`: the same tiles and goals, rows ROW_draw1, ...), and OUT/navigation/pooled.{json,md}
+gives every row over its draws with intervals over tiles and its paired difference to the heuristic
+(`experiments/pool_navigation.py`).
+
 Uses the runs that experiments/comparison.py trained (OUT/runs/fdm, OUT/runs/kim); writes
-OUT/navigation/{metrics.json, report.md, PNGs}. Rows already in metrics.json are skipped, so an
-interrupted run continues.
+OUT/navigation/{metrics.json, report.md, pooled.json, pooled.md, PNGs}. Rows already in metrics.json are
+skipped, so an interrupted run continues.
 """
 
 from __future__ import annotations
@@ -23,8 +30,12 @@ from typing import Literal
 
 import tyro
 
+from fdm_jax.io import write_bytes_atomic, write_json_atomic
 from fdm_jax.plan.navigate import NavigateArgs, kind_table, navigate_main, read_metrics, report_table
 from fdm_jax.plan.planners import LEARNED
+
+# A sibling in experiments/, on the path when this file runs as a script.
+import pool_navigation
 
 WORLDS = ("nav2d", "nav3d")
 PLANNERS = ("fdm", "kim", "heuristic")
@@ -45,6 +56,10 @@ WITH_TUNED_ROWS = {"demo": False, "medium": True, "paper": True}
 # The same with the threshold fitted on the validation set (experiments/comparison.py fits it from medium
 # scale on) instead of one chosen on the benchmark's own tiles.
 FITTED_SUFFIX = "_path_term_2hz_fitted"
+# Draws of the planners' samples per compared row (the first is --seed's own), and their sampling seeds.
+DRAWS = {"demo": 1, "medium": 3, "paper": 3}
+DRAW_SUFFIX, DRAW_SAMPLING_SEED = "_draw", 1000
+COMPARED_ROWS = ("heuristic" + PATH_TERM_SUFFIX, "fdm" + FITTED_SUFFIX, "kim" + FITTED_SUFFIX)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +73,8 @@ class Row:
     replan_ticks: int | None = None
     risk_threshold: float | None = None
     fitted_threshold: bool = False
+    draw: int = 0
+    """Which draw of the planner's samples: 0 samples with --seed, k > 0 with DRAW_SAMPLING_SEED + k."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,7 +93,13 @@ def benchmark_rows(scale: str) -> list[Row]:
         rows += [Row("fdm", "fdm_path_term_2hz", PATH_WEIGHT, SLOW_REPLAN_TICKS),
                  Row("fdm", "fdm_path_term_2hz_risk03", PATH_WEIGHT, SLOW_REPLAN_TICKS, LOW_RISK_THRESHOLD)]
         rows += [Row(p, p + FITTED_SUFFIX, PATH_WEIGHT, SLOW_REPLAN_TICKS, fitted_threshold=True) for p in LEARNED]
+    rows += [dataclasses.replace(row, name=f"{row.name}{DRAW_SUFFIX}{k}", draw=k)
+             for k in range(1, DRAWS[scale]) for row in rows if row.name in COMPARED_ROWS]
     return rows + ([Row("oracle", "oracle")] if WITH_ORACLE[scale] else [])
+
+
+def draw_suffixes(scale: str) -> tuple[str, ...]:
+    return tuple(f"{DRAW_SUFFIX}{k}" for k in range(1, DRAWS[scale]))
 
 
 def run_navigation(args: NavigationArgs) -> dict:
@@ -90,15 +113,29 @@ def run_navigation(args: NavigationArgs) -> dict:
             navigate_main(NavigateArgs(world=world, planner=row.planner, out=out, run=run, episodes=episodes,
                                        batch_envs=episodes,
                                        backend="mujoco" if row.planner == "oracle" else args.backend, seed=args.seed,
+                                       sampling_seed=DRAW_SAMPLING_SEED + row.draw if row.draw else None,
                                        risk_ablation=row.name == "fdm", path_weight=row.path_weight, row=row.name,
                                        replan_ticks=row.replan_ticks, risk_threshold=row.risk_threshold,
                                        fitted_threshold=row.fitted_threshold,
-                                       plot_episodes=1 if row.name != row.planner else 3,
+                                       plot_episodes=0 if row.draw else 1 if row.name != row.planner else 3,
                                        progress=False))
     metrics = read_metrics(out / "metrics.json")
     print(report_table(metrics))
     print(kind_table(metrics))
+    if DRAWS[args.scale] > 1:
+        write_pooled(out, metrics, draw_suffixes(args.scale))
     return metrics
+
+
+def write_pooled(out: pathlib.Path, metrics: dict, draws: tuple[str, ...]) -> dict:
+    """OUT/pooled.{json,md}: the rows over their draws, each paired with the heuristic on the same tiles."""
+    pooled = {"draws": list(draws), **pool_navigation.pool({out: metrics}, COMPARED_ROWS[0], draws)}
+    write_json_atomic(out / "pooled.json", pooled)
+    table = pool_navigation.pooled_table(pooled)
+    write_bytes_atomic(out / "pooled.md", (f"# Navigation over {1 + len(draws)} draws of the planners' samples\n\n"
+                                          f"{table}\n").encode())
+    print(table)
+    return pooled
 
 
 if __name__ == "__main__":

@@ -69,9 +69,16 @@ def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
 
 
 def test_navigation_rows_per_scale():
-    navigation = load_experiment("navigation")
+    navigation = load_experiment_with_siblings("navigation")
     demo, medium = navigation.benchmark_rows("demo"), navigation.benchmark_rows("medium")
     assert [row.name for row in demo] == ["fdm", "kim", "heuristic", "fdm_path_term"]
+    draws = [row for row in medium if row.draw]
+    assert {row.name for row in draws} == {f"{name}_draw{k}" for name in navigation.COMPARED_ROWS for k in (1, 2)}
+    first = {row.name: row for row in medium if not row.draw}
+    for row in draws:
+        name = row.name.rsplit("_draw", 1)[0]
+        assert dataclasses.replace(row, name=name, draw=0) == first[name], "a draw is its row with other samples"
+    medium = list(first.values())
     assert {row.name for row in medium if row.path_weight > 0} == {
         "fdm_path_term", "kim_path_term", "heuristic_path_term", "fdm_path_term_2hz",
         "fdm_path_term_2hz_risk03", "fdm_path_term_2hz_fitted", "kim_path_term_2hz_fitted"}
@@ -151,6 +158,19 @@ def test_pooled_navigation_averages_a_rows_draws_per_tile(tmp_path):
     with pytest.raises(ValueError, match="a draw of row fdm ran on other tiles"):
         pool.main(pool.PoolArgs(dirs=(moved, _navigation_dir(tmp_path, 3, {"fdm": "SS", "fdm_draw1": "SS"})),
                                 out=tmp_path / "pooled", reference="fdm", draws=("_draw1",)))
+
+
+def test_navigation_pools_the_compared_rows_over_their_draws(tmp_path):
+    navigation = load_experiment_with_siblings("navigation")
+    out = _navigation_dir(tmp_path, 0, {"heuristic_path_term": "SSFF", "fdm_path_term_2hz_fitted": "SSSF",
+                                        "fdm_path_term_2hz_fitted_draw1": "SFST", "fdm": "TTTT"})
+    pooled = navigation.write_pooled(out, json.loads((out / "metrics.json").read_text()), ("_draw1",))
+    assert pooled == json.loads((out / "pooled.json").read_text())
+    fitted = pooled["worlds"]["nav3d"]["fdm_path_term_2hz_fitted"]
+    assert fitted["draws"] == 2 and fitted["successes"] == 5
+    assert fitted["vs_reference"]["difference"] == pytest.approx((0 - .5 + 1 + 0) / 4)
+    assert pooled["worlds"]["nav3d"]["fdm"]["draws"] == 1
+    assert "| nav3d | fdm_path_term_2hz_fitted | 0 | 8 (2) | 62.5 [" in (out / "pooled.md").read_text()
 
 
 def test_pooled_navigation_refuses_repeated_or_unpaired_tiles(tmp_path):
