@@ -17,7 +17,9 @@ rounds run, with its fitted failure threshold):
    planner, pushed clones): the highest of THRESHOLDS whose pick (`candidates.py`) fails under the oracle
    at most PICK_FAIL_BUDGET of the time. The validation-fitted threshold of random windows is not the
    one: the fine-tune has learned that the planner's candidates fail less often;
-5. the navigation rows fdm_candidates_path_term_2hz in nav2d and nav3d (OUT/navigation, tile set 0).
+5. the navigation rows fdm_candidates_path_term_2hz in nav2d and nav3d (OUT/navigation, tile set 0), and
+   the same with `--unsafe-plan least_risky` (ROW_least_risky: where the plan to execute is one the model
+   rates risky, the least risky candidate instead).
 Every stage is skipped when its output is complete, so an interrupted run continues; the tile sets are
 never the benchmark's (0-7) and the validation set (100) is not a training one.
 """
@@ -51,6 +53,7 @@ PICK_FAIL_BUDGET = 0.05
 # The committed model's tuned planner row (experiments/navigation.py, fdm_path_term_2hz_fitted).
 PATH_WEIGHT, REPLAN_TICKS = 1.0, 25
 ROW = "fdm_candidates_path_term_2hz"
+ROWS = {ROW: "execute", ROW + "_least_risky": "least_risky"}  # row name -> MPPIConfig.unsafe_plan
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,18 +149,23 @@ def run_candidate_training(args: CandidateTrainingArgs, cfg: BenchmarkConfig = B
     write_json_atomic(args.out / "candidates" / "risk_threshold.json", choice)
     navigation = args.out / "navigation"
     for world in ("nav2d", "nav3d"):
-        done = ROW in read_metrics(navigation / "metrics.json").get("worlds", {}).get(world, {})
-        stages.run(f"navigate {world} {ROW}", done, lambda world=world: navigate_main(NavigateArgs(
-            world=world, planner="fdm", run=tuned, out=navigation, episodes=scale.episodes,
-            batch_envs=scale.episodes, backend=args.backend, path_weight=PATH_WEIGHT, replan_ticks=REPLAN_TICKS,
-            risk_threshold=threshold, row=ROW, plot_episodes=1, progress=False), cfg))
+        for row, unsafe_plan in ROWS.items():
+            done = row in read_metrics(navigation / "metrics.json").get("worlds", {}).get(world, {})
+            stages.run(f"navigate {world} {row}", done, lambda world=world, row=row, unsafe_plan=unsafe_plan:
+                       navigate_main(NavigateArgs(
+                           world=world, planner="fdm", run=tuned, out=navigation, episodes=scale.episodes,
+                           batch_envs=scale.episodes, backend=args.backend, path_weight=PATH_WEIGHT,
+                           replan_ticks=REPLAN_TICKS, risk_threshold=threshold, unsafe_plan=unsafe_plan, row=row,
+                           plot_episodes=1, progress=False), cfg))
     metrics = read_metrics(navigation / "metrics.json")
-    return {"risk_threshold": threshold, "rows": {w: metrics["worlds"][w][ROW] for w in ("nav2d", "nav3d")}}
+    return {"risk_threshold": threshold,
+            "rows": {w: {row: metrics["worlds"][w][row] for row in ROWS} for w in ("nav2d", "nav3d")}}
 
 
 if __name__ == "__main__":
     result = run_candidate_training(tyro.cli(CandidateTrainingArgs))
-    for world, row in result["rows"].items():
-        print(f"{world} {ROW} at risk threshold {result['risk_threshold']:g}: success "
-              f"{100 * row['success_rate']:.1f} %, failed {100 * row['failure_rate']:.1f} %, "
-              f"timed out {100 * row['timeout_rate']:.1f} %")
+    for world, rows in result["rows"].items():
+        for name, row in rows.items():
+            print(f"{world} {name} at risk threshold {result['risk_threshold']:g}: success "
+                  f"{100 * row['success_rate']:.1f} %, failed {100 * row['failure_rate']:.1f} %, "
+                  f"timed out {100 * row['timeout_rate']:.1f} %")

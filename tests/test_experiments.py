@@ -369,9 +369,11 @@ def test_candidate_training_fine_tunes_on_the_planners_candidates_and_navigates(
             "threshold_sweep"])
     runs = json.loads((tmp_path / "navigation" / "metrics.json").read_text())["runs"]
     for world in ("nav2d", "nav3d"):
-        row = runs[world][candidate_training.ROW]
-        assert row["risk_threshold"] == result["risk_threshold"] and row["run"] == str(tmp_path / "runs" / "fdm_candidates")
-        assert result["rows"][world]["episodes"] == 2
+        for name, unsafe_plan in candidate_training.ROWS.items():
+            row = runs[world][name]
+            assert row["risk_threshold"] == result["risk_threshold"] and row["unsafe_plan"] == unsafe_plan
+            assert row["run"] == str(tmp_path / "runs" / "fdm_candidates")
+            assert result["rows"][world][name]["episodes"] == 2
     stages = json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"]
     assert {"collect nav3d_val", "probe candidates_s201", "train fdm_candidates", "navigate nav3d " +
             candidate_training.ROW} <= set(stages)
