@@ -17,7 +17,8 @@ against the oracle's (more than half its clones failed), their F1, the average p
 highest step probability, its calibration, the threshold on it with the best F1 (on a validation tile
 set: the planner's risk threshold fitted on the distribution it plans on), and how far the FDM's terminal
 position lies from the clones' mean on candidates no clone failed. Per event, the two decisions that end episodes badly:
-- the executed plan fails under the oracle (the road to a failure);
+- the executed plan fails under the oracle (the road to a failure), split by whether the FDM itself rates
+  it risky (MPPI executes its best candidate even when it trusts none: `navigate --unsafe-plan`);
 - the FDM flags every probed candidate risky while the oracle finds one safe (the road to a time-out).
 And the pick among the probed candidates alone that the planner's rule would make (the one the FDM rates
 safe and forecasts nearest the goal): how often the oracle says it fails and how much nearer the goal it
@@ -370,6 +371,8 @@ def score(probes: Probes) -> dict:
     distance = np.linalg.norm(probes.oracle_pose[..., -1, :2] - probes.goal[:, None], axis=-1)
     best_safe = np.where(oracle_risky[:, 1:], np.inf, distance[:, 1:]).min(axis=1)
     plan_safe = ~oracle_risky[:, 0]
+    # The executed plan the FDM itself rates risky: MPPI found no candidate it trusts and went on regardless.
+    plan_risky = fdm_risky[:, 0]
     # What the planner's rule would pick from the probed candidates alone: the one the FDM rates safe that
     # it forecasts nearest the goal (the terminal goal term and the risk constraint of the reward).
     fdm_distance = np.linalg.norm(probes.fdm_pose[:, 1:, -1, :2] - probes.goal[:, None], axis=-1)
@@ -399,6 +402,9 @@ def score(probes: Probes) -> dict:
                                                       "median": float(np.median(gap[safe]))},
         "oracle_step_gap_m": float(step_gap.mean()) if step_gap.size else None,
         "plan_fails": float((~plan_safe).mean()),
+        "plan_rated_risky": float(plan_risky.mean()),
+        "plan_fails_rated_risky": float((~plan_safe)[plan_risky].mean()) if plan_risky.any() else None,
+        "plan_fails_rated_safe": float((~plan_safe)[~plan_risky].mean()) if (~plan_risky).any() else None,
         "blocked": float((fdm_risky[:, 1:].all(axis=1) & ~oracle_risky[:, 1:].all(axis=1)).mean()),
         "no_safe_candidate": float(oracle_risky[:, 1:].all(axis=1).mean()),
         "better_safe_candidate": float((plan_safe & (best_safe < distance[:, 0] - PROGRESS_MARGIN_M)).mean()),
@@ -437,16 +443,19 @@ def report(scores: dict, args: CandidateArgs, wall_s: float) -> str:
              f"probed with {args.candidates} random candidates and the executed plan, {args.clones} clones each "
              f"pushed by {args.perturbation:g} m/s ({wall_s:.0f} s).{_step_gap(scores['all'])}", "",
              "| tiles | events | oracle risky (%) | FDM risky (%) | F1 | precision | recall | false alarms (%) | "
-             "AP | terminal gap, safe (m) | plan fails (%) | blocked (%) | no safe candidate (%) | "
-             "better safe candidate (%) | pick fails (%) | pick progress (m) | oracle's pick progress (m) |",
-             "|---" * 17 + "|"]
+             "AP | terminal gap, safe (m) | plan fails (%) | plan rated risky (%) | plan fails, rated risky / "
+             "safe (%) | blocked (%) | no safe candidate (%) | better safe candidate (%) | pick fails (%) | "
+             "pick progress (m) | oracle's pick progress (m) |",
+             "|---" * 19 + "|"]
     for label, s in scores.items():
         gap = "-" if s["terminal_gap_m"] is None else f"{s['terminal_gap_m']['mean']:.2f}"
         ap = "-" if s["average_precision"] is None else f"{s['average_precision']:.2f}"
         f1, precision, recall = ("-" if s[k] is None else f"{s[k]:.2f}" for k in ("f1", "precision", "recall"))
         lines.append(f"| {label} | {s['events']} | {_pct(s['oracle_risky_share'])} | {_pct(s['fdm_risky_share'])} | "
                      f"{f1} | {precision} | {recall} | {_pct(s['false_alarm_rate'])} | {ap} | {gap} | "
-                     f"{_pct(s['plan_fails'])} | {_pct(s['blocked'])} | {_pct(s['no_safe_candidate'])} | "
+                     f"{_pct(s['plan_fails'])} | {_pct(s['plan_rated_risky'])} | "
+                     f"{_pct(s['plan_fails_rated_risky'])} / {_pct(s['plan_fails_rated_safe'])} | "
+                     f"{_pct(s['blocked'])} | {_pct(s['no_safe_candidate'])} | "
                      f"{_pct(s['better_safe_candidate'])} | {_pct(s['pick_fails'])} | {_m(s['pick_progress_m'])} | "
                      f"{_m(s['oracle_pick_progress_m'])} |")
     return "\n".join(lines) + "\n"

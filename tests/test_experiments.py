@@ -211,7 +211,7 @@ def test_candidate_scores_worked_example():
         candidates,
         # Event 0: the executed plan (first) fails under the oracle; event 1: the FDM flags every candidate.
         fdm_failure=[[[0.1, 0.2], [0.9, 0.9], [0.1, 0.1], [0.6, 0.7]],
-                     [[0.1, 0.1], [0.8, 0.8], [0.8, 0.95], [0.8, 0.8]]],
+                     [[0.1, 0.6], [0.8, 0.8], [0.8, 0.95], [0.8, 0.8]]],
         oracle_failure=[[[0.0, 1.0], [0.0, 1.0], [0.0, 0.0], [0.0, 0.0]],
                         [[0.0, 0.0], [0.0, 0.0], [0.5, 1.0], [0.0, 0.25]]],
         terminal_xy=[[[1, 0], [1, 0], [1, 0], [1, 0]], [[1, 0], [3, 0], [1, 0], [1, 0]]],
@@ -222,6 +222,9 @@ def test_candidate_scores_worked_example():
     assert (s["candidates"], s["precision"], s["recall"]) == (6, 0.4, 1.0)
     assert s["f1"] == pytest.approx(4 / 7) and s["false_alarm_rate"] == 0.75
     assert s["plan_fails"] == 0.5 and s["blocked"] == 0.5 and s["no_safe_candidate"] == 0.0
+    # Event 1's plan the FDM rates risky and the oracle safe; event 0's the other way round.
+    assert (s["plan_rated_risky"], s["plan_fails_rated_risky"], s["plan_fails_rated_safe"]) == (0.5, 0.0, 1.0)
+    assert scores["stairs"]["plan_fails_rated_risky"] is None
     # Event 1's executed plan ends 3 m from the goal, its safe first candidate 1 m.
     assert s["better_safe_candidate"] == 0.5
     assert s["terminal_gap_m"]["mean"] == pytest.approx(0.3) and s["oracle_step_gap_m"] is None
