@@ -18,8 +18,8 @@ from typing import Literal
 import numpy as np
 
 from fdm_jax.io import Paths, write_json_atomic
-from fdm_jax.models.runs import ENSEMBLE_FAMILY, config_from_dict, read_run_meta
 from fdm_jax.models.fdm import ABLATIONS
+from fdm_jax.models.runs import ENSEMBLE_FAMILY, config_from_dict, read_run_meta
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.terrain import WORLD_NAMES
 from fdm_jax.train.augment import AugmentConfig
