@@ -30,7 +30,6 @@ from typing import Literal
 
 import tyro
 
-from fdm_jax.io import write_bytes_atomic, write_json_atomic
 from fdm_jax.plan.navigate import NavigateArgs, kind_table, navigate_main, read_metrics, report_table
 from fdm_jax.plan.planners import LEARNED
 
@@ -93,12 +92,13 @@ def benchmark_rows(scale: str) -> list[Row]:
         rows += [Row("fdm", "fdm_path_term_2hz", PATH_WEIGHT, SLOW_REPLAN_TICKS),
                  Row("fdm", "fdm_path_term_2hz_risk03", PATH_WEIGHT, SLOW_REPLAN_TICKS, LOW_RISK_THRESHOLD)]
         rows += [Row(p, p + FITTED_SUFFIX, PATH_WEIGHT, SLOW_REPLAN_TICKS, fitted_threshold=True) for p in LEARNED]
-    rows += [dataclasses.replace(row, name=f"{row.name}{DRAW_SUFFIX}{k}", draw=k)
-             for k in range(1, DRAWS[scale]) for row in rows if row.name in COMPARED_ROWS]
+    rows += [dataclasses.replace(row, name=row.name + suffix, draw=k)
+             for k, suffix in enumerate(draw_suffixes(scale), 1) for row in rows if row.name in COMPARED_ROWS]
     return rows + ([Row("oracle", "oracle")] if WITH_ORACLE[scale] else [])
 
 
 def draw_suffixes(scale: str) -> tuple[str, ...]:
+    """The row-name suffixes of draws 1, 2, ... at this scale."""
     return tuple(f"{DRAW_SUFFIX}{k}" for k in range(1, DRAWS[scale]))
 
 
@@ -130,11 +130,8 @@ def run_navigation(args: NavigationArgs) -> dict:
 def write_pooled(out: pathlib.Path, metrics: dict, draws: tuple[str, ...]) -> dict:
     """OUT/pooled.{json,md}: the rows over their draws, each paired with the heuristic on the same tiles."""
     pooled = {"draws": list(draws), **pool_navigation.pool({out: metrics}, COMPARED_ROWS[0], draws)}
-    write_json_atomic(out / "pooled.json", pooled)
-    table = pool_navigation.pooled_table(pooled)
-    write_bytes_atomic(out / "pooled.md", (f"# Navigation over {1 + len(draws)} draws of the planners' samples\n\n"
-                                          f"{table}\n").encode())
-    print(table)
+    print(pool_navigation.write_pooled(out, pooled, f"# Navigation over {1 + len(draws)} draws of the "
+                                                    "planners' samples\n\n"))
     return pooled
 
 

@@ -23,7 +23,7 @@ import pathlib
 import numpy as np
 import tyro
 
-from fdm_jax.io import emit_json, write_bytes_atomic
+from fdm_jax.io import emit_json, write_bytes_atomic, write_json_atomic
 from fdm_jax.plan.navigate import read_metrics
 from fdm_jax.stats import bootstrap_interval, wilson_interval
 
@@ -177,13 +177,19 @@ def main(args: PoolArgs) -> dict:
         metrics[d] = read_metrics(d / "metrics.json")
     pooled = {"dirs": [str(d) for d in args.dirs], "draws": list(args.draws),
               **pool(metrics, args.reference, args.draws)}
-    args.out.mkdir(parents=True, exist_ok=True)
-    emit_json(pooled, args.out / "pooled.json")
-    header = ("# Navigation pooled over tile sets\n\n"
-              f"Directories: {', '.join(str(d) for d in args.dirs)}.\n\n")
-    write_bytes_atomic(args.out / "pooled.md", (header + pooled_table(pooled) + "\n").encode())
-    print(pooled_table(pooled))
+    emit_json(pooled)
+    print(write_pooled(args.out, pooled, "# Navigation pooled over tile sets\n\n"
+                                         f"Directories: {', '.join(str(d) for d in args.dirs)}.\n\n"))
     return pooled
+
+
+def write_pooled(out: pathlib.Path, pooled: dict, header: str) -> str:
+    """OUT/pooled.json and OUT/pooled.md (header, then the table); returns the table."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "pooled.json", pooled)
+    table = pooled_table(pooled)
+    write_bytes_atomic(out / "pooled.md", (header + table + "\n").encode())
+    return table
 
 
 if __name__ == "__main__":

@@ -7,7 +7,6 @@ import dataclasses
 import importlib.util
 import json
 import pathlib
-import shutil
 import sys
 
 import numpy as np
