@@ -257,12 +257,14 @@ def _args(tmp_path, **overrides):
     ({"risk_threshold": 1.0}, "--risk-threshold must be a probability"),
     ({"arrival_speed": 0.0}, "--arrival-speed must be a positive speed"),
     ({"risk_steps": 0}, "--risk-steps must be a positive integer"),
+    ({"risk_grade": -1.0}, "--risk-grade must be a cost >= 0"),
     ({"fitted_threshold": True}, "--fitted-threshold takes the threshold of a trained run"),
     ({"oracle_perturbation": 1e-3}, "--oracle-perturbation is for --planner oracle"),
     ({"oracle_clones": 4}, "--oracle-clones is for --planner oracle"),
     ({"planner": "oracle", "backend": "mujoco", "oracle_clones": 4}, "exact clones all do the same"),
     ({"oracle_clones": 0}, "--oracle-clones must be a positive integer"),
     ({"population": 0}, "--population must be a positive integer"),
+    ({"iterations": 0}, "--iterations must be a positive integer"),
 ])
 def test_bad_arguments_are_refused_before_any_work(tmp_path, overrides, message):
     with pytest.raises(ValueError, match=message):

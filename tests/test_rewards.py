@@ -46,6 +46,21 @@ def test_risk_steps_count_only_the_first_steps():
     np.testing.assert_array_equal(np.asarray(risk_cost(prob, short)), [0.0, 1000.0])
 
 
+def test_a_risk_grade_ranks_risky_candidates_by_their_highest_probability():
+    prob = jnp.array([[0.0] * 9 + [0.6], [0.9] + [0.0] * 9, [0.5] * 10])
+    graded = dataclasses.replace(CFG, risk_grade=100.0)
+    # Safe candidates stay free; risky ones cost lambda_risk plus the grade times their highest probability.
+    np.testing.assert_allclose(np.asarray(risk_cost(prob, graded)), [1060.0, 1090.0, 0.0], rtol=1e-6)
+    paths, goal = straight_paths([1.0, 0.0, 2.0, 3.0]), jnp.array([3.0, 0.0])
+    probs = jnp.concatenate([prob, prob[:1]])
+    flat = candidate_rewards(paths, probs, goal, dataclasses.replace(CFG, neighbours=0)).reward
+    ranked = candidate_rewards(paths, probs, goal, dataclasses.replace(graded, neighbours=0)).reward
+    # Of the two risky candidates the flat cost prefers the one nearer the goal, the grade the less risky one
+    # 1 m farther off; the safe candidate beats both either way.
+    assert flat[1] > flat[0] and ranked[0] > ranked[1]
+    assert flat[2] > flat[1] and ranked[2] > ranked[0]
+
+
 def brute_force_neighbour_cost(path_xy, own, q, floor):
     flat = np.asarray(path_xy).reshape(len(path_xy), -1)
     out = []
@@ -120,7 +135,7 @@ def test_too_few_candidates_for_the_neighbours_is_an_error():
 
 
 @pytest.mark.parametrize("field, value", [("risk_threshold", 1.5), ("neighbours", -1), ("pose_weight", -1.0),
-                                          ("risk_steps", 0)])
+                                          ("risk_steps", 0), ("risk_grade", -1.0)])
 def test_bad_reward_config_is_rejected(field, value):
     with pytest.raises(ValueError, match=field):
         RewardConfig(**{field: value})

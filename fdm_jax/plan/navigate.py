@@ -89,6 +89,9 @@ class NavigateArgs:
     risk_steps: int | None = None
     """Only the first N prediction steps (0.5 s each) count towards the risk term (default: all, the
     paper's; `RewardConfig.risk_steps`)."""
+    risk_grade: float = 0.0
+    """Cost per unit of a risky candidate's highest step failure probability, beside lambda_risk, so that
+    risky candidates rank by how risky they are (0: the paper's flat cost; `RewardConfig.risk_grade`)."""
     fitted_threshold: bool = False
     """fdm, kim: take the risk threshold from the run's failure threshold fitted on its validation set
     (`python -m fdm_jax threshold`) instead of 0.5."""
@@ -100,6 +103,8 @@ class NavigateArgs:
     probability is the share of its clones that fail (`fdm_jax.plan.oracle`)."""
     population: int | None = None
     """MPPI candidates per iteration (default: the planner's; the oracle's 32)."""
+    iterations: int | None = None
+    """MPPI refinements per planning call (default: the planner's, 2)."""
     arrival_speed: float | None = None
     """If set, success also needs the base slower than this (m/s) within the goal radius (the paper's "and
     slow"); default: arrival alone."""
@@ -115,14 +120,17 @@ def check_args(args: NavigateArgs) -> None:
                         ("backend", BACKEND_NAMES)):
         if not (name == "platform" and args.platform is None) and getattr(args, name) not in valid:
             raise ValueError(f"unknown {name} {getattr(args, name)!r}; valid: {', '.join(valid)}")
-    for name in ("episodes", "batch_envs", "replan_ticks", "risk_steps", "population", "oracle_clones"):
+    for name in ("episodes", "batch_envs", "replan_ticks", "risk_steps", "population", "iterations",
+                 "oracle_clones"):
         value = getattr(args, name)
-        if name in ("replan_ticks", "risk_steps", "population") and value is None:
+        if name in ("replan_ticks", "risk_steps", "population", "iterations") and value is None:
             continue
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
     if args.risk_threshold is not None and not 0.0 <= args.risk_threshold < 1.0:
         raise ValueError(f"--risk-threshold must be a probability in [0, 1), got {args.risk_threshold}")
+    if not args.risk_grade >= 0.0:
+        raise ValueError(f"--risk-grade must be a cost >= 0, got {args.risk_grade}")
     if args.fitted_threshold and (args.planner not in LEARNED or args.risk_threshold is not None):
         raise ValueError("--fitted-threshold takes the threshold of a trained run (--planner fdm or kim); "
                          "leave out --risk-threshold with it")
@@ -279,7 +287,8 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
     sim = rollout.Simulator(platform, world, args.backend)
     sampling_seed = args.seed if args.sampling_seed is None else args.sampling_seed
     planner = load_planner(args.planner, args.run, sim, args.oracle_perturbation, sampling_seed, args.oracle_clones)
-    reward_overrides = {"path_weight": args.path_weight, "risk_steps": args.risk_steps}
+    reward_overrides = {"path_weight": args.path_weight, "risk_steps": args.risk_steps,
+                        "risk_grade": args.risk_grade}
     if args.risk_threshold is not None:
         reward_overrides["risk_threshold"] = args.risk_threshold
     if args.fitted_threshold:
@@ -290,6 +299,7 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
     mppi_cfg = dataclasses.replace(planner.mppi, execute=args.execute or planner.mppi.execute,
                                    unsafe_plan=args.unsafe_plan or planner.mppi.unsafe_plan,
                                    population=args.population or planner.mppi.population,
+                                   iterations=args.iterations or planner.mppi.iterations,
                                    rewards=dataclasses.replace(planner.mppi.rewards, **reward_overrides))
     base_key = jax.random.key(sampling_seed)
     keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.arange(args.episodes))
@@ -340,6 +350,7 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
             "replan_ticks": bench.replan_ticks, "execute": row_cfg.execute, "unsafe_plan": row_cfg.unsafe_plan,
             "path_weight": row_cfg.rewards.path_weight,
             "risk_threshold": row_cfg.rewards.risk_threshold, "risk_steps": row_cfg.rewards.risk_steps,
+            "risk_grade": row_cfg.rewards.risk_grade,
             "arrival_speed_mps": cfg.arrival_speed_mps,
             "oracle_perturbation_mps": args.oracle_perturbation if args.planner == "oracle" else None,
             "oracle_clones": args.oracle_clones if args.planner == "oracle" else None,

@@ -3,7 +3,9 @@
 reward = -(pose_cost + risk_cost + neighbour_cost), per candidate command sequence:
 - pose_cost = lambda_pose * ||p_T - g||, times lambda_pull when closer than delta_pose (a pull towards the
   goal once it is within reach), plus optionally lambda_path * mean_t ||p_t - g|| (not in the paper);
-- risk_cost = lambda_risk if the predicted failure probability of any step exceeds delta_risk;
+- risk_cost = lambda_risk if the predicted failure probability of any step exceeds delta_risk (plus,
+  optionally, a grade times that highest probability, so that risky candidates are ranked by how risky
+  they are; not in the paper);
 - neighbour_cost = sum over the q candidates whose predicted paths (all steps' xy, flattened) lie nearest
   of their risk_cost divided by their distance: a candidate beside risky ones is distrusted too, which
   guards against an isolated false negative of the model's failure prediction.
@@ -34,6 +36,10 @@ class RewardConfig:
       paper's: all). The model forecasts open-loop command sequences while the planner replans long
       before a late step, so a late forecast failure might be one it can still steer away from; at medium
       scale it is not (4 or 6 steps cost 25-44 points of nav2d success, experiments/results/medium).
+    risk_grade: cost per unit of a risky candidate's highest step failure probability, beside risk_weight
+      (0, the paper's: every risky candidate costs the same). A safe candidate still beats every risky one;
+      among risky ones a grade ranks the less risky first, where the flat cost ranks by the goal term alone
+      and so prefers the candidate that heads on into what the model has just called dangerous.
     """
 
     pose_weight: float = 10.0
@@ -45,10 +51,11 @@ class RewardConfig:
     neighbour_distance_floor: float = 0.1
     path_weight: float = 0.0
     risk_steps: int | None = None
+    risk_grade: float = 0.0
 
     def __post_init__(self):
         for name in ("pose_weight", "pull_distance", "pull_factor", "risk_weight", "neighbour_distance_floor",
-                     "path_weight"):
+                     "path_weight", "risk_grade"):
             if getattr(self, name) < 0:
                 raise ValueError(f"RewardConfig.{name} = {getattr(self, name)}: must not be negative")
         if not 0.0 <= self.risk_threshold < 1.0:
@@ -77,10 +84,10 @@ def pose_cost(terminal_xy: jnp.ndarray, goal_xy: jnp.ndarray, cfg: RewardConfig)
 
 
 def risk_cost(failure_prob: jnp.ndarray, cfg: RewardConfig) -> jnp.ndarray:
-    """failure_prob [K, T] -> cost [K]: risk_weight where any of the first risk_steps steps (all by default)
-    exceeds the threshold, else 0."""
-    risky = jnp.any(failure_prob[..., :cfg.risk_steps] > cfg.risk_threshold, axis=-1)
-    return jnp.where(risky, cfg.risk_weight, 0.0)
+    """failure_prob [K, T] -> cost [K]: where any of the first risk_steps steps (all by default) exceeds the
+    threshold, risk_weight + risk_grade * that highest probability; else 0."""
+    highest = jnp.max(failure_prob[..., :cfg.risk_steps], axis=-1)
+    return jnp.where(highest > cfg.risk_threshold, cfg.risk_weight + cfg.risk_grade * highest, 0.0)
 
 
 NEAREST_BLOCK = 32  # columns per block of the two-stage nearest-neighbour search
