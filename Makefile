@@ -16,8 +16,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test,view]'
 	touch $(STAMP)
 
+# One worker per core (TEST_WORKERS=0: in-process); a test file runs on one worker, so the module-scoped
+# fixtures (compiled functions, small datasets) are built once.
+TEST_WORKERS ?= auto
 test: setup
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests
 
 # The main job at demo scale: collect, train, evaluate against the baselines, plan; prints the tables.
 run: setup
