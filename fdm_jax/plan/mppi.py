@@ -54,7 +54,8 @@ class MPPIConfig:
       all the same (the paper: the risk term only ranks candidates), "stop" (the stop command, and the next
       call starts from standing still) or "least_risky": execute the last iteration's candidate whose
       highest step probability is lowest. With the paper's flat risk cost every risky candidate scores
-      alike but for its goal term, so the best of them is the one that heads on into danger.
+      alike but for its goal term, so the best of them is the one that heads on into danger
+      (`RewardConfig.risk_grade` ranks them by risk inside the optimisation instead).
     rewards: the reward's weights and thresholds.
     """
 
