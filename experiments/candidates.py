@@ -45,6 +45,7 @@ import functools
 import io
 import pathlib
 import time
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -89,6 +90,8 @@ class CandidateArgs:
     replan_ticks: int | None = None
     fitted_threshold: bool = False
     risk_threshold: float | None = None
+    unsafe_plan: Literal["execute", "stop", "least_risky"] = "execute"
+    risk_grade: float = 0.0
     """As `navigate`: the planner's settings."""
     every: int = 2
     """Probe every N-th planning event of each episode."""
@@ -175,7 +178,7 @@ def navigate_args(args: CandidateArgs) -> NavigateArgs:
                         batch_envs=args.batch_envs, backend="mujoco", seed=args.seed,
                         replan_ticks=args.replan_ticks, path_weight=args.path_weight,
                         fitted_threshold=args.fitted_threshold, risk_threshold=args.risk_threshold,
-                        progress=False)
+                        unsafe_plan=args.unsafe_plan, risk_grade=args.risk_grade, progress=False)
 
 
 class TruthRecorder:

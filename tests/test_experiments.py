@@ -258,6 +258,11 @@ def test_candidates_probe_the_planner_against_the_oracle(tmp_path):
     again = candidates.read_probes(tmp_path / "probes.npz")
     assert candidates.score(again) == candidates.score(probes)
     assert again.observation["height_scan"].shape == (p, 60, 46) and again.pose_world.shape == (p, 3)
+    # The probed loop is the planner the settings name: the fallback and the grade reach its MPPI config.
+    from fdm_jax.plan.navigate import setup_benchmark
+    fallback = dataclasses.replace(args, unsafe_plan="least_risky", risk_grade=1000.0)
+    row_cfg = setup_benchmark(candidates.navigate_args(fallback)).rows[candidates.ROW]
+    assert (row_cfg.unsafe_plan, row_cfg.rewards.risk_grade) == ("least_risky", 1000.0)
     with pytest.raises(ValueError, match="--perturbation"):
         candidates.CandidateArgs(run=ROOT, out=ROOT, perturbation=0.0)
     with pytest.raises(ValueError, match="--windows needs --clones 1"):
