@@ -51,10 +51,9 @@ def test_a_risk_grade_ranks_risky_candidates_by_their_highest_probability():
     graded = dataclasses.replace(CFG, risk_grade=100.0)
     # Safe candidates stay free; risky ones cost lambda_risk plus the grade times their highest probability.
     np.testing.assert_allclose(np.asarray(risk_cost(prob, graded)), [1060.0, 1090.0, 0.0], rtol=1e-6)
-    paths, goal = straight_paths([1.0, 0.0, 2.0, 3.0]), jnp.array([3.0, 0.0])
-    probs = jnp.concatenate([prob, prob[:1]])
-    flat = candidate_rewards(paths, probs, goal, dataclasses.replace(CFG, neighbours=0)).reward
-    ranked = candidate_rewards(paths, probs, goal, dataclasses.replace(graded, neighbours=0)).reward
+    paths, goal = straight_paths([1.0, 0.0, 2.0]), jnp.array([3.0, 0.0])
+    flat = candidate_rewards(paths, prob, goal, dataclasses.replace(CFG, neighbours=0)).reward
+    ranked = candidate_rewards(paths, prob, goal, dataclasses.replace(graded, neighbours=0)).reward
     # Of the two risky candidates the flat cost prefers the one nearer the goal, the grade the less risky one
     # 1 m farther off; the safe candidate beats both either way.
     assert flat[1] > flat[0] and ranked[0] > ranked[1]

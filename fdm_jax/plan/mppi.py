@@ -25,7 +25,7 @@ from flax import struct
 
 from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.plan.model import PlanningModel
-from fdm_jax.plan.rewards import RewardConfig, Rewards, candidate_rewards, risk_cost
+from fdm_jax.plan.rewards import RewardConfig, Rewards, candidate_rewards, highest_risk, risk_cost
 
 EXECUTE_CHOICES = ("best", "mean")
 UNSAFE_PLAN_CHOICES = ("execute", "stop", "least_risky")
@@ -255,7 +255,7 @@ def unless_risky(plan: jnp.ndarray, plan_failure: jnp.ndarray, commands: jnp.nda
     if cfg.unsafe_plan == "stop":
         alternative = initial_mean(cfg)
     else:
-        alternative = commands[jnp.argmin(failure_prob[:, :cfg.rewards.risk_steps].max(axis=-1))]
+        alternative = commands[jnp.argmin(highest_risk(failure_prob, cfg.rewards))]
     return jnp.where(risky, alternative, plan)
 
 

@@ -83,10 +83,16 @@ def pose_cost(terminal_xy: jnp.ndarray, goal_xy: jnp.ndarray, cfg: RewardConfig)
     return cfg.pose_weight * pull * distance
 
 
+def highest_risk(failure_prob: jnp.ndarray, cfg: RewardConfig) -> jnp.ndarray:
+    """failure_prob [K, T] -> [K]: the highest probability over the steps the risk term counts (the first
+    risk_steps, all by default)."""
+    return jnp.max(failure_prob[..., :cfg.risk_steps], axis=-1)
+
+
 def risk_cost(failure_prob: jnp.ndarray, cfg: RewardConfig) -> jnp.ndarray:
-    """failure_prob [K, T] -> cost [K]: where any of the first risk_steps steps (all by default) exceeds the
-    threshold, risk_weight + risk_grade * that highest probability; else 0."""
-    highest = jnp.max(failure_prob[..., :cfg.risk_steps], axis=-1)
+    """failure_prob [K, T] -> cost [K]: where `highest_risk` exceeds the threshold, risk_weight + risk_grade
+    * highest_risk; else 0."""
+    highest = highest_risk(failure_prob, cfg)
     return jnp.where(highest > cfg.risk_threshold, cfg.risk_weight + cfg.risk_grade * highest, 0.0)
 
 
