@@ -11,7 +11,10 @@ our FDM trains in collect-then-train rounds with a growing planner share, and Ki
 ablations train on the union of the rounds' data without rounds; every run's failure threshold is then
 fitted on the rounds' validation set (`python -m fdm_jax threshold`), and the report gives F1 there beside
 the paper's 0.5. At medium scale, FDMs trained on about
-3k and 30k windows of the same data give a data-scaling curve (OUT/report/scaling.json). Every step is
+3k and 30k windows of the same data give a data-scaling curve (OUT/report/scaling.json), and our FDM is
+trained once more, from scratch, on the union of the rounds' data at a lower learning rate and selected on
+the rounds' validation set (`runs/fdm_union_lr`, evaluated with Kim et al. into OUT/report_union_lr): the
+rounds overfit early, and this run predicts better. Every step is
 skipped when its output is already complete, so an interrupted run continues where it stopped; wall-clock
 per stage goes to OUT/report/stages.json.
 """
@@ -57,6 +60,8 @@ class Scale:
     # small runs against overfitting.
     scaling_batch: int = 256
     scaling_min_steps: int = 400
+    # With rounds: also train the FDM once, for `epochs`, on their union at this learning rate.
+    union_lr: float | None = None
 
 
 SCALES = {
@@ -66,7 +71,7 @@ SCALES = {
     # About 100k training windows in 4 rounds of 2500 envs x 20 s, 8 epochs per round; test sets of about
     # 2.5k windows per world. Two to three hours on a 2-core CPU.
     "medium": Scale(train_envs=2_500, train_seconds=20.0, rounds=4, test_envs=256, test_seconds=20.0, epochs=8,
-                    batch_size=2048, scaling=(3_000, 30_000)),
+                    batch_size=2048, scaling=(3_000, 30_000), union_lr=1e-3),
     # docs/reference.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; 50k test windows per world.
     "paper": Scale(train_envs=10_000, train_seconds=20.0, rounds=15, test_envs=6_000, test_seconds=20.0, epochs=8,
                    batch_size=2048),
@@ -137,12 +142,13 @@ def collect(args: ComparisonArgs, stages: Stages, world: str, out: pathlib.Path,
 
 def train(args: ComparisonArgs, scale: Scale, stages: Stages, out: pathlib.Path,
           train_data: tuple[pathlib.Path, ...], model: str, ablation: str = "none",
-          max_windows: int | None = None, batch_size: int | None = None, epochs: int | None = None) -> None:
+          max_windows: int | None = None, batch_size: int | None = None, epochs: int | None = None,
+          lr: float | None = None, val: tuple[pathlib.Path, ...] = ()) -> None:
     if batch_size is None and model == "fdm":  # Kim et al. keep their own batch size
         batch_size = scale.batch_size
     stages.run(f"train {out.name}", _complete(out, "metrics.json"), lambda: train_main(TrainArgs(
-        out=out, data=train_data, model=model, ablation=ablation, preset=_preset(args),
-        epochs=epochs or scale.epochs, batch_size=batch_size, seed=args.seed, resume=out.exists(),
+        out=out, data=train_data, val=val, model=model, ablation=ablation, preset=_preset(args),
+        epochs=epochs or scale.epochs, batch_size=batch_size, lr=lr, seed=args.seed, resume=out.exists(),
         max_windows=max_windows)))
 
 
@@ -233,22 +239,38 @@ def run_comparison(args: ComparisonArgs) -> dict:
         run_dirs.append(runs / (model if ablation == "none" else ablation))
         if run_dirs[-1] != runs / "fdm" or not scale.rounds:
             train(args, scale, stages, run_dirs[-1], training, model, ablation)
+    validation = runs / "fdm" / "rounds" / "validation"
     if scale.rounds:
         for run in run_dirs:
             stages.run(f"threshold {run.name}", (run / THRESHOLD_FILE).exists(),
-                       lambda run=run: fit_threshold(run, runs / "fdm" / "rounds" / "validation"))
-    context = {"name": args.scale, "training_windows": _training_windows(runs / "fdm"),
-               "rounds": scale.rounds, "commit": stages.all_commits(), "stage_wall_s": stages.seconds}
-    started = time.perf_counter()
-    metrics = eval_main(EvalArgs(run=tuple(run_dirs), test=tuple(tests), out=args.out / "report"), scale=context)
-    stages.seconds.pop("eval", None)  # the evaluation runs again at every call: its time is the last one's
-    stages.commits.pop("eval", None)
-    stages.record("eval", time.perf_counter() - started)
+                       lambda run=run: fit_threshold(run, validation))
+    metrics = evaluate(args, stages, "report", tuple(run_dirs), tuple(tests), scale.rounds)
+    if scale.rounds and scale.union_lr is not None:
+        union = runs / "fdm_union_lr"
+        train(args, scale, stages, union, training, "fdm", lr=scale.union_lr, val=(validation,))
+        stages.run(f"threshold {union.name}", (union / THRESHOLD_FILE).exists(),
+                   lambda: fit_threshold(union, validation))
+        evaluate(args, stages, "report_union_lr", (union, runs / "kim"), tuple(tests), 0)
     if scale.scaling:
         metrics["scaling"] = scaling_curve(args, scale, stages, training, tuple(tests), metrics)
-    metrics.update(training_windows=context["training_windows"], rounds=scale.rounds, commit=context["commit"],
-                   stage_wall_s=stages.seconds)
+    metrics.update(training_windows=_training_windows(runs / "fdm"), rounds=scale.rounds,
+                   commit=stages.all_commits(), stage_wall_s=stages.seconds)
     write_json_atomic(args.out / "report" / "metrics.json", metrics)
+    return metrics
+
+
+def evaluate(args: ComparisonArgs, stages: Stages, report: str, run_dirs: tuple[pathlib.Path, ...],
+             tests: tuple[pathlib.Path, ...], rounds: int) -> dict:
+    """Evaluate ``run_dirs`` (the FDM first) and constant velocity on ``tests`` into OUT/``report``; run again
+    at every call, so the stage's time is the last call's."""
+    context = {"name": args.scale, "training_windows": _training_windows(run_dirs[0]), "rounds": rounds,
+               "commit": stages.all_commits(), "stage_wall_s": stages.seconds}
+    started = time.perf_counter()
+    metrics = eval_main(EvalArgs(run=run_dirs, test=tests, out=args.out / report), scale=context)
+    stage = "eval" if report == "report" else f"eval {report}"
+    stages.seconds.pop(stage, None)
+    stages.commits.pop(stage, None)
+    stages.record(stage, time.perf_counter() - started)
     return metrics
 
 

@@ -35,7 +35,7 @@ def load_experiment_with_siblings(name: str):
 def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
     comparison = load_experiment("comparison")
     tiny = comparison.Scale(train_envs=12, train_seconds=8.0, rounds=2, test_envs=6, test_seconds=8.0, epochs=1,
-                            batch_size=32, scaling=(20,), scaling_batch=8, scaling_min_steps=6)
+                            batch_size=32, scaling=(20,), scaling_batch=8, scaling_min_steps=6, union_lr=1e-3)
     monkeypatch.setitem(comparison.SCALES, "medium", tiny)
     monkeypatch.setattr(comparison, "TEST_WORLDS", ("plane", "2d"))
     args = comparison.ComparisonArgs(out=tmp_path, scale="medium", backend="mujoco", ablations=False)
@@ -56,6 +56,12 @@ def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
     assert "Scale: medium" in report and "Paper (m)" in report
     stages = json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"]
     assert any(name.startswith("train kim") for name in stages) and "eval" in stages
+    union = [json.loads(line) for line in (tmp_path / "runs" / "fdm_union_lr" / "metrics.jsonl").read_text().splitlines()]
+    assert len(union) == tiny.epochs and union[0]["learning_rate"] == pytest.approx(1e-3) != lines[0]["learning_rate"]
+    assert union[0]["train_windows"] == metrics["training_windows"]  # once, on all the rounds' windows
+    assert union[0]["val_windows"] == lines[0]["val_windows"]  # selected on the rounds' validation set
+    union_report = json.loads((tmp_path / "report_union_lr" / "metrics.json").read_text())
+    assert set(union_report["worlds"]["2d"]) >= {"fdm", "kim", "const_vel"}
     again = comparison.run_comparison(args)  # everything complete: evaluated again, nothing retrained
     assert json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"]["train kim"] == stages["train kim"]
     assert again["training_windows"] == metrics["training_windows"]
@@ -64,6 +70,8 @@ def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
     assert (tmp_path / "published" / "report" / "report.md").read_text() == report
     published = fdm_jax.load_model(tmp_path / "published" / "model")  # without its optimiser state
     assert published.num_params == fdm_jax.load_model(tmp_path / "runs" / "fdm").num_params
+    assert fdm_jax.load_model(tmp_path / "published" / "model_union_lr").num_params == published.num_params
+    assert (tmp_path / "published" / "report_union_lr" / "report.md").exists()
     assert not list((tmp_path / "published").rglob("train"))
 
 
