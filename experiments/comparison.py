@@ -253,7 +253,7 @@ def run_comparison(args: ComparisonArgs) -> dict:
         evaluate(args, stages, "report_union_lr", (union, runs / "kim"), tuple(tests), 0)
     if scale.scaling:
         metrics["scaling"] = scaling_curve(args, scale, stages, training, tuple(tests), metrics)
-    metrics.update(training_windows=_training_windows(runs / "fdm"), rounds=scale.rounds,
+    metrics.update(training_windows=metrics["scale"]["training_windows"], rounds=scale.rounds,
                    commit=stages.all_commits(), stage_wall_s=stages.seconds)
     write_json_atomic(args.out / "report" / "metrics.json", metrics)
     return metrics
