@@ -347,6 +347,28 @@ def test_train_cli_needs_data_or_rounds(tmp_path):
         train_main(TrainArgs(out=tmp_path / "run"))
     with pytest.raises(ValueError, match="--init fine-tunes on collected windows"):
         train_main(TrainArgs(out=tmp_path / "run", rounds=2, init=tmp_path / "base"))
+    with pytest.raises(ValueError, match="--schedule cosine decays over a run's epochs"):
+        train_main(TrainArgs(out=tmp_path / "run", rounds=2, schedule="cosine"))
+    assert not (tmp_path / "run").exists(), "refused before anything is collected"
+
+
+def test_cosine_schedule_decays_to_the_floor_over_the_run_and_resumes_only_as_laid_out(tmp_path):
+    train, val = half_command_windows(256, seed=0), half_command_windows(64, seed=1)
+    optim = OptimConfig(learning_rate=1e-3, min_learning_rate=1e-5, schedule="cosine")
+
+    def cosine_fit(epochs, resume=False):
+        cfg = TrainConfig(epochs=epochs, batch_size=64, progress=False, optim=optim)
+        return fit("fdm", SMALL, FDMLossConfig(), cfg, train, np.arange(256), val, np.arange(64), tmp_path / "run",
+                   resume=resume)
+
+    cosine_fit(3)
+    rates = [line["learning_rate"] for line in runs.read_history(tmp_path / "run")]
+    steps = 3 * 256 // 64
+    expected = [1e-5 + (1e-3 - 1e-5) * 0.5 * (1 + np.cos(np.pi * min(e * 4, steps) / steps)) for e in (1, 2, 3)]
+    np.testing.assert_allclose(rates, expected, rtol=1e-5)  # after the last step: the floor
+    assert runs.read_run_meta(tmp_path / "run")["schedule_steps"] == steps
+    with pytest.raises(runs.CheckpointError, match="its schedule_steps is 12, this run's is 16"):
+        cosine_fit(4, resume=True)
 
 
 def test_occlusion_hides_what_lies_behind_a_wall():

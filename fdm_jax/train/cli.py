@@ -71,6 +71,9 @@ class TrainArgs:
     weight_decay: float = OptimConfig.weight_decay
     decoupled_weight_decay: bool = False
     """AdamW-style decay (paper) instead of L2 (authors' code)."""
+    schedule: Literal["plateau", "cosine"] = "plateau"
+    """Learning-rate schedule: halve on validation plateaus (authors' code), or decay along a cosine to
+    1e-6 over the run's epochs (with --data only: rounds extend a run epoch by epoch)."""
     augment: bool = True
     """Train-time noise, missing patches and occlusion."""
     val_fraction: float = 0.1
@@ -148,7 +151,8 @@ def _train_config(args: TrainArgs, family, epochs: int) -> TrainConfig:
         raise ValueError(f"--val-fraction must lie in (0, 1), got {args.val_fraction}")
     if not args.weight_decay >= 0.0:
         raise ValueError(f"--weight-decay must be a non-negative number, got {args.weight_decay}")
-    optim = OptimConfig(learning_rate=lr, weight_decay=args.weight_decay, decoupled_weight_decay=args.decoupled_weight_decay)
+    optim = OptimConfig(learning_rate=lr, weight_decay=args.weight_decay,
+                        decoupled_weight_decay=args.decoupled_weight_decay, schedule=args.schedule)
     return TrainConfig(
         epochs=epochs, batch_size=batch_size, seed=args.seed, optim=optim,
         augment=AugmentConfig() if args.augment else None, progress=args.progress,
@@ -272,6 +276,9 @@ def train_main(args: TrainArgs) -> dict:
         raise ValueError("give either --data DIR (train on collected windows) or --rounds R (collect and train)")
     if rounds and args.init is not None:
         raise ValueError("--init fine-tunes on collected windows: give it with --data, not --rounds")
+    if rounds and args.schedule != "plateau":
+        raise ValueError(f"--schedule {args.schedule} decays over a run's epochs, which rounds extend round by "
+                         "round: train rounds with --schedule plateau, or give --data")
     if args.resume and args.overwrite:
         raise ValueError("--resume continues the run in --out and --overwrite replaces it: give one of them")
     model_config = _model_config(family, args.ablation, args.init)

@@ -1,5 +1,6 @@
 """Training loop: a jitted train step (augment, normalise, forward, loss, grads, optax update), validation
-after every epoch, reduce-on-plateau on the validation loss, best and last checkpoints, `--resume`.
+after every epoch, reduce-on-plateau on the validation loss (or a cosine decay), best and last checkpoints,
+`--resume`.
 
 Host side: batches are read from the dataset while the previous step runs; every epoch appends one JSON line
 to RUN_DIR/metrics.jsonl. Every training and validation batch is checked on the host before it is used
@@ -32,7 +33,7 @@ from fdm_jax.train import checkpoint as ckpt
 from fdm_jax.train.augment import AugmentConfig
 from fdm_jax.train.families import TrainingFamily, get_training_family
 from fdm_jax.train.loader import epoch_batches, padded_batches
-from fdm_jax.train.optim import OptimConfig, make_optimizer, make_plateau, step_plateau
+from fdm_jax.train.optim import OptimConfig, current_learning_rate, make_optimizer, make_plateau, step_plateau
 
 LABEL_FIELDS = ("future_pose", "future_failure")
 
@@ -171,7 +172,7 @@ def _run_meta(family: TrainingFamily, model_config, loss_config, cfg: TrainConfi
 
 def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
     expected = json.loads(json.dumps(expected))  # compare as stored: tuples become lists
-    for key in ("family", "platform", "input_shapes", "model_config", "loss_config", "data"):
+    for key in ("family", "platform", "input_shapes", "model_config", "loss_config", "data", "schedule_steps"):
         if key == "data" and (meta.get(key) is None or expected[key] is None):
             continue  # a run written before data were recorded, or a caller that names none
         if meta.get(key) != expected[key]:
@@ -256,10 +257,13 @@ def fit(
         chunk = np.asarray(val_indices[start:start + cfg.eval_batch_size])
         _device_fields(val_data[chunk], family, chunk, "validation")
     module = family.model.build(model_config, shapes)
-    optimizer = make_optimizer(cfg.optim)
+    total_steps = cfg.epochs * (len(train_indices) // batch_size)
+    optimizer = make_optimizer(cfg.optim, total_steps)
     plateau = make_plateau(cfg.optim)
+    # A cosine schedule is laid out over the run's steps: resuming it with other epochs or data is refused.
+    schedule_steps = total_steps if cfg.optim.schedule == "cosine" else None
     meta = {**_run_meta(family, model_config, loss_config, cfg, platform, shapes), "data": data_id,
-            "init": None if init is None else str(init)}
+            "init": None if init is None else str(init), "schedule_steps": schedule_steps}
     init_key, step_key = jax.random.split(jax.random.key(cfg.seed))
 
     if resume and overwrite:
@@ -295,7 +299,7 @@ def fit(
                                             shuffle, step_key, family, epoch, cfg.progress)
         val = evaluate(eval_step, state.variables, normalizer, val_data, val_indices,
                        min(cfg.eval_batch_size, len(val_indices)), family)
-        plateau_state = step_plateau(plateau, state.plateau_state, state.variables["params"], val["loss"])
+        plateau_state = step_plateau(cfg.optim, plateau, state.plateau_state, state.variables["params"], val["loss"])
         state = state.replace(plateau_state=plateau_state)
         seconds = time.perf_counter() - start
         improved = progress["best_val_loss"] is None or val["loss"] < progress["best_val_loss"]
@@ -315,7 +319,7 @@ def fit(
             "val_windows": len(val_indices),
             **{f"train_{k}": v for k, v in train_metrics.items()},
             **{f"val_{k}": v for k, v in val.items()},
-            "learning_rate": cfg.optim.learning_rate * float(state.plateau_state.scale),
+            "learning_rate": current_learning_rate(cfg.optim, total_steps, int(state.step), state.plateau_state),
             "seconds": seconds,
             "train_samples_per_s": (len(train_indices) // batch_size) * batch_size / seconds,
         }
