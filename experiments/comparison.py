@@ -69,7 +69,8 @@ SCALES = {
     "demo": Scale(train_envs=256, train_seconds=30.0, rounds=0, test_envs=64, test_seconds=20.0, epochs=12,
                   batch_size=128),
     # About 100k training windows in 4 rounds of 2500 envs x 20 s, 8 epochs per round; test sets of about
-    # 2.5k windows per world. Two to three hours on a 2-core CPU.
+    # 2.5k windows per world. About 5 h on a 2-core CPU with the ablations, the scaling curve and the union
+    # run (experiments/results/medium/README.md).
     "medium": Scale(train_envs=2_500, train_seconds=20.0, rounds=4, test_envs=256, test_seconds=20.0, epochs=8,
                     batch_size=2048, scaling=(3_000, 30_000), union_lr=1e-3),
     # docs/reference.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; 50k test windows per world.
