@@ -28,7 +28,7 @@ run: setup
 	$(MAKE) --no-print-directory navigate
 
 # About 100k training windows in collect-then-train rounds, the ablations, 32-episode navigation rows and
-# the fine-tune on the planner's own candidates: about 8.5 hours on 2 CPU cores; every stage resumable,
+# the fine-tune on the planner's own candidates: about 9 hours on 2 CPU cores; every stage resumable,
 # rerun to continue.
 MEDIUM_OUT ?= $(OUT)/medium
 medium: setup

@@ -81,6 +81,17 @@ def test_the_ensemble_plans_on_the_mean_forecast(members, ensemble):
     assert command.shape == (3,) and np.isfinite(np.asarray(info.pose)).all()
 
 
+def test_a_member_copy_skips_what_an_interrupted_save_left(members, tmp_path):
+    interrupted = tmp_path / "interrupted"
+    shutil.copytree(members[0], interrupted)
+    leftover = interrupted / "checkpoints" / "best" / "7.orbax-checkpoint-tmp-1"
+    leftover.mkdir()  # orbax's temporary step, without the items a finished step holds
+    runs.copy_model(interrupted, tmp_path / "copy")
+    assert sorted(p.name for p in (tmp_path / "copy" / "checkpoints" / "best").iterdir()) == ["1"]
+    np.testing.assert_array_equal(*(jax.tree.leaves(runs.load_model(path).variables)[0]
+                                    for path in (members[0], tmp_path / "copy")))
+
+
 def test_ensembles_of_unlike_or_too_few_members_are_refused(members, ensemble, tmp_path):
     other = tmp_path / "other_dropout"
     shutil.copytree(members[1], other)

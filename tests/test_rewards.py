@@ -6,6 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from fdm_jax.plan.mppi import MPPIConfig
+from fdm_jax.plan.planners import without_risk
 from fdm_jax.plan.rewards import RewardConfig, candidate_rewards, neighbour_cost, pose_cost, risk_cost
 
 CFG = RewardConfig()
@@ -58,6 +60,9 @@ def test_a_risk_grade_ranks_risky_candidates_by_their_highest_probability():
     # 1 m farther off; the safe candidate beats both either way.
     assert flat[1] > flat[0] and ranked[0] > ranked[1]
     assert flat[2] > flat[1] and ranked[2] > ranked[0]
+    # The risk-term ablation drops the grade too: no candidate costs anything for its risk.
+    ablated = without_risk(MPPIConfig(rewards=graded)).rewards
+    np.testing.assert_array_equal(np.asarray(risk_cost(prob, ablated)), [0.0, 0.0, 0.0])
 
 
 def brute_force_neighbour_cost(path_xy, own, q, floor):

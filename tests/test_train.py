@@ -122,6 +122,7 @@ def test_resume_continues_as_if_uninterrupted(small_run, tmp_path):
     jax.tree_util.tree_map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), a, b)
     epochs = [json.loads(l)["epoch"] for l in (resumed / "metrics.jsonl").read_text().splitlines()]
     assert epochs == [1, 2, 3]
+    assert runs.read_run_meta(resumed)["train_config"]["epochs"] == 3, "run.json records the latest call"
 
 
 def test_fine_tuning_starts_from_the_init_runs_weights_and_normaliser(small_run, tmp_path):
@@ -356,19 +357,38 @@ def test_cosine_schedule_decays_to_the_floor_over_the_run_and_resumes_only_as_la
     train, val = half_command_windows(256, seed=0), half_command_windows(64, seed=1)
     optim = OptimConfig(learning_rate=1e-3, min_learning_rate=1e-5, schedule="cosine")
 
-    def cosine_fit(epochs, resume=False):
-        cfg = TrainConfig(epochs=epochs, batch_size=64, progress=False, optim=optim)
-        return fit("fdm", SMALL, FDMLossConfig(), cfg, train, np.arange(256), val, np.arange(64), tmp_path / "run",
-                   resume=resume)
+    class Stop(Exception):
+        pass
 
-    cosine_fit(3)
+    def stop_after_two(line):
+        if line["epoch"] == 2:
+            raise Stop
+
+    def cosine_fit(run_dir, epochs=3, lr=1e-3, resume=False, on_epoch=None):
+        cfg = TrainConfig(epochs=epochs, batch_size=64, progress=False, optim=dataclasses.replace(optim, learning_rate=lr))
+        return fit("fdm", SMALL, FDMLossConfig(), cfg, train, np.arange(256), val, np.arange(64), run_dir,
+                   resume=resume, on_epoch=on_epoch)
+
+    cosine_fit(tmp_path / "run")
     rates = [line["learning_rate"] for line in runs.read_history(tmp_path / "run")]
     steps = 3 * 256 // 64
     expected = [1e-5 + (1e-3 - 1e-5) * 0.5 * (1 + np.cos(np.pi * min(e * 4, steps) / steps)) for e in (1, 2, 3)]
     np.testing.assert_allclose(rates, expected, rtol=1e-5)  # after the last step: the floor
     assert runs.read_run_meta(tmp_path / "run")["schedule_steps"] == steps
-    with pytest.raises(runs.CheckpointError, match="its schedule_steps is 12, this run's is 16"):
-        cosine_fit(4, resume=True)
+    # Stopped after epoch 2 (with half a log line written since), it resumes where the schedule stood.
+    stopped = tmp_path / "stopped"
+    with pytest.raises(Stop):
+        cosine_fit(stopped, on_epoch=stop_after_two)
+    with open(stopped / "metrics.jsonl", "a") as f:
+        f.write('{"epoch": 3, "train_')
+    for change, message in (({"epochs": 4}, "its schedule_steps is 12, this run's is 16"),
+                            ({"lr": 2e-3}, r"optim.learning_rate \(0.001 there, 0.002 now\)")):
+        with pytest.raises(runs.CheckpointError, match=message):
+            cosine_fit(stopped, resume=True, **change)
+    cosine_fit(stopped, resume=True)
+    np.testing.assert_allclose([line["learning_rate"] for line in runs.read_history(stopped)], rates, rtol=1e-6)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),
+                 runs.load_model(stopped, "last").variables, runs.load_model(tmp_path / "run", "last").variables)
 
 
 def test_occlusion_hides_what_lies_behind_a_wall():
@@ -501,3 +521,7 @@ def test_holdout_keeps_each_env_on_one_side():
     assert len(train_idx) + len(val_idx) == len(groups) and 80 <= len(val_idx) <= 120
     plain_train, plain_val = holdout_split(len(groups), 0.1, seed=3)
     assert set(groups[plain_train]) & set(groups[plain_val])  # a window-level split mixes them
+    # A fraction that whole envs reach only by taking them all still keeps one env for training.
+    two = np.repeat([0, 1], 10)
+    train_idx, val_idx = holdout_split(len(two), 0.6, seed=0, groups=two)
+    assert len(set(two[train_idx])) == len(set(two[val_idx])) == 1 and len(val_idx) == 10

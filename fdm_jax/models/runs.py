@@ -1,8 +1,10 @@
 """Trained runs as inference reads them: the run directory's format and `load_model`.
 
 ```
-RUN_DIR/run.json            family, platform, per-window input shapes, model / loss / train configs
+RUN_DIR/run.json            family, platform, per-window input shapes, model / loss / train configs (the
+                            latest training call's), data, init (the fine-tuned run), schedule_steps
 RUN_DIR/metrics.jsonl       one line per epoch
+RUN_DIR/metrics.json        the summary, once training has finished
 RUN_DIR/checkpoints/last/E  after every epoch E      (orbax; items: model, train, progress)
 RUN_DIR/checkpoints/best/E  at the best validation loss so far
 ```
@@ -40,6 +42,7 @@ from fdm_jax.models.fdm import count_params
 
 RUN_FILE = "run.json"
 METRICS_FILE = "metrics.jsonl"
+SUMMARY_FILE = "metrics.json"
 ENSEMBLE_FAMILY = "ensemble"
 CHECKPOINT_KINDS = ("best", "last")
 PREDICT_CHUNK = 2048
@@ -352,7 +355,7 @@ def _load_ensemble(run_dir: pathlib.Path, member_dirs: list[pathlib.Path]) -> Tr
 
 # What a copy of a run keeps: its records and its best checkpoint without the "train" item (the optimiser
 # state, twice the model's size), which only resuming training needs.
-RUN_RECORDS = (RUN_FILE, METRICS_FILE, "metrics.json", THRESHOLD_FILE)
+RUN_RECORDS = (RUN_FILE, METRICS_FILE, SUMMARY_FILE, THRESHOLD_FILE)
 CHECKPOINT_KEEP = ("model", "progress", "_CHECKPOINT_METADATA", "commit_success.txt")
 
 
@@ -360,15 +363,19 @@ def copy_model(run: pathlib.Path, target: pathlib.Path) -> None:
     """Copies what `load_model` and a reader of `run` need into the new directory `target`: the records in
     RUN_RECORDS that exist and the best checkpoint's items in CHECKPOINT_KEEP."""
     run, target = pathlib.Path(run), pathlib.Path(target)
+    epoch = best_checkpoint_epoch(run)
+    if epoch is None:
+        raise CheckpointError(f"{run} has no best checkpoint yet; train it for an epoch first")
     target.mkdir(parents=True)
     for name in RUN_RECORDS:
         if (run / name).exists():  # metrics.json only once the run has finished
             shutil.copy2(run / name, target / name)
-    for step in (run / "checkpoints" / "best").iterdir():
-        for item in CHECKPOINT_KEEP:
-            source, dest = step / item, target / "checkpoints" / "best" / step.name / item
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            (shutil.copytree if source.is_dir() else shutil.copy2)(source, dest)
+    # Only the step orbax reports: an interrupted save leaves a temporary step directory beside it.
+    step = pathlib.Path("checkpoints") / "best" / str(epoch)
+    for item in CHECKPOINT_KEEP:
+        source, dest = run / step / item, target / step / item
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        (shutil.copytree if source.is_dir() else shutil.copy2)(source, dest)
 
 
 def write_ensemble(out: pathlib.Path, member_runs: list[pathlib.Path]) -> TrainedModel:

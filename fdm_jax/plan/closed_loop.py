@@ -176,8 +176,9 @@ class ClosedLoop:
         """Runs N envs from (qpos [N, nq], qvel [N, nv]) for up to n_ticks ticks.
 
         params: the policy's parameters; policy_state: batched [N, ...]; keys: [N] one PRNG key per env.
-        stop(record) -> bool, asked at every planning event with the batched current record: end early
-        (when every episode is over). progress(ticks_done) is called as ticks complete. respawn: restart
+        stop(record) -> bool, asked with the batched current record at every planning event (MuJoCo C) or
+        before every chunk of `chunk_events` events (MJX, which runs a chunk as one scan): end early (when
+        every episode is over); it must not hold before the first event. progress(ticks_done) is called as ticks complete. respawn: restart
         poses [N, K, nq] (`Simulator.spawn_pool`) with fresh_state, the batched policy state restarted envs
         take; None keeps ended envs frozen (the benchmark's episodes end there).
         """
@@ -191,6 +192,9 @@ class ClosedLoop:
         run = self._run_mjx if isinstance(sim.backend, MjxBackend) else self._run_host
         records, commands, decisions, episodes = run(phys, state, history, params, policy_state, keys, n_ticks,
                                                      stop, progress, restart)
+        if not commands:
+            raise ValueError("stop(record) held before the first planning event, so nothing ran: start the "
+                             "loop with at least one episode that is not over, and n_ticks >= 1")
         decisions = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *decisions)
         return LoopResult(rollout.stack_records(records, np.concatenate(commands), episodes), decisions)
 

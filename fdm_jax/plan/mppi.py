@@ -79,8 +79,12 @@ class MPPIConfig:
             raise ValueError(f"MPPIConfig.population = {self.population}: need at least 2 candidates")
         if self.iterations < 1:
             raise ValueError(f"MPPIConfig.iterations = {self.iterations}: need at least 1")
+        if self.dt_s != PREDICTION_DT_S:
+            raise ValueError(f"MPPIConfig.dt_s = {self.dt_s}: the models predict steps of {PREDICTION_DT_S} s, "
+                             "which is what a command is held; leave dt_s at its default")
         if len(self.command_low) != 3 or len(self.command_high) != 3:
-            raise ValueError("MPPIConfig.command_low/high: give (vx, vy, yaw rate) bounds, three numbers each")
+            raise ValueError(f"MPPIConfig.command_low/high = {self.command_low} / {self.command_high}: give "
+                             "(vx, vy, yaw rate) bounds, three numbers each")
         for dim, (lo, hi) in enumerate(zip(self.command_low, self.command_high)):
             if lo > hi:
                 raise ValueError(f"MPPIConfig command range of dim {dim} is ({lo}, {hi}): low must not exceed high")

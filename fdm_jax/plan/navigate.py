@@ -2,8 +2,8 @@
 
 Episodes (`fdm_jax.plan.episodes`) of a planner (`fdm_jax.plan.planners`) in the loop with simulated
 robots (`fdm_jax.plan.closed_loop`), batched. Outputs in --out: metrics.json ({"worlds": {W: {ROW:
-{success_rate, success_ci95, failure_rate, timeout_rate, mpl_success, mpl_all, mpt_success, mpt_all,
-episodes}}}, "runs": {W: {ROW: per-episode tile kinds, sizes and outcomes, settings}}; results of earlier
+{success_rate, success_ci95, failure_rate, timeout_rate, timeout_near_goal_rate, timeout_mean_speed,
+mpl_success, mpl_all, mpt_success, mpt_all, episodes}}}, "runs": {W: {ROW: per-episode tile kinds, sizes and outcomes, settings}}; results of earlier
 calls with other worlds or planners are kept), report.md (the table, with success on the tiles the oracle
 solved where an oracle row exists, and successes by tile kind), and PNGs of a few episodes
 (`fdm_jax.plan.figures`): the executed path and, at a few planning events, the sampled candidates
@@ -278,6 +278,11 @@ def benchmark_world(name: str, seed: int, episodes: int) -> tuple[World, NavTile
     return build_nav_world(name, seed, WorldConfig(nav_tiles_per_side=math.ceil(math.sqrt(episodes))))
 
 
+def sampling_seed(args: NavigateArgs) -> int:
+    """The seed of the planner's own draws: --sampling-seed, or --seed where it is not given."""
+    return args.seed if args.sampling_seed is None else args.sampling_seed
+
+
 def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> Benchmark:
     """Builds the world, goals, simulator and planner of a navigate call (the same for every caller)."""
     check_args(args)
@@ -285,8 +290,8 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
     world, tiles = benchmark_world(args.world, args.seed, args.episodes)
     goals = jittered_goals(tiles.goal_xy[:args.episodes], np.random.default_rng(args.seed), cfg)
     sim = rollout.Simulator(platform, world, args.backend)
-    sampling_seed = args.seed if args.sampling_seed is None else args.sampling_seed
-    planner = load_planner(args.planner, args.run, sim, args.oracle_perturbation, sampling_seed, args.oracle_clones)
+    planner = load_planner(args.planner, args.run, sim, args.oracle_perturbation, sampling_seed(args),
+                           args.oracle_clones)
     reward_overrides = {"path_weight": args.path_weight, "risk_steps": args.risk_steps,
                         "risk_grade": args.risk_grade}
     if args.risk_threshold is not None:
@@ -301,7 +306,7 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
                                    population=args.population or planner.mppi.population,
                                    iterations=args.iterations or planner.mppi.iterations,
                                    rewards=dataclasses.replace(planner.mppi.rewards, **reward_overrides))
-    base_key = jax.random.key(sampling_seed)
+    base_key = jax.random.key(sampling_seed(args))
     keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.arange(args.episodes))
     rows = {args.row or args.planner: mppi_cfg}
     if args.risk_ablation:
@@ -345,7 +350,7 @@ def navigate_main(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) 
         rows_done[row] = benchmark_metrics(results)
         runs_done[row] = {
             "platform": bench.sim.platform.name, "backend": bench.sim.backend.name, "seed": args.seed,
-            "sampling_seed": args.sampling_seed, "wall_s": round(wall_s, 2),
+            "sampling_seed": sampling_seed(args), "wall_s": round(wall_s, 2),
             "planner": args.planner, "population": row_cfg.population, "iterations": row_cfg.iterations,
             "replan_ticks": bench.replan_ticks, "execute": row_cfg.execute, "unsafe_plan": row_cfg.unsafe_plan,
             "path_weight": row_cfg.rewards.path_weight,

@@ -38,8 +38,9 @@ def kim_mppi_config(base: mppi.MPPIConfig) -> mppi.MPPIConfig:
 
 
 def without_risk(cfg: mppi.MPPIConfig) -> mppi.MPPIConfig:
-    """The risk-term ablation: lambda_risk = 0 (which also zeroes the neighbour term built on it)."""
-    return dataclasses.replace(cfg, rewards=dataclasses.replace(cfg.rewards, risk_weight=0.0))
+    """The risk-term ablation: lambda_risk = 0 and no risk grade (which also zeroes the neighbour term built
+    on them, and so the unsafe-plan rule, which needs a risk term)."""
+    return dataclasses.replace(cfg, rewards=dataclasses.replace(cfg.rewards, risk_weight=0.0, risk_grade=0.0))
 
 
 def planner_platform(planner: str, run: pathlib.Path | None, platform: str | None = None) -> str:

@@ -133,9 +133,11 @@ def neighbour_cost(path_xy: jnp.ndarray, own_risk_cost: jnp.ndarray, cfg: Reward
     if cfg.neighbours == 0:
         return jnp.zeros_like(own_risk_cost)
     flat = path_xy.reshape(path_xy.shape[0], -1)
-    # |a - b|^2 through one matmul: K^2 x 2T work instead of K^2 x 2T memory.
+    # |a - b|^2 through one matmul: K^2 x 2T work instead of K^2 x 2T memory. At full precision: a GPU's
+    # default TF32 matmul would move distances by centimetres and change which neighbours are nearest.
     sq_norm = jnp.sum(flat**2, axis=-1)
-    sq_dist = jnp.maximum(sq_norm[:, None] + sq_norm[None, :] - 2.0 * flat @ flat.T, 0.0)
+    gram = jnp.matmul(flat, flat.T, precision=jax.lax.Precision.HIGHEST)
+    sq_dist = jnp.maximum(sq_norm[:, None] + sq_norm[None, :] - 2.0 * gram, 0.0)
     sq_dist = jnp.where(jnp.eye(flat.shape[0], dtype=bool), jnp.inf, sq_dist)
     neg_sq_dist, nearest = smallest_per_row(sq_dist, cfg.neighbours)
     distance = jnp.maximum(jnp.sqrt(-neg_sq_dist), cfg.neighbour_distance_floor)

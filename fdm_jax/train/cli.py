@@ -19,7 +19,7 @@ import numpy as np
 
 from fdm_jax.io import Paths, write_json_atomic
 from fdm_jax.models.fdm import ABLATIONS
-from fdm_jax.models.runs import ENSEMBLE_FAMILY, config_from_dict, read_run_meta
+from fdm_jax.models.runs import ENSEMBLE_FAMILY, SUMMARY_FILE, config_from_dict, read_run_meta
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.terrain import WORLD_NAMES
 from fdm_jax.train.augment import AugmentConfig
@@ -282,7 +282,7 @@ def train_main(args: TrainArgs) -> dict:
     if args.resume and args.overwrite:
         raise ValueError("--resume continues the run in --out and --overwrite replaces it: give one of them")
     model_config = _model_config(family, args.ablation, args.init)
-    finished = pathlib.Path(args.out) / "metrics.json"
+    finished = pathlib.Path(args.out) / SUMMARY_FILE
     if args.resume and finished.exists():
         # The run is complete: resuming changes nothing (its summary stays the one of the real training).
         summary = json.loads(finished.read_text())
@@ -300,7 +300,7 @@ def train_main(args: TrainArgs) -> dict:
             on_epoch.close()
     summary = {**summary, "model": family.name, "ablation": getattr(model_config, "ablation", args.ablation),
                "wall_s": time.perf_counter() - started}
-    write_json_atomic(pathlib.Path(args.out) / "metrics.json", summary)
+    write_json_atomic(pathlib.Path(args.out) / SUMMARY_FILE, summary)
     _print_summary(summary)
     return summary
 

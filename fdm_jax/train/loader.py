@@ -49,7 +49,8 @@ def holdout_split(n: int, fraction: float, seed: int, groups: np.ndarray | None 
 
     groups: [n] ids (an env's windows overlap in time, so a window's neighbours in the training set would
     make validation optimistic): whole groups are held out, in random order, until the fraction is
-    reached. Without groups (or with a single one) windows are held out one by one.
+    reached, but never all of them (one group always trains). Without groups (or with a single one)
+    windows are held out one by one.
     """
     if n < 2:
         raise ValueError(f"a dataset of {n} windows cannot be split into training and validation; collect more")
@@ -59,10 +60,9 @@ def holdout_split(n: int, fraction: float, seed: int, groups: np.ndarray | None 
         ids, inverse, counts = np.unique(groups, return_inverse=True, return_counts=True)
         order = rng.permutation(len(ids))
         taken = np.cumsum(counts[order])
-        held = order[: max(1, int(np.searchsorted(taken, n_val)) + 1)]
-        if len(held) < len(ids):
-            val = np.isin(inverse, held)
-            return np.flatnonzero(~val), np.flatnonzero(val)
+        held = order[: min(int(np.searchsorted(taken, n_val)) + 1, len(ids) - 1)]
+        val = np.isin(inverse, held)
+        return np.flatnonzero(~val), np.flatnonzero(val)
     order = rng.permutation(n)
     return np.sort(order[n_val:]), np.sort(order[:n_val])
 

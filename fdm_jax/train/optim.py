@@ -23,6 +23,12 @@ class OptimConfig:
     # run then needs to know in advance (one fixed number of epochs, not rounds that extend it).
     schedule: Literal["plateau", "cosine"] = "plateau"
 
+    def __post_init__(self):
+        if not 0.0 <= self.min_learning_rate <= self.learning_rate:
+            raise ValueError(f"learning rate {self.learning_rate:g} lies below the schedule's floor "
+                             f"{self.min_learning_rate:g}, where the rate would rise: give a rate of at least "
+                             "the floor")
+
 
 def learning_rate(cfg: OptimConfig, total_steps: int | None) -> optax.ScalarOrSchedule:
     """Adam's rate: the constant one (the plateau scale is applied by the train step) or the cosine decay

@@ -24,6 +24,7 @@ import tqdm
 from flax import struct
 
 from fdm_jax.geometry import integrate_velocities
+from fdm_jax.io import write_bytes_atomic
 from fdm_jax.models import runs
 from fdm_jax.models.families import check_window_shapes, window_shapes
 from fdm_jax.models.fdm import count_params
@@ -77,7 +78,7 @@ def _device_fields(windows: dict, family: TrainingFamily, indices: np.ndarray, w
         if np.issubdtype(value.dtype, np.floating):
             finite = np.isfinite(value.reshape(len(value), -1)).all(axis=1)
             if not finite.all():
-                bad = np.asarray(indices)[:len(value)][~finite]
+                bad = np.asarray(indices)[~finite[:len(indices)]]  # a padded batch's copies are not named
                 raise NonFiniteInputError(
                     f"{what} windows {bad[:5].tolist()}{' ...' if len(bad) > 5 else ''} ({len(bad)} in this batch) "
                     f"hold NaN or inf in {name!r}; re-collect the data or drop those windows")
@@ -170,6 +171,23 @@ def _run_meta(family: TrainingFamily, model_config, loss_config, cfg: TrainConfi
     }
 
 
+def _resumed_settings(train_config: dict) -> dict:
+    """The training settings a resumed run must keep, flattened ("optim.learning_rate": ...): all but the
+    epochs (rounds extend a run; a cosine schedule's steps are checked on their own) and the progress bar.
+    Runs written before the schedule option trained on the plateau."""
+    flat = {}
+
+    def walk(prefix, value):
+        if isinstance(value, dict):
+            for key, item in value.items():
+                walk(f"{prefix}{key}.", item)
+        else:
+            flat[prefix[:-1]] = value
+
+    walk("", {key: value for key, value in train_config.items() if key not in ("epochs", "progress")})
+    return {"optim.schedule": "plateau", **flat}
+
+
 def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
     expected = json.loads(json.dumps(expected))  # compare as stored: tuples become lists
     for key in ("family", "platform", "input_shapes", "model_config", "loss_config", "data", "schedule_steps"):
@@ -180,6 +198,12 @@ def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
                 f"cannot resume {run_dir}: its {key} is {meta.get(key)!r}, this run's is {expected[key]!r}; "
                 "use a new --out or the original settings"
             )
+    theirs, ours = _resumed_settings(meta["train_config"]), _resumed_settings(expected["train_config"])
+    changed = [f"{key} ({theirs.get(key)!r} there, {ours.get(key)!r} now)"
+               for key in sorted(set(theirs) | set(ours)) if theirs.get(key) != ours.get(key)]
+    if changed:
+        raise runs.CheckpointError(f"cannot resume {run_dir} with other training settings: {', '.join(changed)}; "
+                                   "use a new --out or the original settings")
 
 
 def _append_metrics(run_dir: pathlib.Path, line: dict) -> None:
@@ -188,11 +212,18 @@ def _append_metrics(run_dir: pathlib.Path, line: dict) -> None:
 
 
 def _truncate_metrics(run_dir: pathlib.Path, last_epoch: int) -> None:
-    """Drops log lines of epochs after the checkpoint a run resumes from (they are trained again)."""
+    """Drops log lines of epochs after the checkpoint a run resumes from (they are trained again), and a
+    last line cut short by a stop while it was written."""
     path = run_dir / runs.METRICS_FILE
     if path.exists():
-        lines = [line for line in path.read_text().splitlines() if line and json.loads(line)["epoch"] <= last_epoch]
-        path.write_text("".join(line + "\n" for line in lines))
+        lines = [line for line in path.read_text().splitlines() if line]
+        if lines:
+            try:
+                json.loads(lines[-1])
+            except json.JSONDecodeError:
+                lines.pop()
+        kept = [line for line in lines if json.loads(line)["epoch"] <= last_epoch]
+        write_bytes_atomic(path, "".join(line + "\n" for line in kept).encode())
 
 
 def format_score(value: float | None) -> str:
@@ -220,7 +251,8 @@ def fit(
     """Trains until `cfg.epochs` epochs are done in `run_dir` (a resumed run continues from its last epoch).
 
     run.json is written together with the first epoch's checkpoints, so a run stopped before them left
-    nothing to resume: `resume` then starts it afresh. `overwrite` replaces a run already in `run_dir`,
+    nothing to resume: `resume` then starts it afresh. A resumed run must keep its settings but for the
+    number of epochs; its run.json then records the latest call's. `overwrite` replaces a run already in `run_dir`,
     once every input has been checked.
 
     Args:
@@ -272,7 +304,9 @@ def fit(
     warm = None if init is None or resume else warm_start(init, family, model_config, platform, shapes, optimizer,
                                                            plateau)
     if resume:
-        _check_resumable(runs.read_run_meta(run_dir), meta, run_dir)
+        stored = runs.read_run_meta(run_dir)
+        _check_resumable(stored, meta, run_dir)
+        meta = {**stored, "train_config": meta["train_config"]}
         template = initial_state(family, module, runs.example_windows(shapes), optimizer, plateau, init_key, abstract=True)
         state, normalizer, progress = _restore_last(run_dir, template, family.model.normalizer_template(shapes))
         _truncate_metrics(run_dir, progress["epoch"])
@@ -291,8 +325,8 @@ def fit(
 
     train_step = make_train_step(family, module, loss_config, optimizer, cfg.augment)
     eval_step = make_eval_step(family, module, loss_config)
-    last_line = None
-    for epoch in range(progress["epoch"] + 1, cfg.epochs + 1):
+    last_line, first_epoch = None, progress["epoch"] + 1
+    for epoch in range(first_epoch, cfg.epochs + 1):
         start = time.perf_counter()
         shuffle = np.random.default_rng([cfg.seed, epoch])
         state, train_metrics = _train_epoch(train_step, state, normalizer, train_data, train_indices, batch_size,
@@ -306,12 +340,6 @@ def fit(
         if improved:
             progress = {**progress, "best_epoch": epoch, "best_val_loss": val["loss"]}
         progress = {**progress, "epoch": epoch}
-        model_tree, train_tree = _checkpoint_trees(state, normalizer)
-        if improved:
-            ckpt.save_checkpoint(run_dir, "best", epoch, model_tree, train_tree, progress)
-        ckpt.save_checkpoint(run_dir, "last", epoch, model_tree, train_tree, progress)
-        if not (run_dir / runs.RUN_FILE).exists():
-            ckpt.write_run_meta(run_dir, meta)
         last_line = {
             "epoch": epoch,
             **(log_extra or {}),
@@ -323,7 +351,15 @@ def fit(
             "seconds": seconds,
             "train_samples_per_s": (len(train_indices) // batch_size) * batch_size / seconds,
         }
+        # The line goes first: a stop before the "last" checkpoint resumes from the one before, which drops
+        # it again, where a stop after the checkpoint would have lost it for good.
         _append_metrics(run_dir, last_line)
+        model_tree, train_tree = _checkpoint_trees(state, normalizer)
+        if improved:
+            ckpt.save_checkpoint(run_dir, "best", epoch, model_tree, train_tree, progress)
+        ckpt.save_checkpoint(run_dir, "last", epoch, model_tree, train_tree, progress)
+        if epoch == first_epoch:  # this call's settings (rounds grow the epochs), with the run's origin
+            ckpt.write_run_meta(run_dir, meta)
         if on_epoch is not None:
             on_epoch(last_line)
         if cfg.progress:
