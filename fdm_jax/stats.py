@@ -12,11 +12,24 @@ CI_QUANTILES = (0.025, 0.975)  # 95 % intervals
 WILSON_Z = 1.959964  # the standard normal's 97.5 % quantile
 
 
-def bootstrap_interval(n: int, statistic, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0) -> list[float] | None:
+def bootstrap_interval(n: int, statistic, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0,
+                       groups: np.ndarray | None = None) -> list[float] | None:
     """95 % percentile-bootstrap interval [lo, hi] of statistic(indices) over n windows resampled with
-    replacement; None where the statistic is undefined (None) in half the resamples or more."""
+    replacement; None where the statistic is undefined (None) in half the resamples or more.
+
+    groups: [n] cluster ids, e.g. each window's env. An env's windows overlap in time and share its
+    terrain, so they are not independent draws: whole clusters are resampled (as many as there are),
+    which widens the interval by what the windows of one cluster have in common. None: single windows."""
     rng = np.random.default_rng(seed)
-    values = [statistic(rng.integers(0, n, n)) for _ in range(samples)]
+    if groups is None:
+        values = [statistic(rng.integers(0, n, n)) for _ in range(samples)]
+    else:
+        if len(groups) != n:
+            raise ValueError(f"groups holds {len(groups)} ids for {n} windows: give one per window")
+        order = np.argsort(groups, kind="stable")
+        members = np.split(order, np.flatnonzero(np.diff(np.asarray(groups)[order])) + 1)
+        values = [statistic(np.concatenate([members[k] for k in rng.integers(0, len(members), len(members))]))
+                  for _ in range(samples)]
     values = [v for v in values if v is not None]
     if len(values) < samples / 2:
         return None

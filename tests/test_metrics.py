@@ -117,6 +117,22 @@ def test_bootstrap_interval_of_a_mean_shrinks_like_one_over_root_n():
     assert stats.bootstrap_interval(10, lambda i: None) is None  # undefined statistic: no interval
 
 
+def test_a_clustered_bootstrap_resamples_whole_envs():
+    """Windows of one env share its offset: resampling single windows would count each env 20 times."""
+    rng = np.random.default_rng(1)
+    env = np.repeat(np.arange(50), 20)
+    values = rng.normal(0.0, 1.0, 50)[env] + rng.normal(0.0, 0.1, len(env))
+    lo_w, hi_w = stats.bootstrap_interval(len(values), lambda i: float(values[i].mean()))
+    lo_e, hi_e = stats.bootstrap_interval(len(values), lambda i: float(values[i].mean()), groups=env)
+    assert hi_e - lo_e == pytest.approx(2 * 1.96 * values.reshape(50, 20).mean(1).std() / np.sqrt(50), rel=0.25)
+    assert hi_e - lo_e > 3 * (hi_w - lo_w)
+    seen = []
+    stats.bootstrap_interval(len(values), lambda i: seen.append(i) or 0.0, samples=3, groups=env)
+    assert all(len(i) == len(env) and np.all(np.bincount(env[i], minlength=50) % 20 == 0) for i in seen)
+    with pytest.raises(ValueError, match="one per window"):
+        stats.bootstrap_interval(10, lambda i: 0.0, groups=env)
+
+
 def test_window_kinds_split_by_command_change_turning_and_speed():
     commands = np.zeros((4, 10, 3))
     commands[0, :, 0] = 1.2  # fast, straight, the same command as before t0

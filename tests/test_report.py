@@ -18,7 +18,8 @@ from fdm_jax.io import write_json_atomic
 from fdm_jax.models import kim
 from fdm_jax.models.const_vel import ConstantVelocityModel
 from fdm_jax.terrain.grid import World
-from fdm_jax.train.synthetic import wall_windows
+from fdm_jax import stats
+from fdm_jax.train.synthetic import InMemoryDataset, wall_windows
 
 HORIZON = 10
 N_WINDOWS = {"plane": 37, "2d": 21}  # not multiples of the batch size: the last batch is padded
@@ -142,6 +143,23 @@ def test_metrics_values_of_constructed_predictions(built_report, collections):
         assert per_method["const_vel"]["average_precision"] is None and per_method["const_vel"]["calibration_error"] is None
         assert per_method["const_vel"]["split"]["not_failing"]["mean"] == pytest.approx(
             errors[~failing, -1].mean(), rel=1e-5)
+
+
+def test_the_intervals_resample_whole_envs_where_the_windows_name_them(collections):
+    _, data = collections
+    n = N_WINDOWS["plane"]
+    arrays = {**data["plane"], "env_id": np.arange(n) // 4}  # 4 windows per env, as a collection has
+    windows = InMemoryDataset(arrays, {"platform": "quadruped"})
+    results = report.predict_world({"const_vel": ConstantVelocityModel()}, windows, BATCH_SIZE, "plane")
+    np.testing.assert_array_equal(results.env_id, arrays["env_id"])
+    final = results.errors["const_vel"][:, -1]
+    by_env = metrics_lib.method_metrics(results.errors["const_vel"], results.failure_prob["const_vel"],
+                                        results.future_failure, groups=results.env_id)
+    assert by_env["final_error_mean_ci95"] == pytest.approx(
+        stats.bootstrap_interval(n, lambda i: float(final[i].mean()), groups=arrays["env_id"]), rel=1e-6)
+    paths, _ = collections
+    bare = report.predict_world({"const_vel": ConstantVelocityModel()}, open_dataset(paths[0]), BATCH_SIZE, "plane")
+    assert bare.env_id is None  # a test set without env ids: single windows
 
 
 def test_scores_at_the_fitted_threshold_where_the_run_has_one(built_report, collections):

@@ -131,13 +131,16 @@ def window_kinds(commands: np.ndarray, previous_command: np.ndarray) -> dict[str
 
 
 def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure: np.ndarray,
-                   kinds: dict[str, np.ndarray] | None = None, fitted_threshold: float | None = None) -> dict:
+                   kinds: dict[str, np.ndarray] | None = None, fitted_threshold: float | None = None,
+                   groups: np.ndarray | None = None) -> dict:
     """All metrics of one method on one world.
 
     Args:
       errors: [N, T] position error per window and prediction step, m (`position_errors`).
       failure_prob: [N, T] predicted failure probability per step.
       future_failure: [N, T] bool true labels.
+      groups: [N] each window's env: the bootstrap intervals resample whole envs (`bootstrap_interval`);
+        None resamples single windows.
 
     Returns:
       dict with final_error_mean, final_error_std, final_error_q95 (m, last step), step_error_mean and
@@ -164,12 +167,12 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
     n = errors.shape[0]
     return {
         "final_error_mean": summary["mean"],
-        "final_error_mean_ci95": bootstrap_interval(n, lambda i: float(final[i].mean())),
+        "final_error_mean_ci95": bootstrap_interval(n, lambda i: float(final[i].mean()), groups=groups),
         "final_error_std": summary["std"],
         "final_error_q95": summary["q95"],
         "step_error_mean": np.mean(errors, axis=0).tolist(),
         "step_error_std": np.std(errors, axis=0).tolist(),
-        **_scores_at(FAILURE_THRESHOLD, failure_prob, failing),
+        **_scores_at(FAILURE_THRESHOLD, failure_prob, failing, groups),
         "average_precision": precision_recall_curve(window_score, failing)["average_precision"],
         "calibration_error": calibration(window_score, failing)["expected_calibration_error"],
         "windows": int(errors.shape[0]),
@@ -179,14 +182,17 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
         },
         **({"breakdown": {name: error_summary(final[mask & ~failing]) for name, mask in kinds.items()}}
            if kinds is not None else {}),
-        **({"fitted": {"threshold": fitted_threshold, **_scores_at(fitted_threshold, failure_prob, failing)}}
+        **({"fitted": {"threshold": fitted_threshold, **_scores_at(fitted_threshold, failure_prob, failing, groups)}}
            if fitted_threshold is not None else {}),
     }
 
 
-def _scores_at(threshold: float, failure_prob: np.ndarray, failing: np.ndarray) -> dict:
-    """precision, recall, accuracy, f1 and f1_ci95 (95 % bootstrap) of the windows flagged at threshold."""
+def _scores_at(threshold: float, failure_prob: np.ndarray, failing: np.ndarray,
+               groups: np.ndarray | None) -> dict:
+    """precision, recall, accuracy, f1 and f1_ci95 (95 % bootstrap over `groups`) of the windows flagged at
+    threshold."""
     predicted = predicted_failing(failure_prob, threshold)
     scores = failure_scores(predicted, failing)
     return {**{name: scores[name] for name in ("precision", "recall", "accuracy", "f1")},
-            "f1_ci95": bootstrap_interval(len(failing), lambda i: failure_scores(predicted[i], failing[i])["f1"])}
+            "f1_ci95": bootstrap_interval(len(failing), lambda i: failure_scores(predicted[i], failing[i])["f1"],
+                                          groups=groups)}

@@ -72,13 +72,15 @@ class WorldResults(NamedTuple):
     """Per-window outcomes of every method on one world.
 
     errors: method -> [N, T] position error, m. failure_prob: method -> [N, T]. future_failure: [N, T] bool.
-    kinds: window kind -> [N] bool (`metrics.window_kinds`).
+    kinds: window kind -> [N] bool (`metrics.window_kinds`). env_id: [N] each window's env, the bootstrap's
+    clusters (None where the test set records none).
     """
 
     errors: dict[str, np.ndarray]
     failure_prob: dict[str, np.ndarray]
     future_failure: np.ndarray
     kinds: dict[str, np.ndarray]  # `metrics.window_kinds` masks [N]
+    env_id: np.ndarray | None
 
 
 def check_method_names(names) -> None:
@@ -118,12 +120,13 @@ def predict_world(models: Mapping[str, Model], windows: Windows, batch_size: int
         raise ValueError(f"test set {desc!r} holds no windows: collect it again with more envs or seconds")
     errors = {m: [] for m in models}
     probs = {m: [] for m in models}
-    labels, kinds = [], []
+    labels, kinds, env_ids = [], [], []
     for idx, valid in tqdm(batch_indices(n, batch_size), desc=f"eval {desc}", unit="batch", leave=False,
                            disable=None):
         batch = windows[idx]
         true_pose = np.asarray(batch["future_pose"])[:valid]
         labels.append(np.asarray(batch["future_failure"], bool)[:valid])
+        env_ids.append(np.asarray(batch["env_id"])[:valid] if "env_id" in batch else None)
         kinds.append(metrics_lib.window_kinds(np.asarray(batch["commands"])[:valid],
                                               np.asarray(batch["history_proprio"])[:valid, -1, :3]))
         for method, model in models.items():
@@ -135,6 +138,7 @@ def predict_world(models: Mapping[str, Model], windows: Windows, batch_size: int
         {m: np.concatenate(p) for m, p in probs.items()},
         np.concatenate(labels),
         {name: np.concatenate([k[name] for k in kinds]) for name in kinds[0]},
+        None if env_ids[0] is None else np.concatenate(env_ids),
     )
 
 
@@ -144,7 +148,8 @@ def world_metrics(results: WorldResults, thresholds: Mapping[str, float] | None 
     thresholds = thresholds or {}
     metrics = {
         method: metrics_lib.method_metrics(results.errors[method], results.failure_prob[method],
-                                           results.future_failure, results.kinds, thresholds.get(method))
+                                           results.future_failure, results.kinds, thresholds.get(method),
+                                           results.env_id)
         for method in results.errors
     }
     for method in set(metrics) & set(NO_FAILURE_PREDICTION):
@@ -287,7 +292,8 @@ def render_report(metrics: dict, figures: list[str]) -> str:
         "",
         *scale_line,
         f"Test windows per world: {windows}. Pos. Offset: final-step (5 s) position error, mean ± std "
-        "[95 % bootstrap interval of the mean]; F1 with its 95 % bootstrap interval; 'Paper': the paper's "
+        "[95 % bootstrap interval of the mean]; F1 with its 95 % bootstrap interval (both resample whole envs, "
+        "whose windows overlap in time, where the test set records them); 'Paper': the paper's "
         "figure in simulation (ANYmal). "
         "A window counts as failing if any step's predicted probability exceeds "
         f"{metrics_lib.FAILURE_THRESHOLD}; a positive is a failing window; scores pool all windows of a world. "
