@@ -102,7 +102,9 @@ def _preset(args: ComparisonArgs) -> str:
 class Stages:
     """Wall-clock seconds and the commits that ran each stage, kept in OUT/report/stages.json across
     sittings ({"seconds": {stage: s}, "commits": {stage: [commit, ...]}}; a stage skipped as complete keeps
-    what it had when it ran; a stage continued in a later sitting adds that sitting's time and commit)."""
+    what it had when it ran). A stage is recorded when it completes, with the time of the sitting that
+    completed it: a sitting stopped inside a stage records nothing for it, so a long stage resumed across
+    sittings (training, collection) shows only its last sitting's time."""
 
     def __init__(self, path: pathlib.Path):
         self.path = path
@@ -165,7 +167,7 @@ def train_data(args: ComparisonArgs, scale: Scale, stages: Stages) -> tuple[path
         TrainArgs(out=run, rounds=scale.rounds, platform=args.platform, envs=scale.train_envs,
                   seconds=scale.train_seconds, backend=args.backend, preset=_preset(args), epochs=scale.epochs,
                   batch_size=scale.batch_size, seed=args.seed, resume=run.exists())))
-    return tuple(sorted((run / "rounds").glob("round_*")))
+    return tuple(sorted((run / "rounds").glob("round_*"), key=lambda path: int(path.name.split("_")[1])))
 
 
 def fit_threshold(run: pathlib.Path, validation: pathlib.Path) -> None:

@@ -159,6 +159,21 @@ def test_a_physics_blow_up_ends_the_env_and_is_labelled(flat_sims, backend):
     assert not rec["unstable"][0].any() and rec["valid"][0].all()
 
 
+def test_a_blow_up_over_terrain_is_not_labelled_a_failure():
+    """MuJoCo C's reset pose sits at the world's centre, here inside a 1.5 m block: the tick of the jump
+    would touch it, but a diverged env ends unstable, not failed (its windows are dropped, not labelled)."""
+    heights = _flat()
+    world = World.from_heights(heights, RES)
+    xs = world.origin[0] + RES * np.arange(heights.shape[1])
+    heights[:, np.abs(xs) < 0.5] = 1.5
+    sim = Simulator("quadruped", World.from_heights(heights, RES), backend="mujoco")
+    qpos, qvel = sim.standing(np.array([[-2.0, 0.0]]), np.zeros(1))
+    qvel[0, 0] = 1e12  # finite at t0, diverges in the first step
+    rec = sim.run(qpos, qvel, lambda t: AGREE_COMMAND[:1], 10)
+    assert abs(rec["pos_world"][0, 1, 0]) < 0.5, "the reset pose is over the block"
+    assert rec["unstable"][0, 1] and not rec["valid"][0, 1] and not rec["failed"][0].any()
+
+
 def test_wheeled_pressed_against_a_wall_fails_by_stalling():
     """Its wheels reach past its base box, so it can push against a wall without base contact: the
     stall label (commanded forward, no progress for 1 s, obstacle ahead) must catch it."""

@@ -159,6 +159,10 @@ def test_f1_optimal_threshold_on_a_worked_example():
     assert threshold == pytest.approx(0.65) and f1 == pytest.approx(0.8)
     np.testing.assert_array_equal(metrics.predicted_failing(score[:, None], threshold), [True, True, True, False])
     assert metrics.f1_optimal_threshold(score, np.zeros(4, bool)) is None
+    # Flagging the windows scored 0 as well (F1 0.8) is no threshold `predicted_failing` can apply.
+    zeros, labels = np.array([0.4, 0.0, 0.0]), np.array([True, True, False])
+    assert metrics.f1_optimal_threshold(zeros, labels) == pytest.approx((0.2, 2 / 3))
+    assert metrics.f1_optimal_threshold(np.zeros(3), labels) is None
 
 
 def test_precision_recall_curve_and_average_precision_on_a_worked_example():

@@ -20,7 +20,7 @@ import numpy as np
 
 from fdm_jax.data.collect import CollectArgs, collect_main
 from fdm_jax.perf import timed
-from fdm_jax.sim.backends import MjxBackend
+from fdm_jax.sim.backends import MjxBackend, host_threads
 from fdm_jax.sim.env import CONTROL_DT, PHYSICS_STEPS_PER_TICK, frozen
 from fdm_jax.sim.rollout import Simulator
 from fdm_jax.terrain import build_world
@@ -49,7 +49,7 @@ def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_
         mujoco.mj_resetData(model, data)
         data.qpos[:] = q
         mujoco.mj_getState(model, data, states[i], spec)
-    nthread = len(jax.devices("cpu"))
+    nthread = host_threads()
     datas = [mujoco.MjData(model) for _ in range(nthread)]
     control = np.repeat(ctrl[:, None, :], n_steps, axis=1)
     with mujoco.rollout.Rollout(nthread=nthread) as runner:

@@ -182,6 +182,9 @@ def check_out_dir(args: CollectArgs) -> dict | None:
         if not (out / storage.PROGRESS_NAME).exists():
             raise ValueError(f"--resume: {out} holds no collection progress ({storage.PROGRESS_NAME}); "
                              "use --overwrite to start again")
+        if not (out / storage.STORE_NAME).exists():
+            raise ValueError(f"--resume: {out} holds progress but no store ({storage.STORE_NAME}), so there is "
+                             "nothing to continue; use --overwrite to start again")
         progress = storage.read_json(out / storage.PROGRESS_NAME)
         recorded, wanted = progress["run"], run_identity(args)
         differ = {k: (recorded.get(k), v) for k, v in wanted.items() if recorded.get(k) != v}

@@ -32,7 +32,8 @@ class CommandConfig:
     vx_range, vy_range, yaw_rate_range: (min, max) per command dim; override them for other uses (the
     planner's ranges are vx (-0.1, 1.0), vy (-0.1, 0.1), yaw (-0.66, 0.66)) and set vy_range = (0, 0)
     for a platform that cannot move sideways.
-    hold_s: s each command is held (the env calls ``command_next`` once per hold).
+    hold_s: s each command is held: the rollout's hold (``rollout.COMMAND_HOLD_TICKS`` control ticks), to
+    which windows and models are laid out; another value is refused.
     redraw_every: commands per segment before the sampler and its parameters are drawn again.
     linear_fraction: probability that a segment uses the linear sampler.
     beta_min: lower bound of the linear sampler's correlation. The paper leaves it open; 0.3 is the lower
@@ -57,8 +58,10 @@ class CommandConfig:
                 raise ValueError(f"CommandConfig.{name} = {(lo, hi)}: the minimum exceeds the maximum")
         if self.redraw_every < 1:
             raise ValueError(f"CommandConfig.redraw_every = {self.redraw_every}: must be at least 1")
-        if self.hold_s <= 0:
-            raise ValueError(f"CommandConfig.hold_s = {self.hold_s}: must be positive (seconds)")
+        hold = rollout.COMMAND_HOLD_TICKS * CONTROL_DT
+        if abs(self.hold_s - hold) > 1e-9:
+            raise ValueError(f"CommandConfig.hold_s = {self.hold_s}: the rollout holds each command {hold} s "
+                             "(rollout.COMMAND_HOLD_TICKS), which windows and models assume; leave it at that")
         if not 0.0 <= self.linear_fraction <= 1.0:
             raise ValueError(f"CommandConfig.linear_fraction = {self.linear_fraction}: must be in [0, 1]")
         if not 0.0 <= self.beta_min <= 1.0:

@@ -101,7 +101,10 @@ def append_windows(root: zarr.Group, windows: dict[str, np.ndarray]) -> int:
 def write_collection(out_dir: pathlib.Path, world: World, windows: dict[str, np.ndarray], metadata: dict) -> dict:
     """A complete collection of windows (dict of [N, ...] arrays) made at once, without trajectories: the
     store, then metadata.json (metadata, the window count, fields and integrity) written last, as `collect`
-    marks completion. Returns what metadata.json holds."""
+    marks completion. Returns what metadata.json holds. Refuses a directory that already holds a
+    collection: its metadata.json would mark the half-written store as complete."""
+    if (pathlib.Path(out_dir) / METADATA_NAME).exists():
+        raise FileExistsError(f"{out_dir} already holds a collection; name a new directory (or remove it)")
     root = create_store(out_dir, world)
     metadata = {**metadata, "windows": append_windows(root, windows), **window_record(root)}
     write_json_atomic(pathlib.Path(out_dir) / METADATA_NAME, metadata)
@@ -112,7 +115,8 @@ def count_windows(root: zarr.Group) -> int:
     """Windows stored (0 before the first append); refuses arrays of unequal length."""
     lengths = {name: array.shape[0] for name, array in root["windows"].arrays()}
     if len(set(lengths.values())) > 1:
-        raise ValueError(f"corrupt collection: window arrays differ in length {lengths}")
+        raise ValueError(f"corrupt collection {root.store}: window arrays differ in length {lengths}; collect "
+                         "it again (--overwrite)")
     return next(iter(lengths.values()), 0)
 
 

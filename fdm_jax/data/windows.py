@@ -4,8 +4,8 @@ A window starts at a control tick t0 on a command boundary (t0 % 25 == 0) and ho
 - the history: `history_len` records at a stride of `history_stride` ticks ending at t0
   (ticks t0 - stride * (history_len - 1 - k));
 - the future: `future_len` prediction steps of one command hold each (ticks t0 + 25 k, k = 1..10),
-  with the command held during each step, the pose at its end in the base frame at t0 and the
-  failure label, both frozen from the episode's failure on;
+  with the command held during each step, the pose at its end in the heading (SE(2), yaw only) frame
+  at t0 and the failure label, both frozen from the episode's failure on;
 - the height scan and lidar at t0 (computed from the world grid, see `sense_windows`).
 
 Selection (the paper's data sampling): random eligible starts, plus every window starting 2..9
@@ -205,7 +205,7 @@ def history_features(records: Mapping[str, jnp.ndarray], cfg: WindowConfig) -> d
       cfg: the history layout (history_len, history_stride).
 
     Returns:
-      history_state [H, 5]: x, y, sin yaw, cos yaw in the base frame at t0, energy (raw sum torque^2 *
+      history_state [H, 5]: x, y, sin yaw, cos yaw in the heading frame at t0, energy (raw sum torque^2 *
         1e-3); history_proprio [H, P]; history_base_vel [H, 6] (linear, angular velocity, base frame); all
         float32, from the records at ticks t0 - stride * (H - 1 - k).
 
@@ -236,10 +236,10 @@ def cut_windows(traj: dict[str, np.ndarray], env: np.ndarray, t0: np.ndarray,
     """The history and future arrays of the windows starting at (env [M], t0 [M]).
 
     Returns a dict of numpy arrays:
-      history_state [M, H, 6], history_proprio [M, H, P], history_base_vel [M, H, 6]: see
+      history_state [M, H, 5], history_proprio [M, H, P], history_base_vel [M, H, 6]: see
         `history_features`.
       commands [M, F, 3]: the command held during each prediction step.
-      future_pose [M, F, 4]: x, y, sin yaw, cos yaw at the end of each step, base frame at t0, frozen
+      future_pose [M, F, 4]: x, y, sin yaw, cos yaw at the end of each step, heading frame at t0, frozen
         at the first failure.
       future_failure [M, F] bool: failed by the end of each step.
       env_id [M], t0 [M] int32 (env index within `traj`); pose_world_t0 [M, 3]: x, y, yaw.

@@ -60,13 +60,16 @@ def f1_optimal_threshold(score: np.ndarray, actual: np.ndarray) -> tuple[float, 
     """(threshold, F1): the threshold on window scores [N] (`window_failure_score`) with the highest F1
     against labels [N] bool (ties: the highest threshold), None without a failing window. It lies halfway
     between the lowest score it flags and the next lower one, so `predicted_failing` (score > threshold)
-    flags the same windows."""
+    flags the same windows. A cut that would flag windows scored exactly 0 cannot be written so, and is
+    left out."""
     curve = precision_recall_curve(score, actual)
     if curve["average_precision"] is None:
         return None
     p, r, t = (np.asarray(curve[k]) for k in ("precision", "recall", "threshold"))
-    f1 = np.where(p + r > 0, 2 * p * r / np.maximum(p + r, 1e-12), 0.0)
+    f1 = np.where((p + r > 0) & (t > 0), 2 * p * r / np.maximum(p + r, 1e-12), -1.0)
     best = int(np.argmax(f1))
+    if f1[best] < 0:
+        return None  # every window scored 0: no threshold flags any of them
     below = t[best + 1] if best + 1 < len(t) else 0.0
     return float((t[best] + below) / 2), float(f1[best])
 

@@ -31,6 +31,9 @@ def fit_failure_threshold(model, windows, batch_size: int = 2048) -> dict:
     score = metrics_lib.window_failure_score(probability)
     failing = metrics_lib.truly_failing(results.future_failure)
     fitted = metrics_lib.f1_optimal_threshold(score, failing)
+    if fitted is None and failing.any():
+        raise ValueError(f"the model scores every one of the validation set's {len(score)} windows 0: no "
+                         "threshold flags any; check that the run is trained (its best checkpoint)")
     if fitted is None:
         raise NoFailingWindowsError(f"the validation set's {len(score)} windows hold no failure: no threshold "
                                     "can be fitted on it; collect the validation set on a world with obstacles")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 
 import jax
 import jax.numpy as jnp
@@ -92,6 +93,12 @@ class MjxBackend:
         return self.select(~restart, data, self.init(qpos, qvel))
 
 
+def host_threads(limit: int = 8) -> int:
+    """Threads for MuJoCo C rollouts: the cores this process may run on, at most `limit` (a batch of a few
+    hundred envs gains little beyond that)."""
+    return max(1, min(len(os.sched_getaffinity(0)), limit))
+
+
 class MujocoBackend:
     """Batched MuJoCo C state vectors [N, nstate] (mjSTATE_FULLPHYSICS), advanced on the host."""
 
@@ -101,7 +108,7 @@ class MujocoBackend:
 
     def __init__(self, model: mujoco.MjModel, nthread: int | None = None):
         self.mj_model = model
-        self._nthread = nthread or max(1, min(len(jax.devices("cpu")), 8))
+        self._nthread = nthread or host_threads()
         self._runner = mujoco.rollout.Rollout(nthread=self._nthread)
         self._datas = [mujoco.MjData(model) for _ in range(self._nthread)]
         self._nstate = mujoco.mj_stateSize(model, self._SPEC)

@@ -136,7 +136,9 @@ def _sense(platform: Platform, terrain: Terrain, cfg: EnvConfig, qpos, qvel, com
         yaw=base.yaw,
         proprio=proprio,
         collision=flags.contact,
-        failed=failure.failed,
+        # A diverged step says nothing of the terrain: MuJoCo C resets the env to the model's default pose,
+        # wherever that lies, so its labels there would be of a teleported robot.
+        failed=failure.failed & ~unstable,
         valid=was_valid & _inside_world(terrain.grid, base.pos_world[:2], cfg.edge_margin) & ~unstable,
         unstable=unstable,
         energy=sensors.energy(torque, cfg.energy),

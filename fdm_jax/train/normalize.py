@@ -12,7 +12,7 @@ def fit_fdm_normalizer(dataset, indices: np.ndarray, chunk: int = 4096) -> FDMNo
     range of the raw energy channel, accumulated in float64 chunk by chunk.
 
     Args:
-      dataset: `len`, `dataset[int array] -> dict` with `history_proprio` [n, H, P], `history_state` [n, H, 6].
+      dataset: `len`, `dataset[int array] -> dict` with `history_proprio` [n, H, P], `history_state` [n, H, 5].
       indices: [M] windows to use (the training split).
     """
     if len(indices) == 0:
