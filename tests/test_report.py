@@ -158,7 +158,8 @@ def test_the_intervals_resample_whole_envs_where_the_windows_name_them(collectio
     assert by_env["final_error_mean_ci95"] == pytest.approx(
         stats.bootstrap_interval(n, lambda i: float(final[i].mean()), groups=arrays["env_id"]), rel=1e-6)
     paths, _ = collections
-    bare = report.predict_world({"const_vel": ConstantVelocityModel()}, open_dataset(paths[0]), BATCH_SIZE, "plane")
+    bare = report.predict_world({"const_vel": ConstantVelocityModel()}, open_dataset(paths[0]), BATCH_SIZE,
+                                "plane")
     assert bare.env_id is None  # a test set without env ids: single windows
 
 

@@ -365,7 +365,8 @@ def test_cosine_schedule_decays_to_the_floor_over_the_run_and_resumes_only_as_la
             raise Stop
 
     def cosine_fit(run_dir, epochs=3, lr=1e-3, resume=False, on_epoch=None):
-        cfg = TrainConfig(epochs=epochs, batch_size=64, progress=False, optim=dataclasses.replace(optim, learning_rate=lr))
+        cfg = TrainConfig(epochs=epochs, batch_size=64, progress=False,
+                          optim=dataclasses.replace(optim, learning_rate=lr))
         return fit("fdm", SMALL, FDMLossConfig(), cfg, train, np.arange(256), val, np.arange(64), run_dir,
                    resume=resume, on_epoch=on_epoch)
 

@@ -185,7 +185,8 @@ def method_metrics(errors: np.ndarray, failure_prob: np.ndarray, future_failure:
         },
         **({"breakdown": {name: error_summary(final[mask & ~failing]) for name, mask in kinds.items()}}
            if kinds is not None else {}),
-        **({"fitted": {"threshold": fitted_threshold, **_scores_at(fitted_threshold, failure_prob, failing, groups)}}
+        **({"fitted": {"threshold": fitted_threshold,
+                       **_scores_at(fitted_threshold, failure_prob, failing, groups)}}
            if fitted_threshold is not None else {}),
     }
 

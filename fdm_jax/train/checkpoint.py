@@ -10,7 +10,8 @@ import shutil
 import orbax.checkpoint as ocp
 
 from fdm_jax.io import write_json_atomic
-from fdm_jax.models.runs import CHECKPOINT_KINDS, METRICS_FILE, RUN_FILE, SUMMARY_FILE, THRESHOLD_FILE, checkpoint_manager
+from fdm_jax.models.runs import (CHECKPOINT_KINDS, METRICS_FILE, RUN_FILE, SUMMARY_FILE, THRESHOLD_FILE,
+                                 checkpoint_manager)
 
 
 def write_run_meta(run_dir: pathlib.Path, meta: dict) -> None:

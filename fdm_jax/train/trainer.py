@@ -252,8 +252,8 @@ def fit(
 
     run.json is written together with the first epoch's checkpoints, so a run stopped before them left
     nothing to resume: `resume` then starts it afresh. A resumed run must keep its settings but for the
-    number of epochs; its run.json then records the latest call's. `overwrite` replaces a run already in `run_dir`,
-    once every input has been checked.
+    number of epochs; its run.json then records the latest call's. `overwrite` replaces a run already in
+    `run_dir`, once every input has been checked.
 
     Args:
       train_data, val_data: datasets (`len`, `ds[int array] -> dict`, `ds.metadata["platform"]`).
@@ -333,7 +333,8 @@ def fit(
                                             shuffle, step_key, family, epoch, cfg.progress)
         val = evaluate(eval_step, state.variables, normalizer, val_data, val_indices,
                        min(cfg.eval_batch_size, len(val_indices)), family)
-        plateau_state = step_plateau(cfg.optim, plateau, state.plateau_state, state.variables["params"], val["loss"])
+        plateau_state = step_plateau(cfg.optim, plateau, state.plateau_state, state.variables["params"],
+                                     val["loss"])
         state = state.replace(plateau_state=plateau_state)
         seconds = time.perf_counter() - start
         improved = progress["best_val_loss"] is None or val["loss"] < progress["best_val_loss"]
