@@ -321,6 +321,10 @@ def test_closed_loop_respawns_ended_envs_with_a_fresh_policy_state(backend):
         assert rec["failed"][env, fail_tick] and np.all(rec["episode"][env, fail_tick + 1:] == 1)
         np.testing.assert_allclose(rec["pos_world"][env, fail_tick + 1, 0], -3.5, atol=0.05)
         assert rec["pos_world"][env, -1, 0] > -3.4  # walked on from the restart
+        # The history a replay rebuilds just after the restart is the restarted buffer's, not the ticks before.
+        event_tick = -(-(fail_tick + 1) // BENCH.replan_ticks) * BENCH.replan_ticks
+        history = L.history_at(rec, env, event_tick)
+        np.testing.assert_allclose(np.asarray(history.pos_world)[:, 0], -3.5, atol=0.3)
     # The policy state restarted from `fresh`: its event count went negative at the restart.
     assert np.all(np.asarray(result.decisions["events"])[-1] < 0)
 

@@ -276,8 +276,10 @@ class ClosedLoop:
 
 def history_at(records: dict[str, np.ndarray], env: int, tick: int,
                obs_cfg: observe.ObservationConfig = observe.ObservationConfig()) -> env_lib.TickRecord:
-    """The history buffer env `env` held at `tick`, rebuilt from the loop's records (ticks before the
-    first repeat record 0, as the loop's buffer starts)."""
-    ticks = np.clip(tick - np.arange(obs_cfg.buffer_ticks - 1, -1, -1), 0, None)
+    """The history buffer env `env` held at `tick`, rebuilt from the loop's records: ticks before the
+    episode's first record repeat it, as the loop's buffer starts (at tick 0, and again at a respawn)."""
+    others = np.flatnonzero(records["episode"][env, :tick + 1] != records["episode"][env, tick])
+    start = others[-1] + 1 if others.size else 0
+    ticks = np.clip(tick - np.arange(obs_cfg.buffer_ticks - 1, -1, -1), start, None)
     fields = env_lib.TickRecord.__dataclass_fields__
     return env_lib.TickRecord(**{name: jnp.asarray(records[name][env, ticks]) for name in fields})
