@@ -23,10 +23,10 @@ class NoFailingWindowsError(ValueError):
     """The validation set holds no failing window, so no threshold can be fitted on it."""
 
 
-def fit_failure_threshold(model, windows, batch_size: int = 2048) -> dict:
+def fit_failure_threshold(model, windows, batch_size: int = 2048, name: str = "validation") -> dict:
     """The F1-optimal window threshold of `model` (`predict(windows)`) on a validation set of windows:
-    {threshold, f1, f1_at_paper_threshold, windows, failing}."""
-    results = predict_world({"model": model}, windows, batch_size, desc="validation")
+    {threshold, f1, f1_at_paper_threshold, windows, failing}. name: what errors call the set (its path)."""
+    results = predict_world({"model": model}, windows, batch_size, desc=name)
     probability = results.failure_prob["model"]
     score = metrics_lib.window_failure_score(probability)
     failing = metrics_lib.truly_failing(results.future_failure)
@@ -62,7 +62,7 @@ def threshold_main(args: ThresholdArgs) -> dict:
     if windows.platform != model.platform:
         raise ValueError(f"--val {args.val} holds {windows.platform!r} windows but --run {args.run} was trained "
                          f"on {model.platform!r}")
-    fitted = {**fit_failure_threshold(model, windows, args.batch_size), "val": str(args.val),
+    fitted = {**fit_failure_threshold(model, windows, args.batch_size, str(args.val)), "val": str(args.val),
               "checkpoint_epoch": best_checkpoint_epoch(args.run)}
     write_json_atomic(pathlib.Path(args.run) / THRESHOLD_FILE, fitted)
     print(f"failure threshold {fitted['threshold']:.3f} (validation F1 {fitted['f1']:.3f}, at 0.5: "
