@@ -26,8 +26,9 @@ def bootstrap_interval(n: int, statistic, samples: int = BOOTSTRAP_SAMPLES, seed
     else:
         if len(groups) != n:
             raise ValueError(f"groups holds {len(groups)} ids for {n} windows: give one per window")
+        groups = np.asarray(groups)
         order = np.argsort(groups, kind="stable")
-        members = np.split(order, np.flatnonzero(np.diff(np.asarray(groups)[order])) + 1)
+        members = np.split(order, np.flatnonzero(np.diff(groups[order])) + 1)
         values = [statistic(np.concatenate([members[k] for k in rng.integers(0, len(members), len(members))]))
                   for _ in range(samples)]
     values = [v for v in values if v is not None]

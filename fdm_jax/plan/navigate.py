@@ -4,8 +4,9 @@ Episodes (`fdm_jax.plan.episodes`) of a planner (`fdm_jax.plan.planners`) in the
 robots (`fdm_jax.plan.closed_loop`), batched. Outputs in --out: metrics.json ({"worlds": {W: {ROW:
 {success_rate, success_ci95, failure_rate, timeout_rate, timeout_near_goal_rate, timeout_mean_speed,
 mpl_success, mpl_all, mpt_success, mpt_all, episodes}}}, "runs": {W: {ROW: per-episode tile kinds, sizes
-and outcomes, settings}}; results of earlier calls with other worlds or planners are kept), report.md (the table, with success on the tiles the oracle
-solved where an oracle row exists, and successes by tile kind), and PNGs of a few episodes
+and outcomes, settings}}; results of earlier calls with other worlds or planners are kept), report.md (the
+table, with success on the tiles the oracle solved where an oracle row exists, and successes by tile
+kind), and PNGs of a few episodes
 (`fdm_jax.plan.figures`): the executed path and, at a few planning events, the sampled candidates
 coloured by their predicted failure probability over the height map.
 """

@@ -36,7 +36,7 @@ def learning_rate(cfg: OptimConfig, total_steps: int | None) -> optax.ScalarOrSc
     if cfg.schedule == "plateau":
         return cfg.learning_rate
     if cfg.schedule == "cosine":
-        if not total_steps or total_steps < 1:
+        if total_steps is None or total_steps < 1:
             raise ValueError(f"the cosine schedule needs the run's number of steps, got {total_steps!r}")
         return optax.cosine_decay_schedule(cfg.learning_rate, total_steps,
                                            alpha=cfg.min_learning_rate / cfg.learning_rate)
