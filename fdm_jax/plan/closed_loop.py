@@ -180,7 +180,8 @@ class ClosedLoop:
         before every chunk of `chunk_events` events (MJX, which runs a chunk as one scan): end early (when
         every episode is over); it must not hold before the first event. progress(ticks_done) is called
         as ticks complete. respawn: restart poses [N, K, nq] (`Simulator.spawn_pool`) with fresh_state,
-        the batched policy state restarted envs take; None keeps ended envs frozen (the benchmark's episodes end there).
+        the batched policy state restarted envs take; None keeps ended envs frozen (the benchmark's
+        episodes end there).
         """
         if (respawn is None) != (fresh_state is None):
             raise ValueError("respawn and fresh_state go together: give both (restart poses and the policy "
