@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= out
 FDM := $(PY) -m fdm_jax
 
-.PHONY: setup test run medium collect train eval navigate bench clean
+.PHONY: setup test run medium collect train bench clean
 
 setup: $(STAMP)
 
@@ -22,31 +22,23 @@ TEST_WORKERS ?= auto
 test: setup
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests
 
-# The main job at demo scale: collect, train, evaluate against the baselines, plan; prints the tables.
+# Every result at demo scale: collect, train, tune on validation data and tuning tiles, score the reporting
+# sets once, write out/README.md (python -m fdm_jax reproduce). Rerun to continue where it stopped.
+# REPRODUCE_FLAGS=--allow-dirty runs from a checkout with uncommitted changes (the page says so).
+REPRODUCE_FLAGS ?=
 run: setup
-	$(PY) experiments/comparison.py --scale demo --out $(OUT)
-	$(MAKE) --no-print-directory navigate
+	$(FDM) reproduce --scale demo --out $(OUT) $(REPRODUCE_FLAGS)
 
-# About 100k training windows in collect-then-train rounds, the ablations, 32-episode navigation rows and
-# the fine-tune on the planner's own candidates: about 9 hours on 2 CPU cores; every stage resumable,
-# rerun to continue.
+# The same at about 100k training windows in collect-then-train rounds: hours on 2 CPU cores.
 MEDIUM_OUT ?= $(OUT)/medium
 medium: setup
-	$(PY) experiments/comparison.py --scale medium --out $(MEDIUM_OUT)
-	$(PY) experiments/navigation.py --scale medium --out $(MEDIUM_OUT)
-	$(PY) experiments/candidate_training.py --scale medium --out $(MEDIUM_OUT)
+	$(FDM) reproduce --scale medium --out $(MEDIUM_OUT) $(REPRODUCE_FLAGS)
 
 collect: setup
 	$(FDM) collect --preset demo --platform quadruped --world train --out $(OUT)/data/train --resume
 
 train: collect
 	$(FDM) train --preset demo --data $(OUT)/data/train --model fdm --out $(OUT)/runs/fdm --resume
-
-eval: setup
-	$(PY) experiments/comparison.py --scale demo --out $(OUT)
-
-navigate: setup
-	$(PY) experiments/navigation.py --scale demo --out $(OUT)
 
 bench: setup
 	$(FDM) bench collect --json $(OUT)/bench_collect.json

@@ -1,7 +1,7 @@
 """Fine-tuning the FDM on its planner's own candidates, and navigating with it (results README, "Training on
 the planner's own candidates").
 
-    python experiments/candidate_training.py --scale medium --out out/medium   # after comparison.py (make medium)
+    python experiments/candidate_training.py --scale medium --out OUT   # OUT/runs/fdm: a rounds model
 
 Random-command windows never label the commands a planner weighs from the states it leads its robot into;
 the committed medium model over-flags them on slopes and stalls there. Starting from OUT/runs/fdm (the
@@ -39,18 +39,18 @@ from fdm_jax.io import write_json_atomic
 from fdm_jax.plan.driven import collection_rollout
 from fdm_jax.plan.episodes import BenchmarkConfig
 from fdm_jax.plan.navigate import NavigateArgs, navigate_main, read_metrics
+from fdm_jax.pipeline.stages import Stages
 from fdm_jax.train.cli import TrainArgs, train_main
 
 # Siblings in experiments/, on the path when this file runs as a script.
 import candidates as candidates_lib
-from comparison import Stages
 
 TRAIN_TILE_SETS = (200, 201)
 VALIDATION_TILE_SET = 100
 NAV3D_VALIDATION_SEED = 5_001
 THRESHOLDS = (0.05, 0.075, 0.1, 0.15, 0.2, 0.3)
 PICK_FAIL_BUDGET = 0.05
-# The committed model's tuned planner row (experiments/navigation.py, fdm_path_term_2hz_fitted).
+# The committed model's tuned planner row (the medium navigation row fdm_path_term_2hz_fitted).
 PATH_WEIGHT, REPLAN_TICKS = 1.0, 25
 ROW = "fdm_candidates_path_term_2hz"
 ROWS = {ROW: "execute", ROW + "_least_risky": "least_risky"}  # row name -> MPPIConfig.unsafe_plan
@@ -80,11 +80,14 @@ SCALES = {
 @dataclasses.dataclass(frozen=True)
 class CandidateTrainingArgs:
     out: pathlib.Path = pathlib.Path("out/medium")
-    """The --out of experiments/comparison.py (its runs/fdm is the model fine-tuned)."""
+    """A medium output whose runs/fdm is the rounds model to fine-tune (with rounds/ and a fitted threshold),
+    as the committed medium results were laid out."""
     scale: Literal["medium"] = "medium"
     backend: Literal["auto", "mjx", "mujoco"] = "auto"
     seed: int = 0
     """Training seed of the fine-tune."""
+    allow_dirty: bool = False
+    """Run stages from a checkout with uncommitted changes (recorded as +dirty)."""
 
 
 def _tuned_probe_args(run: pathlib.Path, out: pathlib.Path, seed: int, scale: Scale, **settings):
@@ -117,7 +120,7 @@ def run_candidate_training(args: CandidateTrainingArgs, cfg: BenchmarkConfig = B
     cfg: the episodes' settings (probes and navigation alike)."""
     scale = SCALES[args.scale]
     base, tuned = args.out / "runs" / "fdm", args.out / "runs" / "fdm_candidates"
-    stages = Stages(args.out / "report" / "stages.json")
+    stages = Stages(args.out / "report" / "stages.json", args.allow_dirty)
     nav3d_val = args.out / "data" / "nav3d_val"
     stages.run("collect nav3d_val", (nav3d_val / "metadata.json").exists(), lambda: collect_main(CollectArgs(
         platform="quadruped", world="nav3d", out=nav3d_val, envs=scale.val_envs, seconds=scale.val_seconds,

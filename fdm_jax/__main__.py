@@ -1,4 +1,4 @@
-"""Command line: python -m fdm_jax {collect,train,ensemble,eval,threshold,navigate,view,export,bench} ... (each command's --help lists its fields).
+"""Command line: python -m fdm_jax {collect,train,ensemble,eval,threshold,navigate,reproduce,view,export,bench} ... (each command's --help lists its fields).
 
 Each command imports only the layers it needs (`docs/architecture.md`): `navigate`, `eval` and `collect`
 run without the training package.
@@ -59,6 +59,11 @@ def _navigate(args):
     return navigate_main(args)
 
 
+def _reproduce(args):
+    from fdm_jax.pipeline.reproduce import reproduce_main
+    return reproduce_main(args)
+
+
 def _view(args):
     from fdm_jax.eval.view import view_main
     return view_main(args)
@@ -93,6 +98,8 @@ COMMANDS = {
     "navigate": ("fdm_jax.plan.navigate:NavigateArgs", _navigate, "closed-loop navigation benchmark of a planner"),
     "view": ("fdm_jax.eval.view:ViewArgs", _view, "a rerun recording (.rrd) of a world, robot paths and candidates"),
     "export": ("fdm_jax.plan.export:ExportArgs", _export, "a trained run's planner and model as jax.export files"),
+    "reproduce": ("fdm_jax.pipeline.reproduce:ReproduceArgs", _reproduce,
+                  "every result of a scale: collect, train, tune, score once, write the results page"),
     "bench": (f"{__name__}:BenchArgs", _bench, "throughput benchmarks against same-run baselines"),
 }
 

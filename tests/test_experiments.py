@@ -1,7 +1,5 @@
-"""The medium-scale comparison end to end at a tiny size: rounds, Kim et al., the scaling curve, the
-report's scale line, intervals and the stage timings; rerunning continues instead of redoing; publishing
-copies the reports and a loadable model. The navigation rows per scale, navigation pooled over tile sets,
-and the straight stair walks."""
+"""The one-off studies of experiments/ at a tiny size: navigation pooled over tile sets, the straight stair
+walks, the candidate probes and the fine-tune on the planner's own candidates."""
 
 import dataclasses
 import importlib.util
@@ -30,71 +28,6 @@ def load_experiment_with_siblings(name: str):
     if str(ROOT / "experiments") not in sys.path:
         sys.path.insert(0, str(ROOT / "experiments"))
     return load_experiment(name)
-
-
-def test_comparison_with_rounds_and_a_scaling_curve(tmp_path, monkeypatch):
-    comparison = load_experiment("comparison")
-    tiny = comparison.Scale(train_envs=12, train_seconds=8.0, rounds=2, test_envs=6, test_seconds=8.0, epochs=1,
-                            batch_size=32, scaling=(20,), scaling_batch=8, scaling_min_steps=6, union_lr=1e-3)
-    monkeypatch.setitem(comparison.SCALES, "medium", tiny)
-    monkeypatch.setattr(comparison, "TEST_WORLDS", ("plane", "2d"))
-    args = comparison.ComparisonArgs(out=tmp_path, scale="medium", backend="mujoco", ablations=False)
-    metrics = comparison.run_comparison(args)
-    assert set(metrics["worlds"]) == {"plane", "2d"} and metrics["rounds"] == 2
-    lines = [json.loads(line) for line in (tmp_path / "runs" / "fdm" / "metrics.jsonl").read_text().splitlines()]
-    assert len({line["val_windows"] for line in lines}) == 1  # one validation set for every round
-    assert lines[0]["train_windows"] < lines[-1]["train_windows"] == metrics["training_windows"]  # rounds add up
-    assert metrics["training_windows"] == metrics["scaling"]["fdm"]["training_windows"]
-    assert metrics["scaling"]["fdm_20_windows"]["training_windows"] < metrics["training_windows"]
-    small = [json.loads(line) for line in (tmp_path / "runs" / "fdm_20_windows" / "metrics.jsonl").read_text().splitlines()]
-    assert len(small) == comparison.scaling_schedule(tiny, 20)[1] == 3  # 6 steps of 8 on 20 windows: 3 epochs
-    assert (tmp_path / "report" / "scaling_curves.png").read_bytes()[:4] == b"\x89PNG"
-    fdm = metrics["worlds"]["plane"]["fdm"]
-    lo, hi = fdm["final_error_mean_ci95"]
-    assert lo <= fdm["final_error_mean"] <= hi
-    report = (tmp_path / "report" / "report.md").read_text()
-    assert "Scale: medium" in report and "Paper (m)" in report
-    stages = json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"]
-    assert any(name.startswith("train kim") for name in stages) and "eval" in stages
-    union = [json.loads(line) for line in (tmp_path / "runs" / "fdm_union_lr" / "metrics.jsonl").read_text().splitlines()]
-    assert len(union) == tiny.epochs and union[0]["learning_rate"] == pytest.approx(1e-3) != lines[0]["learning_rate"]
-    assert union[0]["train_windows"] == metrics["training_windows"]  # once, on all the rounds' windows
-    assert union[0]["val_windows"] == lines[0]["val_windows"]  # selected on the rounds' validation set
-    union_report = json.loads((tmp_path / "report_union_lr" / "metrics.json").read_text())
-    assert set(union_report["worlds"]["2d"]) >= {"fdm", "kim", "const_vel"}
-    again = comparison.run_comparison(args)  # everything complete: evaluated again, nothing retrained
-    assert json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"]["train kim"] == stages["train kim"]
-    assert again["training_windows"] == metrics["training_windows"]
-    publish = load_experiment("publish")
-    publish.publish(publish.PublishArgs(out=tmp_path, to=tmp_path / "published"))
-    assert (tmp_path / "published" / "report" / "report.md").read_text() == report
-    published = fdm_jax.load_model(tmp_path / "published" / "model")  # without its optimiser state
-    assert published.num_params == fdm_jax.load_model(tmp_path / "runs" / "fdm").num_params
-    assert fdm_jax.load_model(tmp_path / "published" / "model_union_lr").num_params == published.num_params
-    assert (tmp_path / "published" / "report_union_lr" / "report.md").exists()
-    assert not list((tmp_path / "published").rglob("train"))
-
-
-def test_navigation_rows_per_scale():
-    navigation = load_experiment_with_siblings("navigation")
-    demo, medium = navigation.benchmark_rows("demo"), navigation.benchmark_rows("medium")
-    assert [row.name for row in demo] == ["fdm", "kim", "heuristic", "fdm_path_term"]
-    draws = [row for row in medium if row.draw]
-    assert {row.name for row in draws} == {f"{name}_draw{k}" for name in navigation.COMPARED_ROWS for k in (1, 2)}
-    first = {row.name: row for row in medium if not row.draw}
-    for row in draws:
-        name = row.name.rsplit("_draw", 1)[0]
-        assert dataclasses.replace(row, name=name, draw=0) == first[name], "a draw is its row with other samples"
-    medium = list(first.values())
-    assert {row.name for row in medium if row.path_weight > 0} == {
-        "fdm_path_term", "kim_path_term", "heuristic_path_term", "fdm_path_term_2hz",
-        "fdm_path_term_2hz_risk03", "fdm_path_term_2hz_fitted", "kim_path_term_2hz_fitted"}
-    assert {row.name for row in medium if row.fitted_threshold} == {"fdm_path_term_2hz_fitted",
-                                                                    "kim_path_term_2hz_fitted"}
-    assert medium[-1].planner == "oracle", "the slow oracle runs last"
-    assert all(row.path_weight == 0.0 and row.replan_ticks is None and row.risk_threshold is None
-               and not row.fitted_threshold for row in medium if row.name == row.planner), \
-        "the paper's reward and rate by default"
 
 
 def test_stair_climbs_scores_the_committed_model_on_straight_walks():
@@ -165,19 +98,6 @@ def test_pooled_navigation_averages_a_rows_draws_per_tile(tmp_path):
     with pytest.raises(ValueError, match="a draw of row fdm ran on other tiles"):
         pool.main(pool.PoolArgs(dirs=(moved, _navigation_dir(tmp_path, 3, {"fdm": "SS", "fdm_draw1": "SS"})),
                                 out=tmp_path / "pooled", reference="fdm", draws=("_draw1",)))
-
-
-def test_navigation_pools_the_compared_rows_over_their_draws(tmp_path):
-    navigation = load_experiment_with_siblings("navigation")
-    out = _navigation_dir(tmp_path, 0, {"heuristic_path_term": "SSFF", "fdm_path_term_2hz_fitted": "SSSF",
-                                        "fdm_path_term_2hz_fitted_draw1": "SFST", "fdm": "TTTT"})
-    pooled = navigation.write_pooled(out, json.loads((out / "metrics.json").read_text()), ("_draw1",))
-    assert pooled == json.loads((out / "pooled.json").read_text())
-    fitted = pooled["worlds"]["nav3d"]["fdm_path_term_2hz_fitted"]
-    assert fitted["draws"] == 2 and fitted["successes"] == 5
-    assert fitted["vs_reference"]["difference"] == pytest.approx((0 - .5 + 1 + 0) / 4)
-    assert pooled["worlds"]["nav3d"]["fdm"]["draws"] == 1
-    assert "| nav3d | fdm_path_term_2hz_fitted | 0 | 8 (2) | 62.5 [" in (out / "pooled.md").read_text()
 
 
 def test_pooled_navigation_refuses_repeated_or_unpaired_tiles(tmp_path):
@@ -370,7 +290,7 @@ def test_candidate_training_fine_tunes_on_the_planners_candidates_and_navigates(
         np.arange(len(rounds)), validation, np.arange(len(validation)), base)
     # The planner's fitted threshold, as `threshold` writes it (these few windows hold no failure to fit on).
     (base / THRESHOLD_FILE).write_text(json.dumps({"threshold": 0.3, "checkpoint_epoch": best_checkpoint_epoch(base)}))
-    args = candidate_training.CandidateTrainingArgs(out=tmp_path, scale="tiny", backend="mujoco")
+    args = candidate_training.CandidateTrainingArgs(out=tmp_path, scale="tiny", backend="mujoco", allow_dirty=True)
     result = candidate_training.run_candidate_training(args, BenchmarkConfig(timeout_s=2.0))
     tuned = read_run_meta(tmp_path / "runs" / "fdm_candidates")
     assert tuned["init"] == str(base) and tuned["model_config"] == read_run_meta(base)["model_config"]
@@ -389,8 +309,8 @@ def test_candidate_training_fine_tunes_on_the_planners_candidates_and_navigates(
             assert row["risk_threshold"] == result["risk_threshold"] and row["unsafe_plan"] == unsafe_plan
             assert row["run"] == str(tmp_path / "runs" / "fdm_candidates")
             assert result["rows"][world][name]["episodes"] == 2
-    stages = json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"]
+    stages = json.loads((tmp_path / "report" / "stages.json").read_text())
     assert {"collect nav3d_val", "probe candidates_s201", "train fdm_candidates", "navigate nav3d " +
             candidate_training.ROW} <= set(stages)
     candidate_training.run_candidate_training(args, BenchmarkConfig(timeout_s=2.0))  # complete: nothing is redone
-    assert json.loads((tmp_path / "report" / "stages.json").read_text())["seconds"] == stages
+    assert json.loads((tmp_path / "report" / "stages.json").read_text()) == stages

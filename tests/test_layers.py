@@ -11,11 +11,11 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "fdm_jax"
 
-# Bottom to top: a layer may import itself and the layers of lower rank. train and eval share the top
-# rank below the command line and import neither each other. "core" is the top-level modules (io, blocks,
+# Bottom to top: a layer may import itself and the layers of lower rank. train and eval share a rank and
+# import neither each other; the pipeline (the reproduce stages) composes both below the command line. "core" is the top-level modules (io, blocks,
 # geometry, perf, stats, paper); "cli" is fdm_jax/__main__.py.
 RANK = {"core": 0, "terrain": 1, "robots": 2, "sim": 3, "data": 4, "models": 5, "plan": 6, "train": 7, "eval": 7,
-        "cli": 8}
+        "pipeline": 8, "cli": 9}
 
 
 def layer_of(module: str) -> str:
@@ -161,7 +161,7 @@ from fdm_jax.plan import MPPIConfig
 model = fdm_jax.load_model({str(trained_run)!r})
 planner = fdm_jax.make_planner(model, MPPIConfig(population=16, iterations=1))
 obs = {{name: np.zeros(shape, np.float32) for name, shape in model.input_shapes.items()}}
-state, command, info = planner(planner.init(jax.random.key(0)), obs, np.array([2.0, 0.0]), jax.random.key(1))
+state, command, info = planner(planner.init(), obs, np.array([2.0, 0.0]), jax.random.key(1))
 assert command.shape == (3,) and np.all(np.isfinite(command))
 from fdm_jax.__main__ import main
 main(["navigate", "--world", "nav2d", "--planner", "heuristic", "--episodes", "1", "--batch-envs", "1",

@@ -187,3 +187,33 @@ def test_calibration_bins_and_expected_calibration_error():
     assert cal["expected_calibration_error"] == pytest.approx((2 * 0.05 + 4 * 0.2125) / 6)
     perfect = metrics.calibration(np.array([0.0, 1.0]), np.array([False, True]))
     assert perfect["expected_calibration_error"] == 0.0
+
+
+def test_paired_difference_cancels_what_the_windows_share():
+    rng = np.random.default_rng(0)
+    hard = rng.exponential(1.0, (200, 1)) * np.ones((1, 10))  # window difficulty, shared by both methods
+    a, b = 0.9 * hard, hard
+    envs = np.repeat(np.arange(20), 10)
+    labels = np.zeros((200, 10), bool)
+    d = metrics.paired_difference(a, b, None, None, labels, groups=envs)
+    assert d["windows"] == 200
+    assert d["error_difference_m"] == pytest.approx(-0.1 * hard[:, -1].mean())
+    assert d["relative_difference"] == pytest.approx(-0.1)
+    assert d["relative_difference_ci95"] == pytest.approx([-0.1, -0.1])  # paired: no spread at all
+    assert metrics.interval_excludes_zero(d["error_difference_ci95"])
+    assert d["f1_difference"] is None
+    same = metrics.paired_difference(b, b, None, None, labels, groups=envs)
+    assert same["error_difference_ci95"] == [0.0, 0.0] and not metrics.interval_excludes_zero(same["error_difference_ci95"])
+
+
+def test_paired_difference_of_f1_and_on_a_subset():
+    labels = np.zeros((8, 3), bool)
+    labels[:4, -1] = True
+    right = np.where(labels, 0.9, 0.1)
+    wrong = np.full((8, 3), 0.9)
+    errors = np.ones((8, 3))
+    d = metrics.paired_difference(errors, errors, right, wrong, labels)
+    assert d["f1_difference"] == pytest.approx(1.0 - 2 * 4 / (2 * 4 + 4))
+    sub = metrics.paired_difference(errors, 2 * errors, right, wrong, labels, mask=~labels.any(axis=1))
+    assert sub["windows"] == 4 and sub["error_difference_m"] == pytest.approx(-1.0)
+    assert metrics.paired_difference(errors, errors, None, None, labels, mask=np.zeros(8, bool))["windows"] == 0

@@ -200,3 +200,56 @@ def _scores_at(threshold: float, failure_prob: np.ndarray, failing: np.ndarray,
     return {**{name: scores[name] for name in ("precision", "recall", "accuracy", "f1")},
             "f1_ci95": bootstrap_interval(len(failing), lambda i: failure_scores(predicted[i], failing[i])["f1"],
                                           groups=groups)}
+
+
+def paired_difference(errors_a: np.ndarray, errors_b: np.ndarray, failure_prob_a: np.ndarray | None,
+                      failure_prob_b: np.ndarray | None, future_failure: np.ndarray,
+                      groups: np.ndarray | None = None, mask: np.ndarray | None = None) -> dict:
+    """Method A against method B on the same windows: the differences of their mean final-step error (A - B,
+    m, and relative, A / B - 1, None where B's is 0) and of their F1 at `FAILURE_THRESHOLD` (None where either predicts no
+    failures), each with a 95 % bootstrap interval that resamples the same windows (whole envs with
+    `groups`) for both, so what the windows have in common cancels. A difference whose interval holds 0 is
+    a tie.
+
+    errors_a, errors_b: [N, T] m; failure_prob_a, failure_prob_b: [N, T] or None; future_failure: [N, T]
+    bool; mask: [N] bool, the windows to compare (default all).
+    """
+    keep = np.ones(len(errors_a), bool) if mask is None else np.asarray(mask, bool)
+    final_a = np.asarray(errors_a, np.float64)[keep, -1]
+    final_b = np.asarray(errors_b, np.float64)[keep, -1]
+    groups = None if groups is None else np.asarray(groups)[keep]
+    n = len(final_a)
+
+    def relative(i):  # undefined where B's error is 0 (B is exact)
+        return None if final_b[i].mean() == 0 else float(final_a[i].mean() / final_b[i].mean() - 1.0)
+
+    if n == 0:
+        return {"windows": 0, "error_difference_m": None, "error_difference_ci95": None,
+                "relative_difference": None, "relative_difference_ci95": None, "f1_difference": None,
+                "f1_difference_ci95": None}
+    result = {
+        "windows": n,
+        "error_difference_m": float(final_a.mean() - final_b.mean()),
+        "error_difference_ci95": bootstrap_interval(n, lambda i: float(final_a[i].mean() - final_b[i].mean()),
+                                                    groups=groups),
+        "relative_difference": relative(np.arange(n)),
+        "relative_difference_ci95": bootstrap_interval(n, relative, groups=groups),
+        "f1_difference": None, "f1_difference_ci95": None,
+    }
+    if failure_prob_a is not None and failure_prob_b is not None:
+        failing = truly_failing(np.asarray(future_failure)[keep])
+        flagged_a = predicted_failing(np.asarray(failure_prob_a)[keep])
+        flagged_b = predicted_failing(np.asarray(failure_prob_b)[keep])
+
+        def f1_difference(i):
+            f1_a, f1_b = failure_scores(flagged_a[i], failing[i])["f1"], failure_scores(flagged_b[i], failing[i])["f1"]
+            return None if f1_a is None or f1_b is None else f1_a - f1_b
+
+        result["f1_difference"] = f1_difference(np.arange(n))
+        result["f1_difference_ci95"] = bootstrap_interval(n, f1_difference, groups=groups)
+    return result
+
+
+def interval_excludes_zero(interval: list[float] | None) -> bool:
+    """Whether a difference's 95 % interval [lo, hi] lies on one side of 0 (else the difference is a tie)."""
+    return interval is not None and (interval[0] > 0 or interval[1] < 0)

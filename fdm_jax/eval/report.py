@@ -6,8 +6,9 @@ CLI's (`python -m fdm_jax eval --run RUN [--run ...] --test DIR [--test ...] --o
 REPORT_DIR/
   metrics.json          {"worlds": {W: {METHOD: {final_error_mean, final_error_std, final_error_q95,
                         step_error_mean [T], step_error_std [T], precision, recall, accuracy, f1,
-                        windows, split: {failing, not_failing}}}}} (metres; scores as fractions,
-                        null where undefined); written last
+                        windows, split: {failing, not_failing}}}},
+                        "paired": {W: {"A_vs_B": `metrics.paired_difference`, with not_failing}}}
+                        (metres; scores as fractions, null where undefined); written last
   report.md             the paper's tables methods_env and model_ablations, and the error split
   step_error.png        error over the prediction steps per world
   final_error_split.png final-step error distributions per world, failing / not failing
@@ -32,7 +33,7 @@ from fdm_jax.eval import plots
 from fdm_jax.io import Paths, png_bytes, write_bytes_atomic, write_json_atomic
 from fdm_jax.models.integrate import PREDICTION_DT_S
 
-METHODS_ENV = ("const_vel", "kim", "fdm")  # rows of the paper's table methods_env
+METHODS_ENV = ("const_vel", "kim", "fdm", "pretrained")  # rows of the paper's table methods_env (and ours pretrained)
 MODEL_ABLATIONS = ("fdm", "no_state", "no_proprio", "no_height_scan")  # rows of model_ablations
 KNOWN_METHODS = tuple(plots.METHOD_LABELS)
 NO_FAILURE_PREDICTION = ("const_vel",)  # predicts no failures: its scores are shown as "-", as in the paper
@@ -158,6 +159,33 @@ def world_metrics(results: WorldResults, thresholds: Mapping[str, float] | None 
     return metrics
 
 
+# Ours (trained here, and the committed pretrained model) against every other method, and Kim et al.
+# against constant velocity: the differences a comparison claims, each with a paired interval.
+OURS = ("fdm", "pretrained")
+
+
+def compared_pairs(methods) -> list[tuple[str, str]]:
+    """(A, B) method pairs given a paired difference (`metrics.paired_difference`), in `methods`' order."""
+    methods = list(methods)
+    pairs = [(a, b) for a in OURS if a in methods for b in methods if b != a and not (a == "pretrained" and b == "fdm")]
+    return pairs + ([("kim", "const_vel")] if {"kim", "const_vel"} <= set(methods) else [])
+
+
+def paired_metrics(results: WorldResults) -> dict:
+    """"A_vs_B" -> `metrics.paired_difference` over all windows, with "not_failing": the same over the
+    windows that do not truly fail."""
+    def prob(method):
+        return None if method in NO_FAILURE_PREDICTION else results.failure_prob[method]
+
+    not_failing = ~metrics_lib.truly_failing(results.future_failure)
+    paired = {}
+    for a, b in compared_pairs(results.errors):
+        args = (results.errors[a], results.errors[b], prob(a), prob(b), results.future_failure, results.env_id)
+        paired[f"{a}_vs_{b}"] = {**metrics_lib.paired_difference(*args),
+                                 "not_failing": metrics_lib.paired_difference(*args, mask=not_failing)}
+    return paired
+
+
 def example_indices(failing: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
     """k window indices (fewer if the set is smaller), about half of them truly failing where possible.
 
@@ -279,6 +307,33 @@ def breakdown_table(worlds: dict) -> str:
     return "\n".join(lines)
 
 
+def _fmt_difference(value: float | None, interval, scale: float = 1.0, unit: str = "") -> str:
+    """'+0.12 [+0.05, +0.20]' (a tie where the interval holds 0), '-' where undefined."""
+    if value is None:
+        return "-"
+    text = f"{scale * value:+.2f}{unit}"
+    if interval:
+        text += f" [{scale * interval[0]:+.2f}, {scale * interval[1]:+.2f}]"
+        text += "" if metrics_lib.interval_excludes_zero(interval) else " (tie)"
+    return text
+
+
+def paired_table(metrics: dict) -> str:
+    """Every paired difference of the report: final-step error (all windows, and non-failing ones) and F1."""
+    lines = ["| Env. | A vs B | Error A - B (m) | Relative (%) | Not failing: A - B (m) | F1 A - B |",
+             "|---|---|---|---|---|---|"]
+    for world, pairs in metrics.get("paired", {}).items():
+        for i, (name, d) in enumerate(pairs.items()):
+            a, b = name.split("_vs_")
+            nf = d["not_failing"]
+            lines.append(f"| {world if i == 0 else ''} | {plots.METHOD_LABELS[a]} vs {plots.METHOD_LABELS[b]} | "
+                         f"{_fmt_difference(d['error_difference_m'], d['error_difference_ci95'])} | "
+                         f"{_fmt_difference(d['relative_difference'], d['relative_difference_ci95'], 100)} | "
+                         f"{_fmt_difference(nf['error_difference_m'], nf['error_difference_ci95'])} | "
+                         f"{_fmt_difference(d['f1_difference'], d['f1_difference_ci95'])} |")
+    return "\n".join(lines)
+
+
 def render_report(metrics: dict, figures: list[str]) -> str:
     """report.md from the metrics dict (see the module docstring) and the figure file names."""
     worlds = metrics["worlds"]
@@ -302,6 +357,13 @@ def render_report(metrics: dict, figures: list[str]) -> str:
         "## Methods per environment (paper table methods_env)",
         "",
         metrics_table(worlds, METHODS_ENV, "Method"),
+        "",
+        "## Paired differences",
+        "",
+        "Each difference with its 95 % bootstrap interval over the same resampled windows (whole envs) for "
+        "both methods; '(tie)' where the interval holds 0.",
+        "",
+        paired_table(metrics),
         "",
         "## Model ablations (paper table model_ablations)",
         "",
@@ -413,6 +475,7 @@ def evaluate(
             chosen = windows[idx]
             examples[world] = (chosen, {m: model.predict(chosen) for m, model in models.items()})
     metrics = {"worlds": {world: world_metrics(r, thresholds) for world, r in results.items()},
+               "paired": {world: paired_metrics(r) for world, r in results.items()},
                **({"scale": dict(scale)} if scale else {})}
     figures = write_figures(results, examples, out_dir, config.dt_s, histories)
     write_bytes_atomic(out_dir / "report.md", render_report(metrics, figures).encode())

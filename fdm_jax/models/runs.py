@@ -118,6 +118,27 @@ def read_failure_threshold(run_dir: pathlib.Path) -> float | None:
     return threshold
 
 
+def checkpoint_provenance(run_dir: pathlib.Path) -> dict:
+    """What the run's best checkpoint (the one `load_model` loads) has trained on: {"epoch", "train_windows"
+    (the windows of its epoch's training set), "steps" (optimiser steps up to it), "samples" (windows drawn
+    over those steps, repeats counted), "batch_size" (as trained: at most the training windows)}.
+
+    Runs logged before the log carried the step count give steps from each epoch's windows and the batch
+    size in run.json (every epoch drops its last partial batch)."""
+    run_dir = pathlib.Path(run_dir)
+    epoch = best_checkpoint_epoch(run_dir)
+    history = [line for line in read_history(run_dir) if line["epoch"] <= (epoch or 0)]
+    if epoch is None or not history:
+        raise ValueError(f"{run_dir} has no best checkpoint yet: train it (python -m fdm_jax train --out {run_dir})")
+    windows = int(history[-1]["train_windows"])
+    # The trainer caps the batch at the training set's size.
+    batch_size = min(int(read_run_meta(run_dir)["train_config"]["batch_size"]), windows)
+    steps = (int(history[-1]["step"]) if "step" in history[-1]
+             else sum(int(line["train_windows"]) // batch_size for line in history))
+    return {"epoch": epoch, "train_windows": windows, "steps": steps, "samples": steps * batch_size,
+            "batch_size": batch_size}
+
+
 def read_history(run_dir: pathlib.Path) -> list[dict]:
     """The run's per-epoch log lines (metrics.jsonl), oldest first; empty before the first epoch."""
     path = pathlib.Path(run_dir) / METRICS_FILE

@@ -346,6 +346,7 @@ def fit(
             **(log_extra or {}),
             "train_windows": len(train_indices),
             "val_windows": len(val_indices),
+            "step": int(state.step),  # optimiser steps so far: what a checkpoint of this epoch has trained
             **{f"train_{k}": v for k, v in train_metrics.items()},
             **{f"val_{k}": v for k, v in val.items()},
             "learning_rate": current_learning_rate(cfg.optim, total_steps, int(state.step), state.plateau_state),

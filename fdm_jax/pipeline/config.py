@@ -1,0 +1,217 @@
+"""What `python -m fdm_jax reproduce --scale S` runs: one frozen config per scale, its protocol included.
+
+The protocol is the list of seeds behind every set the pipeline builds, kept disjoint so that nothing
+chosen on one set is reported on it:
+
+- training: the training world's collections (one per round);
+- validation: a training-world collection of its own seed, on which every choice about a model is made
+  (learning rate, best checkpoint, failure threshold);
+- kim_2d: the 2D world's training collection of the planning Kim et al. (the paper trains that baseline on
+  the 2D world alone);
+- tuning tiles: navigation tile sets on which every planner's settings are chosen;
+- reporting: the test sets (one per test world), the predictability floor's worlds and the reporting tile
+  sets, each scored once per method in the final stage.
+
+A world, its spawns and its command schedule all derive from a collection's seed, so disjoint seeds mean
+disjoint terrain and commands. The committed pretrained model (`experiments/results/medium/model_union_lr`)
+was trained and selected on seeds below 10,000; every scale's seeds lie above.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+TEST_WORLDS = ("plane", "2d", "2d3d", "3d")
+NAV_WORLDS = ("nav2d", "nav3d")
+ABLATIONS = ("no_state", "no_proprio", "no_height_scan")
+NAV_PLANNERS = ("fdm", "pretrained", "kim", "kim_2d", "heuristic", "oracle")
+# Seeds the committed pretrained model saw (its training rounds, validation and test sets, tile sets).
+PRETRAINED_SEEDS_BELOW = 10_000
+PRETRAINED_RUN = pathlib.Path(__file__).resolve().parents[2] / "experiments" / "results" / "medium" / "model_union_lr"
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """Seeds of every set (module docstring); `seeds()` lists them by role."""
+
+    training: tuple[int, ...]
+    validation: int
+    kim_2d: int
+    test: tuple[int, ...]  # one per TEST_WORLDS
+    floor: tuple[int, ...]  # one per TEST_WORLDS
+    tuning_tiles: tuple[int, ...]
+    reporting_tiles: tuple[int, ...]
+
+    def __post_init__(self):
+        for name in ("test", "floor"):
+            if len(getattr(self, name)) != len(TEST_WORLDS):
+                raise ValueError(f"Protocol.{name} holds {len(getattr(self, name))} seeds: give one per test world "
+                                 f"{TEST_WORLDS}")
+        for name in ("training", "tuning_tiles", "reporting_tiles"):
+            if not getattr(self, name):
+                raise ValueError(f"Protocol.{name} is empty: give at least one seed")
+        seen: dict[int, str] = {}
+        for role, seeds in self.seeds().items():
+            for seed in seeds:
+                if seed in seen:
+                    raise ValueError(f"seed {seed} is both {seen[seed]} and {role}: every set of the protocol needs "
+                                     "seeds of its own")
+                if seed < PRETRAINED_SEEDS_BELOW:
+                    raise ValueError(f"seed {seed} ({role}) lies below {PRETRAINED_SEEDS_BELOW:,}, among the seeds the "
+                                     "committed pretrained model was trained and selected on: use larger seeds")
+                seen[seed] = role
+
+    def seeds(self) -> dict[str, tuple[int, ...]]:
+        """role -> its seeds, training and tuning roles first, reporting ones last."""
+        return {"training": self.training, "validation": (self.validation,), "kim_2d": (self.kim_2d,),
+                "tuning tiles": self.tuning_tiles, "test sets": self.test, "floor": self.floor,
+                "reporting tiles": self.reporting_tiles}
+
+
+def protocol_at(base: int, rounds: int, tuning_sets: int, reporting_sets: int) -> Protocol:
+    """The protocol laid out from `base`: training base, base + 1, ... (one per round), validation base + 100,
+    the 2D world base + 150, test sets base + 200 + i, floor worlds base + 300 + i, tuning tile sets base +
+    400 + k, reporting tile sets base + 500 + k."""
+    n = len(TEST_WORLDS)
+    return Protocol(training=tuple(base + r for r in range(max(rounds, 1))), validation=base + 100, kim_2d=base + 150,
+                    test=tuple(base + 200 + i for i in range(n)), floor=tuple(base + 300 + i for i in range(n)),
+                    tuning_tiles=tuple(base + 400 + k for k in range(tuning_sets)),
+                    reporting_tiles=tuple(base + 500 + k for k in range(reporting_sets)))
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerSettings:
+    """One point of the navigation grid: the reward's per-step goal weight (0: the paper's terminal-only
+    goal term), control ticks between planning events (5: 10 Hz, the paper's; 25: 2 Hz, the data's command
+    rate) and the risk threshold (None: the paper's 0.5; "fitted": the run's validation-fitted one)."""
+
+    path_weight: float = 0.0
+    replan_ticks: int = 5
+    threshold: str = "paper"
+
+    def __post_init__(self):
+        if self.threshold not in ("paper", "fitted"):
+            raise ValueError(f"PlannerSettings.threshold = {self.threshold!r}: give 'paper' (0.5) or 'fitted'")
+        if self.replan_ticks < 1 or self.path_weight < 0:
+            raise ValueError(f"PlannerSettings({self}): replan_ticks must be >= 1 and path_weight >= 0")
+
+    @property
+    def name(self) -> str:
+        return f"w{self.path_weight:g}_r{self.replan_ticks}_{self.threshold}"
+
+
+PAPER_SETTINGS = PlannerSettings()
+
+
+# The per-step goal term beside the terminal one, replanning at the data's 2 Hz command rate.
+PATH_TERM_2HZ = PlannerSettings(path_weight=1.0, replan_ticks=25)
+# The medium and paper grid: the paper's settings, the per-step goal term at 10 and 2 Hz, and the latter with
+# the validation-fitted threshold.
+WIDE_GRID = (PAPER_SETTINGS, PlannerSettings(1.0, 5), PATH_TERM_2HZ, PlannerSettings(1.0, 25, "fitted"))
+
+
+@dataclasses.dataclass(frozen=True)
+class NavigationConfig:
+    """episodes: per tile set (one tile each). grid: the settings every planner is tuned over on the tuning
+    tiles, the paper's first (a fitted threshold applies to learned planners only: the heuristic skips those
+    points). timeout_s: episode length; kim_2d_timeout_s: the planning Kim et al.'s, longer as in the paper
+    (which gives no value: twice ours)."""
+
+    episodes: int = 6
+    grid: tuple[PlannerSettings, ...] = (PAPER_SETTINGS, PATH_TERM_2HZ)
+    timeout_s: float = 20.0
+    kim_2d_timeout_s: float = 40.0
+
+    def __post_init__(self):
+        if not self.grid or self.grid[0] != PAPER_SETTINGS:
+            raise ValueError(f"NavigationConfig.grid must start with the paper's settings {PAPER_SETTINGS}: every "
+                             "planner is also reported with them")
+        if self.episodes < 1:
+            raise ValueError(f"NavigationConfig.episodes = {self.episodes}: give at least 1")
+
+    def grid_for(self, fitted: bool) -> tuple[PlannerSettings, ...]:
+        """The grid of a planner with (`fitted`) or without a validation-fitted failure threshold."""
+        return tuple(s for s in self.grid if fitted or s.threshold == "paper")
+
+
+@dataclasses.dataclass(frozen=True)
+class ScaleConfig:
+    """Sizes of every stage at one scale, with its protocol.
+
+    Collections are envs x seconds of random commands (rounds > 0: the FDM's collect-then-train rounds,
+    with a planner share rising to `planner_share`; the other runs train on the rounds' union). Every learned
+    method trains once per learning-rate factor (times its family's default rate), the same sweep for each
+    (the same tuning budget), and keeps the run with the lowest validation loss.
+    """
+
+    name: str
+    protocol: Protocol
+    train_envs: int
+    train_seconds: float
+    val_envs: int
+    val_seconds: float
+    test_envs: int
+    test_seconds: float
+    kim_2d_envs: int
+    kim_2d_seconds: float
+    epochs: int
+    batch_size: int
+    rounds: int = 0
+    planner_share: float = 0.4
+    lr_factors: tuple[float, ...] = (1.0, 0.3)
+    ablations: bool = True
+    floor_envs: int = 32
+    floor_starts_s: tuple[float, ...] = (6.0, 11.0, 16.0)
+    floor_pushes_mps: tuple[float, ...] = (1e-3, 1e-2)
+    navigation: NavigationConfig = NavigationConfig()
+    nav_planners: tuple[str, ...] = ("fdm", "pretrained", "heuristic")
+    """Navigation planners: fdm (ours, trained here), pretrained (the committed model), kim (Kim et al. of the
+    comparison), kim_2d (Kim et al. trained on the 2D world, as the paper plans with it), heuristic, oracle
+    (the simulator as the model: the benchmark's upper bound, with the per-step goal term at 2 Hz)."""
+    platform: str = "quadruped"
+    pretrained: bool = True
+    """Score the committed pretrained model beside the ones this scale trains."""
+
+    def __post_init__(self):
+        if len(self.protocol.training) != max(self.rounds, 1):
+            raise ValueError(f"ScaleConfig {self.name!r}: {len(self.protocol.training)} training seeds for "
+                             f"{self.rounds} rounds: give one per round (one without rounds)")
+        first = self.protocol.training[0]
+        if self.rounds and self.protocol.training != tuple(range(first, first + self.rounds)):
+            raise ValueError(f"ScaleConfig {self.name!r}: rounds collect with seeds {first}, {first} + 1, ...; "
+                             f"Protocol.training {self.protocol.training} must list exactly those")
+        unknown = set(self.nav_planners) - set(NAV_PLANNERS)
+        if unknown or ("pretrained" in self.nav_planners and not self.pretrained):
+            raise ValueError(f"ScaleConfig {self.name!r}: nav_planners {self.nav_planners}: choose among "
+                             f"{NAV_PLANNERS} (pretrained only with pretrained=True)")
+        if not self.lr_factors or min(self.lr_factors) <= 0:
+            raise ValueError(f"ScaleConfig {self.name!r}: lr_factors {self.lr_factors} must be positive and non-empty")
+
+
+SCALES = {
+    # Under an hour on 2 CPU cores: about 8k training windows, test sets of about 500 windows per world, no
+    # ablations; ours, the pretrained model and the heuristic navigate.
+    "demo": ScaleConfig(
+        name="demo", protocol=protocol_at(10_000, rounds=0, tuning_sets=1, reporting_sets=1),
+        train_envs=256, train_seconds=60.0, val_envs=64, val_seconds=20.0, test_envs=64, test_seconds=20.0,
+        kim_2d_envs=128, kim_2d_seconds=20.0, epochs=16, batch_size=128, ablations=False),
+    # About 100k training windows in 4 rounds; hours on 2 CPU cores.
+    "medium": ScaleConfig(
+        name="medium", protocol=protocol_at(20_000, rounds=4, tuning_sets=1, reporting_sets=2),
+        train_envs=2_500, train_seconds=20.0, val_envs=256, val_seconds=20.0, test_envs=256, test_seconds=20.0,
+        kim_2d_envs=1_000, kim_2d_seconds=20.0, epochs=8, batch_size=2048, rounds=4, lr_factors=(1.0, 0.3, 0.1),
+        floor_envs=128, navigation=NavigationConfig(episodes=32, grid=WIDE_GRID), nav_planners=NAV_PLANNERS),
+    # docs/reference.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; about 50k test windows per world.
+    "paper": ScaleConfig(
+        name="paper", protocol=protocol_at(30_000, rounds=15, tuning_sets=2, reporting_sets=4),
+        train_envs=10_000, train_seconds=20.0, val_envs=1_000, val_seconds=20.0, test_envs=6_000, test_seconds=20.0,
+        kim_2d_envs=10_000, kim_2d_seconds=20.0, epochs=8, batch_size=2048, rounds=15, lr_factors=(1.0, 0.3, 0.1),
+        floor_envs=256, navigation=NavigationConfig(episodes=80, grid=WIDE_GRID), nav_planners=NAV_PLANNERS),
+}
+
+
+def scale_config(name: str) -> ScaleConfig:
+    if name not in SCALES:
+        raise ValueError(f"unknown scale {name!r}: choose one of {sorted(SCALES)}")
+    return SCALES[name]

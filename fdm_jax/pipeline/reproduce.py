@@ -1,0 +1,416 @@
+"""`python -m fdm_jax reproduce --scale S`: every result of a scale, from collection to its results page.
+
+Stages, each skipped when its output is complete (OUT/stages.json records the commit that ran it):
+1. collect the training data (rounds > 0: the FDM's collect-then-train rounds), the validation set and,
+   where Kim et al. plans, its 2D-world training set;
+2. train ours and Kim et al. once per learning-rate factor of the scale (the same sweep for both) on the
+   same data and keep each one's run with the lowest validation loss; the input ablations at ours' rate;
+   Kim et al. for planning on the 2D world at Kim et al.'s rate;
+3. fit every run's failure threshold on the validation set;
+4. tune every planner's settings on the tuning tile sets (the same grid for each);
+5. score, once per method, on the reporting sets, which nothing before this stage opens: the test sets
+   (prediction, with paired differences), the predictability floor and the reporting tile sets
+   (navigation with the paper's settings and with the tuned ones);
+6. write OUT/results.json and the page OUT/README.md generated from it (`fdm_jax.pipeline.page`).
+
+OUT/
+  stages.json, results.json, README.md
+  data/{train | rounds in runs/fdm_rounds, validation, kim_2d_train}
+  runs/{fdm_lr*, kim_lr*, no_*, kim_2d}, runs/selection.json
+  navigation/tuning/seed_S/, navigation/tuning/chosen.json
+  reporting/{OPENED, test_W, report/, floor.json, navigation/seed_S/}
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+from typing import Literal
+
+from fdm_jax.data.collect import CollectArgs, collect_main
+from fdm_jax.eval.floor import FloorConfig, floor_metrics, twin_windows
+from fdm_jax.eval.report import EvalArgs, eval_main, load_run
+from fdm_jax.eval.threshold import NoFailingWindowsError, ThresholdArgs, threshold_main
+from fdm_jax.io import write_bytes_atomic, write_json_atomic
+from fdm_jax.models.const_vel import ConstantVelocityModel
+from fdm_jax.models.runs import THRESHOLD_FILE, checkpoint_provenance, load_model, read_failure_threshold
+from fdm_jax.pipeline import page
+from fdm_jax.pipeline.config import (ABLATIONS, NAV_WORLDS, PAPER_SETTINGS, PATH_TERM_2HZ, PRETRAINED_RUN,
+                                     TEST_WORLDS, PlannerSettings, ScaleConfig, scale_config)
+from fdm_jax.pipeline.stages import Stages
+from fdm_jax.plan.driven import collection_rollout
+from fdm_jax.plan.episodes import BenchmarkConfig
+from fdm_jax.plan.navigate import NavigateArgs, navigate_main, read_metrics
+from fdm_jax.plan.pooled import paired_difference, pool_row, summarize, tile_set
+from fdm_jax.train.cli import TrainArgs, train_main
+from fdm_jax.train.families import get_training_family
+
+SUMMARY = "metrics.json"  # a finished run's summary (train_main)
+# Each navigation planner: the benchmark planner it runs as and whether a learned model drives it.
+PLANNER_KIND = {"fdm": "fdm", "pretrained": "fdm", "kim": "kim", "kim_2d": "kim", "heuristic": "heuristic",
+                "oracle": "oracle"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """Where a scale's outputs go under OUT (module docstring)."""
+
+    out: pathlib.Path
+
+    @property
+    def data(self) -> pathlib.Path:
+        return self.out / "data"
+
+    @property
+    def runs(self) -> pathlib.Path:
+        return self.out / "runs"
+
+    @property
+    def tuning(self) -> pathlib.Path:
+        return self.out / "navigation" / "tuning"
+
+    @property
+    def reporting(self) -> pathlib.Path:
+        return self.out / "reporting"
+
+    @property
+    def opened(self) -> pathlib.Path:
+        """Written when the scoring stage first opens the reporting sets."""
+        return self.reporting / "OPENED"
+
+
+def _preset(cfg: ScaleConfig) -> str:
+    return "paper" if cfg.name == "paper" else "demo"
+
+
+def _collect(cfg: ScaleConfig, stages: Stages, world: str, out: pathlib.Path, envs: int, seconds: float, seed: int,
+             backend: str, progress: bool) -> pathlib.Path:
+    stages.run(f"collect {out.name}", (out / "metadata.json").exists(), lambda: collect_main(CollectArgs(
+        platform=cfg.platform, world=world, out=out, envs=envs, seconds=seconds, backend=backend, seed=seed,
+        preset=_preset(cfg), resume=out.exists(), progress=progress)))
+    return out
+
+
+def _train(cfg: ScaleConfig, stages: Stages, out: pathlib.Path, data: tuple[pathlib.Path, ...],
+           val: tuple[pathlib.Path, ...], family: str, lr: float, ablation: str = "none",
+           progress: bool = True) -> pathlib.Path:
+    stages.run(f"train {out.name}", (out / SUMMARY).exists(), lambda: train_main(TrainArgs(
+        out=out, data=data, val=val, model=family, ablation=ablation, preset=_preset(cfg), epochs=cfg.epochs,
+        batch_size=cfg.batch_size if family == "fdm" else None, lr=lr, seed=0, resume=out.exists(),
+        progress=progress)))
+    return out
+
+
+def training_data(cfg: ScaleConfig, layout: Layout, stages: Stages, validation: pathlib.Path, backend: str,
+                  progress: bool) -> tuple[pathlib.Path, ...]:
+    """The training collections: one of random commands, or the rounds of the FDM's collect-then-train loop
+    (its planner drives a rising share of the envs), seeds protocol.training."""
+    seeds = cfg.protocol.training
+    if not cfg.rounds:
+        return (_collect(cfg, stages, "train", layout.data / "train", cfg.train_envs, cfg.train_seconds, seeds[0],
+                         backend, progress),)
+    run = layout.runs / "fdm_rounds"
+    stages.run("train fdm_rounds (with their collections)", (run / SUMMARY).exists(), lambda: train_main(TrainArgs(
+        out=run, rounds=cfg.rounds, val=(validation,), platform=cfg.platform, envs=cfg.train_envs,
+        seconds=cfg.train_seconds, backend=backend, preset=_preset(cfg), epochs=cfg.epochs,
+        batch_size=cfg.batch_size, planner_share=cfg.planner_share, seed=seeds[0], resume=run.exists(),
+        progress=progress)))
+    return tuple(run / "rounds" / f"round_{k}" for k in range(cfg.rounds))
+
+
+def learning_rates(cfg: ScaleConfig, family: str) -> tuple[float, ...]:
+    """The sweep of one family: the scale's factors times the family's default rate."""
+    default = get_training_family(family).default_learning_rate
+    return tuple(float(f"{default * factor:.3g}") for factor in cfg.lr_factors)
+
+
+def select_runs(candidates: dict[str, list[pathlib.Path]]) -> dict:
+    """family -> {"chosen": run, "val_loss": {run: best validation loss}}: the lowest validation loss wins."""
+    selection = {}
+    for family, runs in candidates.items():
+        losses = {str(run): json.loads((run / SUMMARY).read_text())["best_val_loss"] for run in runs}
+        selection[family] = {"chosen": min(losses, key=losses.get), "val_loss": losses}
+    return selection
+
+
+def fit_threshold(stages: Stages, run: pathlib.Path, validation: pathlib.Path) -> None:
+    """The run's failure threshold with the best F1 on the validation set; one without failing windows (tiny
+    scales) leaves the run at the paper's 0.5."""
+    def fit():
+        try:
+            threshold_main(ThresholdArgs(run=run, val=validation))
+        except NoFailingWindowsError as err:
+            print(f"threshold {run.name}: not fitted, {err}")
+
+    stages.run(f"threshold {run.name}", (run / THRESHOLD_FILE).exists(), fit)
+
+
+def train_models(cfg: ScaleConfig, layout: Layout, stages: Stages, training: tuple[pathlib.Path, ...],
+                 validation: pathlib.Path, backend: str, progress: bool) -> dict[str, pathlib.Path]:
+    """Stages 2-3: method -> its selected run (fdm, kim, the ablations, kim_2d where it plans)."""
+    candidates = {family: [_train(cfg, stages, layout.runs / f"{family}_lr{lr:g}", training, (validation,), family,
+                                  lr, progress=progress) for lr in learning_rates(cfg, family)]
+                  for family in ("fdm", "kim")}
+    selection = select_runs(candidates)
+    write_json_atomic(layout.runs / "selection.json", selection)
+    runs = {family: pathlib.Path(s["chosen"]) for family, s in selection.items()}
+    lr = {family: json.loads((runs[family] / "run.json").read_text())["train_config"]["optim"]["learning_rate"]
+          for family in runs}
+    if cfg.ablations:
+        for ablation in ABLATIONS:
+            runs[ablation] = _train(cfg, stages, layout.runs / ablation, training, (validation,), "fdm", lr["fdm"],
+                                    ablation, progress)
+    if "kim_2d" in cfg.nav_planners:
+        data_2d = _collect(cfg, stages, "2d", layout.data / "kim_2d_train", cfg.kim_2d_envs, cfg.kim_2d_seconds,
+                           cfg.protocol.kim_2d, backend, progress)
+        # Validated on a share of its own envs: the paper trains and selects it on the 2D world alone.
+        runs["kim_2d"] = _train(cfg, stages, layout.runs / "kim_2d", (data_2d,), (), "kim", lr["kim"],
+                                progress=progress)
+    for method, run in runs.items():
+        if method != "kim_2d":
+            fit_threshold(stages, run, validation)
+    return runs
+
+
+def planner_runs(cfg: ScaleConfig, runs: dict[str, pathlib.Path]) -> dict[str, pathlib.Path | None]:
+    """Navigation planner -> its model's run (None for the heuristic and the oracle)."""
+    with_model = {**runs, **({"pretrained": PRETRAINED_RUN} if cfg.pretrained else {})}
+    return {p: with_model.get(p) for p in cfg.nav_planners}
+
+
+def _row_name(planner: str, settings: PlannerSettings) -> str:
+    return f"{planner}__{settings.name}"
+
+
+def _navigate(cfg: ScaleConfig, out: pathlib.Path, world: str, planner: str, run: pathlib.Path | None,
+              settings: PlannerSettings, seed: int, backend: str) -> None:
+    """One row (planner with settings) on one tile set into OUT/metrics.json, unless it is there."""
+    row = _row_name(planner, settings)
+    if row in read_metrics(out / "metrics.json").get("worlds", {}).get(world, {}):
+        return
+    kind = PLANNER_KIND[planner]
+    nav = cfg.navigation
+    timeout_s = nav.kim_2d_timeout_s if planner == "kim_2d" else nav.timeout_s
+    navigate_main(NavigateArgs(
+        world=world, planner=kind, out=out, run=run, episodes=nav.episodes, batch_envs=nav.episodes,
+        backend="mujoco" if kind == "oracle" else backend, seed=seed, path_weight=settings.path_weight,
+        replan_ticks=settings.replan_ticks, fitted_threshold=settings.threshold == "fitted", row=row,
+        plot_episodes=0, progress=False), BenchmarkConfig(timeout_s=timeout_s))
+
+
+def _pooled_rows(dirs: list[pathlib.Path], world: str, rows: list[str]):
+    """row -> `pooled.Episodes` of that row over the tile sets in `dirs`."""
+    metrics = {d: read_metrics(d / "metrics.json") for d in dirs}
+    return {row: pool_row([tile_set(m, d, world, row) for d, m in metrics.items()], row) for row in rows}
+
+
+def choose_settings(pooled: dict[str, dict]) -> str:
+    """The settings name with the highest pooled success, ties broken by fewer failures, then grid order."""
+    order = list(pooled)
+    return min(order, key=lambda name: (-pooled[name]["success_rate"], pooled[name]["failure_rate"],
+                                        order.index(name)))
+
+
+def tune_planners(cfg: ScaleConfig, layout: Layout, stages: Stages, models: dict[str, pathlib.Path | None],
+                  backend: str) -> dict:
+    """Stage 4: world -> planner -> {"chosen": settings name, "pooled": {settings name: summary}} over the
+    tuning tile sets; every planner gets the same grid (the fitted threshold for learned ones only)."""
+    planners = [p for p in models if p != "oracle"]
+    chosen_file = layout.tuning / "chosen.json"
+
+    def tune():
+        chosen = {}
+        dirs = [layout.tuning / f"seed_{seed}" for seed in cfg.protocol.tuning_tiles]
+        for world in NAV_WORLDS:
+            chosen[world] = {}
+            for planner in planners:
+                run = models[planner]
+                grid = cfg.navigation.grid_for(run is not None and read_failure_threshold(run) is not None)
+                for seed, out in zip(cfg.protocol.tuning_tiles, dirs):
+                    for settings in grid:
+                        _navigate(cfg, out, world, planner, models[planner], settings, seed, backend)
+                episodes = _pooled_rows(dirs, world, [_row_name(planner, s) for s in grid])
+                pooled = {s.name: summarize(episodes[_row_name(planner, s)]) for s in grid}
+                chosen[world][planner] = {"chosen": choose_settings(pooled), "pooled": pooled}
+        write_json_atomic(chosen_file, chosen)
+
+    stages.run("tune navigation", chosen_file.exists(), tune)
+    return json.loads(chosen_file.read_text())
+
+
+def _settings(name: str) -> PlannerSettings:
+    weight, replan, threshold = name.split("_")
+    return PlannerSettings(float(weight[1:]), int(replan[1:]), threshold)
+
+
+def score_prediction(cfg: ScaleConfig, layout: Layout, stages: Stages, runs: dict[str, pathlib.Path],
+                     backend: str, progress: bool) -> dict:
+    """Collects the test sets and evaluates every method and constant velocity on them (with paired
+    differences); REPORTING/report/metrics.json."""
+    tests = tuple(_collect(cfg, stages, world, layout.reporting / f"test_{world}", cfg.test_envs, cfg.test_seconds,
+                           seed, backend, progress) for world, seed in zip(TEST_WORLDS, cfg.protocol.test))
+    report = layout.reporting / "report"
+    predicted = [run for method, run in runs.items() if method != "kim_2d"]
+    with_pretrained = predicted + ([PRETRAINED_RUN] if cfg.pretrained else [])
+
+    def named(run: pathlib.Path):
+        return ("pretrained", load_model(run)) if run == PRETRAINED_RUN else load_run(run)
+
+    stages.run("score prediction", (report / "metrics.json").exists(), lambda: eval_main(
+        EvalArgs(run=tuple(with_pretrained), test=tests, out=report), load_run=named,
+        scale={"name": cfg.name, "training_windows": checkpoint_provenance(runs["fdm"])["train_windows"],
+               "commit": ", ".join(stages.commits() or [stages.commit])}))
+    return json.loads((report / "metrics.json").read_text())
+
+
+def score_floor(cfg: ScaleConfig, layout: Layout, stages: Stages, runs: dict[str, pathlib.Path]) -> dict:
+    """The predictability floor per world and push size, with ours, the pretrained model and constant
+    velocity scored on exactly its windows; REPORTING/floor.json."""
+    path = layout.reporting / "floor.json"
+
+    def floor():
+        models = {"fdm": load_model(runs["fdm"]), "const_vel": ConstantVelocityModel(),
+                  **({"pretrained": load_model(PRETRAINED_RUN)} if cfg.pretrained else {})}
+        result = {}
+        for push in cfg.floor_pushes_mps:
+            fc = FloorConfig(starts_s=cfg.floor_starts_s, push_mps=push, envs=cfg.floor_envs, platform=cfg.platform)
+            result[f"{push:g}"] = {world: floor_metrics(twin_windows(fc, world, seed), models)
+                                   for world, seed in zip(TEST_WORLDS, cfg.protocol.floor)}
+        write_json_atomic(path, result)
+
+    stages.run("score floor", path.exists(), floor)
+    return json.loads(path.read_text())
+
+
+def score_navigation(cfg: ScaleConfig, layout: Layout, stages: Stages, models: dict[str, pathlib.Path | None],
+                     tuned: dict, backend: str) -> dict:
+    """Every planner with the paper's settings and with its tuned ones (the oracle with the per-step goal
+    term at 2 Hz) on the reporting tile sets; pooled rows and paired differences, REPORTING/navigation.json."""
+    path = layout.reporting / "navigation.json"
+    dirs = [layout.reporting / "navigation" / f"seed_{seed}" for seed in cfg.protocol.reporting_tiles]
+
+    def rows_of(world: str) -> dict[str, tuple[str, PlannerSettings]]:
+        rows = {}
+        for planner in models:
+            if planner == "oracle":
+                rows["oracle"] = ("oracle", PATH_TERM_2HZ)
+                continue
+            rows[f"{planner}_paper"] = (planner, PAPER_SETTINGS)
+            rows[f"{planner}_tuned"] = (planner, _settings(tuned[world][planner]["chosen"]))
+        return rows
+
+    def score():
+        result = {}
+        for world in NAV_WORLDS:
+            rows = rows_of(world)
+            for seed, out in zip(cfg.protocol.reporting_tiles, dirs):
+                for planner, settings in dict.fromkeys(rows.values()):
+                    _navigate(cfg, out, world, planner, models[planner], settings, seed, backend)
+            episodes = _pooled_rows(dirs, world, sorted({_row_name(p, s) for p, s in rows.values()}))
+            by_row = {name: episodes[_row_name(p, s)] for name, (p, s) in rows.items()}
+            result[world] = {
+                "rows": {name: {**summarize(e), "planner": rows[name][0], "settings": rows[name][1].name}
+                         for name, e in by_row.items()},
+                "paired": {f"{a}_vs_{b}": paired_difference(by_row[a], by_row[b], a, b)
+                           for a, b in navigation_pairs(list(by_row))},
+            }
+        write_json_atomic(path, result)
+
+    stages.run("score navigation", path.exists(), score)
+    return json.loads(path.read_text())
+
+
+def navigation_pairs(rows: list[str]) -> list[tuple[str, str]]:
+    """The navigation differences a page claims: ours (tuned) against every other planner's tuned row, the
+    oracle and ours with the paper's settings; the pretrained model likewise against the heuristic."""
+    pairs = []
+    for ours in ("fdm_tuned", "pretrained_tuned"):
+        if ours not in rows:
+            continue
+        others = [r for r in rows if r.endswith("_tuned") and r not in ("fdm_tuned", "pretrained_tuned")]
+        pairs += [(ours, r) for r in others + ["oracle", ours.replace("_tuned", "_paper")] if r in rows]
+    return pairs
+
+
+def model_cards(cfg: ScaleConfig, runs: dict[str, pathlib.Path], selection: dict) -> dict:
+    """method -> what its evaluated checkpoint trained on and how it was chosen."""
+    cards = {}
+    for method, run in {**runs, **({"pretrained": PRETRAINED_RUN} if cfg.pretrained else {})}.items():
+        meta = json.loads((run / "run.json").read_text())
+        cards[method] = {"run": str(run), "family": meta["family"],
+                         "learning_rate": meta["train_config"]["optim"]["learning_rate"],
+                         "failure_threshold": read_failure_threshold(run), **checkpoint_provenance(run)}
+    for family, s in selection.items():
+        cards[family]["selected_from"] = s["val_loss"]
+    return cards
+
+
+def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_dirty: bool = False,
+              progress: bool = True, stages: Stages | None = None) -> dict:
+    """Runs every stage of `cfg` into `out` (module docstring); returns results.json's content."""
+    layout = Layout(pathlib.Path(out))
+    stages = stages or Stages(layout.out / "stages.json", allow_dirty)
+    if layout.opened.exists():
+        # Every stage before scoring chooses something; run now, it would choose with the reporting sets seen.
+        stages.sealed = (f"{layout.reporting} was already scored (a changed config or a deleted output): a choice "
+                         "made now would be made after the reporting sets were seen; reproduce into a fresh --out")
+    validation = _collect(cfg, stages, "train", layout.data / "validation", cfg.val_envs, cfg.val_seconds,
+                          cfg.protocol.validation, backend, progress)
+    training = training_data(cfg, layout, stages, validation, backend, progress)
+    runs = train_models(cfg, layout, stages, training, validation, backend, progress)
+    models = planner_runs(cfg, runs)
+    tuned = tune_planners(cfg, layout, stages, models, backend)
+    stages.sealed = None
+    layout.reporting.mkdir(parents=True, exist_ok=True)
+    layout.opened.touch()
+    prediction = score_prediction(cfg, layout, stages, runs, backend, progress)
+    floor = score_floor(cfg, layout, stages, runs)
+    navigation = score_navigation(cfg, layout, stages, models, tuned, backend)
+    results = {
+        "scale": dataclasses.asdict(cfg), "seeds": {k: list(v) for k, v in cfg.protocol.seeds().items()},
+        "commits": stages.commits(), "dirty": stages.dirty(), "stages": stages.log,
+        "models": model_cards(cfg, runs, json.loads((layout.runs / "selection.json").read_text())),
+        "prediction": prediction, "floor": floor, "tuning": tuned, "navigation": navigation,
+    }
+    write_json_atomic(layout.out / "results.json", results)
+    results = json.loads((layout.out / "results.json").read_text())  # the page is rendered from the file as read
+    write_bytes_atomic(layout.out / "README.md", page.render(results).encode())
+    return results
+
+
+def publish(out: pathlib.Path, target: pathlib.Path) -> None:
+    """Copies a finished scale's README.md and results.json into `target` (e.g. results/demo), each by rename."""
+    out = pathlib.Path(out)
+    if not (out / "results.json").exists():
+        raise FileNotFoundError(f"{out / 'results.json'} does not exist: run `reproduce --out {out}` to the end first")
+    target.mkdir(parents=True, exist_ok=True)
+    for name in ("results.json", "README.md"):
+        write_bytes_atomic(target / name, (out / name).read_bytes())
+
+
+@dataclasses.dataclass(frozen=True)
+class ReproduceArgs:
+    """Every result of a scale, from collection to its generated results page (module docstring)."""
+
+    scale: Literal["demo", "medium", "paper"] = "demo"
+    """Sizes and protocol (`fdm_jax.pipeline.config.SCALES`): demo (minutes), medium (hours), paper."""
+    out: pathlib.Path = pathlib.Path("out")
+    """Output directory; an interrupted run continues there."""
+    backend: Literal["auto", "mjx", "mujoco"] = "auto"
+    """Physics backend; auto: mjx on an accelerator, mujoco on a CPU."""
+    allow_dirty: bool = False
+    """Run stages from a checkout with uncommitted changes (the page then says so)."""
+    publish: pathlib.Path | None = None
+    """Also copy the page and results.json into this directory (e.g. results/demo)."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+def reproduce_main(args: ReproduceArgs) -> dict:
+    results = reproduce(scale_config(args.scale), args.out, args.backend, args.allow_dirty, args.progress)
+    if args.publish is not None:
+        publish(args.out, args.publish)
+    print(page.summary_lines(results))
+    print(f"page: {args.out / 'README.md'}")
+    return results
