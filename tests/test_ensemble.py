@@ -76,7 +76,7 @@ def test_the_ensemble_plans_on_the_mean_forecast(members, ensemble):
     np.testing.assert_allclose(forecasts[0][0], want_pose, atol=1e-5)
     np.testing.assert_allclose(forecasts[0][1], want_prob, atol=1e-6)
     planner = make_planner(trained, MPPIConfig(population=8, iterations=1))
-    _, command, info = planner(planner.init(jax.random.key(0)), observation, jnp.array([2.0, 0.0]),
+    _, command, info = planner(planner.init(), observation, jnp.array([2.0, 0.0]),
                                jax.random.key(1))
     assert command.shape == (3,) and np.isfinite(np.asarray(info.pose)).all()
 

@@ -13,9 +13,6 @@ import fdm_jax
 from fdm_jax.__main__ import main
 from fdm_jax.exported import SIDECAR, load_exported
 from fdm_jax.plan import export as E
-from fdm_jax.train.losses import FDMLossConfig
-from fdm_jax.train.synthetic import SMALL_FDM_CONFIG, half_command_windows
-from fdm_jax.train.trainer import TrainConfig, fit
 
 # Only the loader may load: flax and every other fdm_jax package are refused in the subprocess.
 BLOCK = """
@@ -29,13 +26,10 @@ sys.meta_path.insert(0, _Block())
 
 
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory):
-    """A one-epoch FDM run on synthetic windows and its export (16 candidates, 1 iteration)."""
+def exported(small_fdm_run, tmp_path_factory):
+    """The export of a one-epoch FDM run (16 candidates, 1 iteration)."""
     root = tmp_path_factory.mktemp("export")
-    data = half_command_windows(32, seed=0)
-    fit("fdm", SMALL_FDM_CONFIG, FDMLossConfig(), TrainConfig(epochs=1, batch_size=16, progress=False),
-        data, np.arange(24), data, np.arange(24, 32), root / "run")
-    result = E.export_main(E.ExportArgs(run=root / "run", out=root / "planner.fdmx", population=16, iterations=1))
+    result = E.export_main(E.ExportArgs(run=small_fdm_run, out=root / "planner.fdmx", population=16, iterations=1))
     return root, result
 
 
@@ -49,13 +43,13 @@ def test_exported_planner_and_model_match_the_jitted_ones(exported):
 def test_any_batch_size_runs_and_the_sidecar_describes_it(exported):
     root, _ = exported
     planner = load_exported(root / "planner.fdmx")
-    fields = planner.meta["planner"]["observation"]
     for batch in (1, 5):
-        observation = E.sample_inputs({name: shape[1:] for name, shape in fields.items()}, batch)
-        keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(0), batch)))
-        mean, command, info = planner.step(planner.init(batch), observation, np.ones((batch, 2)), keys)
-        assert mean.shape == (batch, 10, 3) and command.shape == (batch, 3) and info["pose"].shape == (batch, 16, 10, 4)
+        observation = E.sample_inputs(planner.inputs, batch)
+        state, command, info = planner(planner.init(batch=batch), observation, np.ones((batch, 2)), jax.random.key(0))
+        assert state.mean.shape == (batch, 10, 3) and command.shape == (batch, 3)
+        assert info.pose.shape == (batch, 16, 10, 4) and info.valid.shape == (batch,)
         assert np.all(np.isfinite(command))
+    assert planner.meta["planner"]["outputs"]["info"]["valid"] == ["B", "bool"]
     with zipfile.ZipFile(root / "planner.fdmx") as archive:
         assert SIDECAR in archive.namelist()
     windows = E.sample_inputs({name: shape[1:] for name, shape in planner.meta["predict"]["inputs"].items()}, 7)
@@ -66,17 +60,14 @@ def test_any_batch_size_runs_and_the_sidecar_describes_it(exported):
 def test_the_exported_planner_runs_without_flax_or_the_rest_of_fdm_jax(exported):
     root, _ = exported
     planner = load_exported(root / "planner.fdmx")
-    fields = planner.meta["planner"]["observation"]
-    observation = E.sample_inputs({name: shape[1:] for name, shape in fields.items()}, 2, seed=3)
-    keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(1), 2)))
-    np.savez(root / "inputs.npz", keys=keys, **observation)
-    _, want, _ = planner.step(planner.init(2), observation, np.array([[3.0, 0.0], [0.0, 2.0]]), keys)
+    observation = E.sample_inputs(planner.inputs, 2, seed=3)
+    np.savez(root / "inputs.npz", **observation)
+    _, want, _ = planner(planner.init(batch=2), observation, np.array([[3.0, 0.0], [0.0, 2.0]]), jax.random.key(1))
     code = BLOCK + f"""
-import numpy as np, fdm_jax
+import jax, numpy as np, fdm_jax
 planner = fdm_jax.load_exported({str(root / "planner.fdmx")!r})
 inputs = dict(np.load({str(root / "inputs.npz")!r}))
-keys = inputs.pop("keys")
-_, command, _ = planner.step(planner.init(2), inputs, np.array([[3.0, 0.0], [0.0, 2.0]]), keys)
+_, command, _ = planner(planner.init(batch=2), inputs, np.array([[3.0, 0.0], [0.0, 2.0]]), jax.random.key(1))
 np.save({str(root / "command.npy")!r}, np.asarray(command))
 assert not any(m.split(".")[0] == "flax" for m in sys.modules)
 """

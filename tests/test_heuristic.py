@@ -134,7 +134,7 @@ def test_the_heuristic_planner_walks_around_a_wall_to_the_goal():
     assert cfg.rewards.neighbours == 4
     planner = make_planner(heuristic_model(CFG), cfg)
     pose_world = jnp.zeros(3)
-    state = planner.init(jax.random.key(0))
+    state = planner.init()
     visited = []
     for key in jax.random.split(jax.random.key(1), 40):
         goal = pose_in_frame(GOAL_WORLD, 0.0, pose_world[:2], pose_world[2])[:2]

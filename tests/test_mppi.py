@@ -118,7 +118,7 @@ def const_vel_planner():
 
 def test_replanning_brings_the_predicted_end_onto_the_goal(const_vel_planner):
     goal = jnp.array([3.0, 1.2])
-    state = const_vel_planner.init(jax.random.key(0))
+    state = const_vel_planner.init()
     for key in jax.random.split(jax.random.key(4), 12):  # a robot that does not move: the same goal
         state, command, info = const_vel_planner(state, {}, goal, key)
     terminal = integrate_velocities(info.plan)[-1, :2]
@@ -167,7 +167,7 @@ def wall_model():
 def test_planner_steers_around_a_wall_the_model_reports_as_failure():
     planner = make_planner(wall_model(), MPPIConfig(population=256, iterations=2))
     pose_world = jnp.zeros(3)
-    state = planner.init(jax.random.key(0))
+    state = planner.init()
     visited = []
     for key in jax.random.split(jax.random.key(5), 30):
         goal_robot = pose_in_frame(jnp.asarray(GOAL_WORLD), 0.0, pose_world[:2], pose_world[2])[:2]
@@ -203,7 +203,7 @@ def test_a_plan_the_model_rates_risky_is_replaced_where_asked(unsafe_plan):
 
     def call(model, **overrides):
         planner = make_planner(model, dataclasses.replace(cfg, **overrides))
-        return planner(planner.init(key), {}, goal, key)
+        return planner(planner.init(), {}, goal, key)
 
     # Every candidate is risky (the probability never falls below 0.3): the paper's planner heads on.
     _, paper_command, _ = call(danger_model(0.6))
@@ -247,7 +247,7 @@ def test_shared_encoding_rollout_equals_the_naive_one(random_fdm):
 def test_planner_runs_on_the_learned_model(random_fdm):
     planner = make_planner(random_fdm, MPPIConfig(population=16, iterations=1))
     observation = random_observation(random_fdm, jax.random.key(8))
-    state, command, info = planner(planner.init(jax.random.key(0)), observation, jnp.array([2.0, 0.0]),
+    state, command, info = planner(planner.init(), observation, jnp.array([2.0, 0.0]),
                                    jax.random.key(9))
     assert command.shape == (3,) and info.pose.shape == (16, 10, 4) and info.failure_prob.shape == (16, 10)
     assert np.all((np.asarray(info.failure_prob) >= 0) & (np.asarray(info.failure_prob) <= 1))
@@ -258,7 +258,7 @@ def test_planner_runs_on_the_learned_model(random_fdm):
 
 def test_batched_call_plans_each_robot_for_its_goal(const_vel_planner):
     goals = jnp.array([[1.0, 2.5], [1.0, -2.5]])
-    state = const_vel_planner.init(jax.random.split(jax.random.key(0), 2))
+    state = const_vel_planner.init(batch=2)
     assert state.mean.shape == (2, 10, 3)
     state, command, info = const_vel_planner(state, {}, goals, jax.random.key(10))
     assert command.shape == (2, 3) and info.pose.shape == (2, SMALL.population, 10, 4)
@@ -269,7 +269,7 @@ def test_batched_call_plans_each_robot_for_its_goal(const_vel_planner):
 def test_planner_runs_vmapped_inside_a_jitted_scan(const_vel_planner):
     goals = jnp.array([[2.0, 1.0], [3.0, -0.5]])
     keys = jax.random.split(jax.random.key(11), (3, 2))
-    state0 = const_vel_planner.init(jax.random.split(jax.random.key(0), 2))
+    state0 = const_vel_planner.init(batch=2)
 
     @jax.jit
     def loop(state):
@@ -304,13 +304,12 @@ def scan_planner():
 @pytest.mark.parametrize(
     "goal, message",
     [
-        (jnp.array([1.0, jnp.nan]), "goal contains NaN"),
         (jnp.array([1.0, 0.0, 0.0]), "goal has shape"),
         (jnp.zeros((2, 2, 2)), "goal has shape"),
     ],
 )
 def test_bad_goals_are_rejected(scan_planner, goal, message):
-    state = scan_planner.init(jax.random.key(0))
+    state = scan_planner.init()
     with pytest.raises(ValueError, match=message):
         scan_planner(state, {"height_scan": jnp.zeros((60, 46))}, goal, jax.random.key(0))
 
@@ -320,33 +319,34 @@ def test_bad_goals_are_rejected(scan_planner, goal, message):
     [
         ({}, "no field 'height_scan'"),
         ({"height_scan": jnp.zeros((46, 60))}, r"observation\['height_scan'\] has shape \(46, 60\)"),
-        ({"height_scan": jnp.zeros((60, 46)).at[3, 4].set(jnp.nan)}, "contains NaN"),
         ([jnp.zeros((60, 46))], "must be a dict"),
     ],
 )
 def test_bad_observations_are_rejected(scan_planner, observation, message):
-    state = scan_planner.init(jax.random.key(0))
+    state = scan_planner.init()
     with pytest.raises(ValueError, match=message):
         scan_planner(state, observation, jnp.array([1.0, 0.0]), jax.random.key(0))
 
 
-def test_under_jit_a_nan_observation_gives_the_stop_command_and_is_flagged(scan_planner):
-    state = scan_planner.init(jax.random.key(0))
-    goal = np.array([2.0, 0.5], np.float32)  # a constant the jitted caller captures: checked, not traced
+@pytest.mark.parametrize("under_jit", [False, True])
+def test_a_nan_observation_or_goal_gives_the_stop_command_and_is_flagged(scan_planner, under_jit):
+    state = scan_planner.init()
+    scan, goal = jnp.zeros((60, 46)), jnp.array([2.0, 0.5])
 
-    @jax.jit
-    def plan(scan):
+    def plan(scan, goal):
         return scan_planner(state, {"height_scan": scan}, goal, jax.random.key(1))
 
-    good_state, good, good_info = plan(jnp.zeros((60, 46)))
-    kept, stopped, info = plan(jnp.zeros((60, 46)).at[3, 4].set(jnp.nan))
-    assert bool(good_info.valid) and not bool(info.valid)
-    assert np.abs(np.asarray(good)).max() > 0 and np.all(np.asarray(stopped) == 0.0)
-    np.testing.assert_array_equal(np.asarray(kept.mean), np.asarray(state.mean))  # the warm start is kept
+    plan = jax.jit(plan) if under_jit else plan
+    good_state, good, good_info = plan(scan, goal)
+    assert bool(good_info.valid) and np.abs(np.asarray(good)).max() > 0
+    for bad_scan, bad_goal in [(scan.at[3, 4].set(jnp.nan), goal), (scan, goal.at[1].set(jnp.inf))]:
+        kept, stopped, info = plan(bad_scan, bad_goal)
+        assert not bool(info.valid) and np.all(np.asarray(stopped) == 0.0)
+        np.testing.assert_array_equal(np.asarray(kept.mean), np.asarray(state.mean))  # the warm start is kept
 
 
 def test_integer_observations_plan_as_their_float_values(scan_planner):
-    state, goal, key = scan_planner.init(jax.random.key(0)), jnp.array([2.0, 0.5]), jax.random.key(1)
+    state, goal, key = scan_planner.init(), jnp.array([2.0, 0.5]), jax.random.key(1)
     _, as_int, _ = scan_planner(state, {"height_scan": np.ones((60, 46), np.int32)}, goal, key)
     _, as_float, _ = scan_planner(state, {"height_scan": np.ones((60, 46), np.float32)}, goal, key)
     np.testing.assert_array_equal(np.asarray(as_int), np.asarray(as_float))
@@ -356,10 +356,10 @@ def test_integer_observations_plan_as_their_float_values(scan_planner):
 def test_a_batch_needs_a_batched_observation_and_state(scan_planner):
     goals = jnp.zeros((2, 2))
     with pytest.raises(ValueError, match="a batch of 2"):
-        scan_planner(scan_planner.init(jax.random.split(jax.random.key(0), 2)), {"height_scan": jnp.zeros((60, 46))},
+        scan_planner(scan_planner.init(batch=2), {"height_scan": jnp.zeros((60, 46))},
                      goals, jax.random.key(0))
-    with pytest.raises(ValueError, match="planner state mean"):
-        scan_planner(scan_planner.init(jax.random.key(0)), {"height_scan": jnp.zeros((2, 60, 46))}, goals,
+    with pytest.raises(ValueError, match="planner state"):
+        scan_planner(scan_planner.init(), {"height_scan": jnp.zeros((2, 60, 46))}, goals,
                      jax.random.key(0))
 
 
@@ -367,7 +367,7 @@ def test_a_model_breaking_the_protocol_is_named():
     model = PlanningModel(lambda p, o: (), lambda p, e, c: (integrate_velocities(c)[..., :2], jnp.zeros(c.shape[:2])))
     planner = make_planner(model, SMALL)
     with pytest.raises(ValueError, match="planning protocol"):
-        planner(planner.init(jax.random.key(0)), {}, jnp.ones(2), jax.random.key(0))
+        planner(planner.init(), {}, jnp.ones(2), jax.random.key(0))
     with pytest.raises(ValueError, match="PlanningModel"):
         make_planner(object(), SMALL)
 

@@ -85,7 +85,7 @@ def _cold_compiles():
 def _time_case(planner: Planner, observation: dict, goal: jnp.ndarray, cfg: PlanBenchConfig) -> tuple[float, float]:
     """(compile s, median call ms) of one planner."""
     key = jax.random.key(cfg.seed)
-    state = planner.init(key)
+    state = planner.init()
     start = time.perf_counter()
     with _cold_compiles():
         jax.block_until_ready(planner(state, observation, goal, key))

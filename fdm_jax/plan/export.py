@@ -9,6 +9,7 @@ checks them against the jitted planner and model, and prints the latency of each
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import json
 import pathlib
@@ -21,10 +22,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from fdm_jax import exported
+from fdm_jax.exported import PlannerState
 from fdm_jax.io import write_bytes_atomic
 from fdm_jax.models.runs import config_from_dict, config_to_dict, load_model
 from fdm_jax.plan import mppi
-from fdm_jax.plan.api import make_planner
+from fdm_jax.plan.api import batched_step, make_planner
+from fdm_jax.plan.model import planning_model
 from fdm_jax.plan.planners import kim_mppi_config
 
 PLATFORM_CHOICES = ("cpu", "cuda")
@@ -48,22 +51,24 @@ class ExportArgs:
     """Reload the file, compare it with the jitted planner and model, and time both."""
 
 
-def planner_step_function(planner):
-    """The exported planner step for a batch: (mean [B, T, 3], observation, goal [B, 2], key_data [B, 2])
-    -> (mean, command [B, 3], info dict). Keys travel as raw uint32 data: typed keys do not serialize."""
-    model, cfg = planner.model, planner.config
-
-    def one(mean, observation, goal_xy, key_data):
-        state, command, info = mppi.plan_step(model, cfg, model.params, mppi.PlannerState(mean), observation,
-                                              goal_xy, jax.random.wrap_key_data(key_data))
-        return state.mean, command, {"commands": info.commands, "pose": info.pose,
-                                     "failure_prob": info.failure_prob, "reward": info.rewards.reward}
-
-    return jax.vmap(one)
-
-
 def _specs(shapes: dict, batch) -> dict:
     return {name: jax.ShapeDtypeStruct((batch,) + tuple(shape), jnp.float32) for name, shape in shapes.items()}
+
+
+def _layout(avals):
+    """A tree of avals as the sidecar describes it: each array as [*shape, dtype] (a symbolic dimension by
+    its name), the protocol's dataclasses as dicts of their fields."""
+    def array(aval):
+        return [d if isinstance(d, int) else str(d) for d in aval.shape] + [str(aval.dtype)]
+
+    def plain(node):
+        if dataclasses.is_dataclass(node):
+            return {field.name: plain(getattr(node, field.name)) for field in dataclasses.fields(node)}
+        if isinstance(node, dict):
+            return {name: plain(value) for name, value in node.items()}
+        return [plain(child) for child in node] if isinstance(node, tuple) else node
+
+    return plain(jax.tree_util.tree_map(array, avals))
 
 
 def benchmark_config(trained, population: int | None = None, iterations: int | None = None) -> mppi.MPPIConfig:
@@ -73,38 +78,35 @@ def benchmark_config(trained, population: int | None = None, iterations: int | N
     return dataclasses.replace(cfg, population=population or cfg.population, iterations=iterations or cfg.iterations)
 
 
-def export_run(run: pathlib.Path, out: pathlib.Path, population: int | None = None, iterations: int | None = None,
+def export_run(run: pathlib.Path, out: pathlib.Path, cfg: mppi.MPPIConfig | None = None,
                platforms: tuple[str, ...] = PLATFORM_CHOICES, trained=None) -> dict:
-    """Writes the export file of `run` (module docstring) and returns its sidecar. trained: the run's
-    model if the caller has loaded it already."""
+    """Writes the export file of `run` (module docstring) and returns its sidecar. cfg: the planner's
+    (default: `benchmark_config`); trained: the run's model if the caller has loaded it already."""
     bad = sorted(set(platforms) - set(PLATFORM_CHOICES))
     if bad or not platforms:
         raise ValueError(f"--platforms {list(platforms)}: choose from {', '.join(PLATFORM_CHOICES)}")
     trained = trained or load_model(run)
-    cfg = benchmark_config(trained, population, iterations)
-    planner = make_planner(trained, cfg)
+    cfg = cfg or benchmark_config(trained)
+    model = planning_model(trained)
     batch, = jax.export.symbolic_shape("B")
     windows, = jax.export.symbolic_shape("N")
-    observation = dict(planner.model.inputs)
-    step = jax.export.export(jax.jit(planner_step_function(planner)), platforms=platforms)(
-        jax.ShapeDtypeStruct((batch, cfg.horizon, 3), jnp.float32), _specs(observation, batch),
-        jax.ShapeDtypeStruct((batch, 2), jnp.float32), jax.ShapeDtypeStruct((batch, 2), jnp.uint32))
+    # The weights become constants of the program; the state, observation, goal and keys are its inputs.
+    step = jax.export.export(jax.jit(functools.partial(batched_step(model, cfg), model.params)), platforms=platforms)(
+        PlannerState(jax.ShapeDtypeStruct((batch, cfg.horizon, 3), jnp.float32)), _specs(model.inputs, batch),
+        jax.ShapeDtypeStruct((batch, 2), jnp.float32), jax.ShapeDtypeStruct((batch,), jax.random.key(0).dtype))
     predict = jax.export.export(jax.jit(trained.pure_predict()), platforms=platforms)(
         _specs(trained.input_shapes, windows))
+    step_inputs = jax.tree_util.tree_unflatten(step.in_tree, step.in_avals)[0]
+    state, command, info = _layout(jax.tree_util.tree_unflatten(step.out_tree, step.out_avals))
     meta = {
         "format": exported.FORMAT_VERSION,
         "run": str(run), "family": trained.family.name, "platform": trained.platform,
         "jax_version": jax.__version__, "platforms": list(platforms),
         "planner": {
-            "inputs": {"mean": ["B", cfg.horizon, 3], "observation": "observation fields", "goal_xy": ["B", 2],
-                       "key_data": ["B", 2, "uint32"]},
-            "observation": {name: ["B", *shape] for name, shape in observation.items()},
-            "outputs": {"mean": ["B", cfg.horizon, 3], "command": ["B", 3],
-                        "info": {"commands": ["B", cfg.population, cfg.horizon, 3],
-                                 "pose": ["B", cfg.population, cfg.horizon, 4],
-                                 "failure_prob": ["B", cfg.population, cfg.horizon],
-                                 "reward": ["B", cfg.population]}},
-            "dtype": "float32", "mppi": config_to_dict(cfg),
+            "inputs": dict(zip(("state", "observation", "goal_xy", "keys"), _layout(step_inputs))),
+            "observation": {name: ["B", *shape] for name, shape in model.inputs.items()},
+            "outputs": {"state": state, "command": command, "info": info},
+            "mppi": config_to_dict(cfg),
             "initial_mean": np.asarray(mppi.initial_mean(cfg)).tolist(),
         },
         "predict": {"inputs": {name: ["N", *shape] for name, shape in trained.input_shapes.items()},
@@ -141,24 +143,22 @@ def check_export(trained, out: pathlib.Path) -> dict:
     the largest command and prediction differences, and the median latency of one planner call for one
     robot, ms."""
     loaded = exported.load_exported(out)
-    cfg = config_from_dict(mppi.MPPIConfig, loaded.meta["planner"]["mppi"])
-    jitted = jax.jit(planner_step_function(make_planner(trained, cfg)))
-    fields = loaded.meta["planner"]["observation"]
-    observation = sample_inputs({name: shape[1:] for name, shape in fields.items()}, 3)
+    jitted = make_planner(trained, config_from_dict(mppi.MPPIConfig, loaded.meta["planner"]["mppi"]))
+    observation = sample_inputs(loaded.inputs, 3)
     goal = np.array([[4.0, 0.0], [2.0, 1.0], [-1.0, 3.0]], np.float32)
-    key_data = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(0), 3)))
-    mean = loaded.init(3)
-    ours, reference = loaded.step(mean, observation, goal, key_data), jitted(mean, observation, goal, key_data)
+    key = jax.random.key(0)
+    commands = [planner(planner.init(batch=3), observation, goal, key)[1] for planner in (loaded, jitted)]
     windows = sample_inputs(trained.input_shapes, 8)
     pose, prob = loaded.predict(windows)
     want_pose, want_prob = trained.predict(windows)
-    one = ({k: v[:1] for k, v in observation.items()}, goal[:1], key_data[:1])
+    one = ({name: value[0] for name, value in observation.items()}, goal[0], key)
+    latency = {name: _median_ms(functools.partial(planner, planner.init(), *one))
+               for name, planner in (("exported_step_ms", loaded), ("jitted_step_ms", jitted))}
     return {
-        "command_max_abs_diff": float(np.abs(np.asarray(ours[1]) - np.asarray(reference[1])).max()),
+        "command_max_abs_diff": float(np.abs(np.asarray(commands[0]) - np.asarray(commands[1])).max()),
         "predict_max_abs_diff": float(max(np.abs(np.asarray(pose) - want_pose).max(),
                                           np.abs(np.asarray(prob) - want_prob).max())),
-        "exported_step_ms": _median_ms(lambda: loaded.step(mean[:1], *one)),
-        "jitted_step_ms": _median_ms(lambda: jitted(mean[:1], *one)),
+        **latency,
     }
 
 
@@ -169,7 +169,8 @@ def export_main(args: ExportArgs) -> dict:
         if value is not None and value < 1:
             raise ValueError(f"--{name} must be a positive integer, got {value}")
     trained = load_model(args.run)  # loaded once for the export and its check
-    meta = export_run(args.run, args.out, args.population, args.iterations, tuple(args.platforms), trained)
+    cfg = benchmark_config(trained, args.population, args.iterations)
+    meta = export_run(args.run, args.out, cfg, tuple(args.platforms), trained)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB): the {meta['family']} planner of {args.run} "
           f"for {', '.join(meta['platforms'])}, population {meta['planner']['mppi']['population']}")
     if not args.check:

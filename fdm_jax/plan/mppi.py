@@ -23,9 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from fdm_jax.exported import PlanInfo, PlannerState
 from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.plan.model import PlanningModel
-from fdm_jax.plan.rewards import RewardConfig, Rewards, candidate_rewards, highest_risk, risk_cost
+from fdm_jax.plan.rewards import RewardConfig, candidate_rewards, highest_risk, risk_cost
 
 EXECUTE_CHOICES = ("best", "mean")
 UNSAFE_PLAN_CHOICES = ("execute", "stop", "least_risky")
@@ -111,31 +112,6 @@ class MPPIConfig:
         if platform == "wheeled":
             overrides = {"command_low": (-0.1, 0.0, -0.66), "command_high": (1.0, 0.0, 0.66), **overrides}
         return cls(**overrides)
-
-
-@struct.dataclass
-class PlannerState:
-    """What one robot's planner carries between calls: mean [T, 3] command sequence (the warm start)."""
-
-    mean: jnp.ndarray
-
-
-@struct.dataclass
-class PlanInfo:
-    """The last iteration's population, for plotting and diagnostics (K candidates, T steps).
-
-    commands [K, T, 3]; pose [K, T, 4] predicted (x, y, sin, cos), robot frame at t0; failure_prob [K, T];
-    rewards: Rewards with [K] fields; weights [K] (sum to 1); plan [T, 3] the executed sequence; valid []
-    false if the observation or goal held NaN or inf (the command is then the stop command).
-    """
-
-    commands: jnp.ndarray
-    pose: jnp.ndarray
-    failure_prob: jnp.ndarray
-    rewards: Rewards
-    weights: jnp.ndarray
-    plan: jnp.ndarray
-    valid: jnp.ndarray
 
 
 @struct.dataclass

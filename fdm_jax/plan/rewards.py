@@ -15,7 +15,8 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-from flax import struct
+
+from fdm_jax.exported import Rewards
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,16 +65,6 @@ class RewardConfig:
             raise ValueError(f"RewardConfig.neighbours = {self.neighbours}: must be 0 (off) or more")
         if self.risk_steps is not None and self.risk_steps < 1:
             raise ValueError(f"RewardConfig.risk_steps = {self.risk_steps}: at least 1 step, or None for all")
-
-
-@struct.dataclass
-class Rewards:
-    """Per-candidate terms [K] (costs are >= 0) and their total, reward = -(sum of the costs)."""
-
-    reward: jnp.ndarray
-    pose_cost: jnp.ndarray
-    risk_cost: jnp.ndarray
-    neighbour_cost: jnp.ndarray
 
 
 def pose_cost(terminal_xy: jnp.ndarray, goal_xy: jnp.ndarray, cfg: RewardConfig) -> jnp.ndarray:
