@@ -22,6 +22,7 @@ TINY = C.ScaleConfig(
     kim_2d_envs=4, kim_2d_seconds=9.0, epochs=1, batch_size=16, lr_factors=(1.0, 0.3), ablations=False,
     floor_envs=2, floor_starts_s=(6.0,), floor_pushes_mps=(1e-3,),
     navigation=C.NavigationConfig(episodes=1, timeout_s=2.0, kim_2d_timeout_s=4.0),
+    curve=C.CurveConfig(windows=(10, 20), envs=8, seconds=9.0, epochs=1, batch_size=8),
     nav_planners=("fdm", "heuristic"))
 REPORTING_STAGES = ("collect test_", "score ")
 
@@ -69,6 +70,7 @@ def test_every_stage_runs_and_the_page_is_its_json(tiny_run):
         assert "fdm_tuned_vs_heuristic_tuned" in results["navigation"][world]["paired"]
     assert results["seeds"]["test sets"] == list(TINY.protocol.test)
     assert "| test sets | 90200, 90201, 90202, 90203 |" in text
+    assert "## Learning curve" in text and f"| {results['curve']['points']['20']['model']['train_windows']:,} |" in text
     assert results["commits"] == ["abc1234"] and not results["dirty"]
     assert not re.search(r"session|this machine", text, re.IGNORECASE)
 
@@ -83,6 +85,13 @@ def test_the_model_cards_name_what_each_checkpoint_trained_on(tiny_run):
         assert cards[family]["run"] == min(losses, key=losses.get)
         assert cards[family]["steps"] == cards[family]["train_windows"] // cards[family]["batch_size"]
     assert cards["pretrained"]["train_windows"] == 96_424
+    points = results["curve"]["points"]
+    assert list(points) == ["10", "20"]
+    for windows, point in points.items():  # one rule: the same epochs and batch for every point
+        model = point["model"]
+        assert model["train_windows"] >= int(windows) and model["steps"] == model["train_windows"] // 8
+        assert set(point["worlds"]) == set(C.TEST_WORLDS) and len(point["history"]) == 1
+    assert (out / "curve_losses.png").exists()
 
 
 def test_reporting_sets_are_opened_only_by_the_scoring_stages(tiny_run):

@@ -8,6 +8,7 @@ chosen on one set is reported on it:
   (learning rate, best checkpoint, failure threshold);
 - kim_2d: the 2D world's training collection of the planning Kim et al. (the paper trains that baseline on
   the 2D world alone);
+- curve: the random-command collection the learning curve's subsets are drawn from;
 - tuning tiles: navigation tile sets on which every planner's settings are chosen;
 - reporting: the test sets (one per test world), the predictability floor's worlds and the reporting tile
   sets, each scored once per method in the final stage.
@@ -38,6 +39,7 @@ class Protocol:
     training: tuple[int, ...]
     validation: int
     kim_2d: int
+    curve: int
     test: tuple[int, ...]  # one per TEST_WORLDS
     floor: tuple[int, ...]  # one per TEST_WORLDS
     tuning_tiles: tuple[int, ...]
@@ -65,16 +67,18 @@ class Protocol:
     def seeds(self) -> dict[str, tuple[int, ...]]:
         """role -> its seeds, training and tuning roles first, reporting ones last."""
         return {"training": self.training, "validation": (self.validation,), "kim_2d": (self.kim_2d,),
+                "curve": (self.curve,),
                 "tuning tiles": self.tuning_tiles, "test sets": self.test, "floor": self.floor,
                 "reporting tiles": self.reporting_tiles}
 
 
 def protocol_at(base: int, rounds: int, tuning_sets: int, reporting_sets: int) -> Protocol:
-    """The protocol laid out from `base`: training base, base + 1, ... (one per round), validation base + 100,
-    the 2D world base + 150, test sets base + 200 + i, floor worlds base + 300 + i, tuning tile sets base +
+    """The protocol laid out from `base`: training base, base + 1, ... (one per round), the learning curve's
+    collection base + 50, validation base + 100, the 2D world base + 150, test sets base + 200 + i, floor worlds base + 300 + i, tuning tile sets base +
     400 + k, reporting tile sets base + 500 + k."""
     n = len(TEST_WORLDS)
     return Protocol(training=tuple(base + r for r in range(max(rounds, 1))), validation=base + 100, kim_2d=base + 150,
+                    curve=base + 50,
                     test=tuple(base + 200 + i for i in range(n)), floor=tuple(base + 300 + i for i in range(n)),
                     tuning_tiles=tuple(base + 400 + k for k in range(tuning_sets)),
                     reporting_tiles=tuple(base + 500 + k for k in range(reporting_sets)))
@@ -136,6 +140,25 @@ class NavigationConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class CurveConfig:
+    """The learning curve: ours trained on growing subsets (whole envs) of one random-command collection of
+    envs x seconds, each point by the same rule (the same epochs and batch size, ours' selected learning
+    rate, the best checkpoint on the validation set), scored on the reporting test sets. windows: the
+    subsets' sizes (empty: no curve)."""
+
+    windows: tuple[int, ...] = ()
+    envs: int = 0
+    seconds: float = 20.0
+    epochs: int = 8
+    batch_size: int = 2048
+
+    def __post_init__(self):
+        if list(self.windows) != sorted(set(self.windows)) or (self.windows and (self.windows[0] < 1 or self.envs < 1)):
+            raise ValueError(f"CurveConfig: windows {self.windows} must rise and be positive, with envs >= 1 "
+                             f"(got {self.envs})")
+
+
+@dataclasses.dataclass(frozen=True)
 class ScaleConfig:
     """Sizes of every stage at one scale, with its protocol.
 
@@ -165,6 +188,7 @@ class ScaleConfig:
     floor_starts_s: tuple[float, ...] = (6.0, 11.0, 16.0)
     floor_pushes_mps: tuple[float, ...] = (1e-3, 1e-2)
     navigation: NavigationConfig = NavigationConfig()
+    curve: CurveConfig = CurveConfig()
     nav_planners: tuple[str, ...] = ("fdm", "pretrained", "heuristic")
     """Navigation planners: fdm (ours, trained here), pretrained (the committed model), kim (Kim et al. of the
     comparison), kim_2d (Kim et al. trained on the 2D world, as the paper plans with it), heuristic, oracle
@@ -201,13 +225,15 @@ SCALES = {
         name="medium", protocol=protocol_at(20_000, rounds=4, tuning_sets=1, reporting_sets=2),
         train_envs=2_500, train_seconds=20.0, val_envs=256, val_seconds=20.0, test_envs=256, test_seconds=20.0,
         kim_2d_envs=1_000, kim_2d_seconds=20.0, epochs=8, batch_size=2048, rounds=4, lr_factors=(1.0, 0.3, 0.1),
-        floor_envs=128, navigation=NavigationConfig(episodes=32, grid=WIDE_GRID), nav_planners=NAV_PLANNERS),
+        floor_envs=128, navigation=NavigationConfig(episodes=32, grid=WIDE_GRID), nav_planners=NAV_PLANNERS,
+        curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000), envs=37_500)),
     # docs/reference.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; about 50k test windows per world.
     "paper": ScaleConfig(
         name="paper", protocol=protocol_at(30_000, rounds=15, tuning_sets=2, reporting_sets=4),
         train_envs=10_000, train_seconds=20.0, val_envs=1_000, val_seconds=20.0, test_envs=6_000, test_seconds=20.0,
         kim_2d_envs=10_000, kim_2d_seconds=20.0, epochs=8, batch_size=2048, rounds=15, lr_factors=(1.0, 0.3, 0.1),
-        floor_envs=256, navigation=NavigationConfig(episodes=80, grid=WIDE_GRID), nav_planners=NAV_PLANNERS),
+        floor_envs=256, navigation=NavigationConfig(episodes=80, grid=WIDE_GRID), nav_planners=NAV_PLANNERS,
+        curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000, 1_000_000, 1_200_000), envs=150_000)),
 }
 
 

@@ -16,7 +16,7 @@ from fdm_jax.eval.plots import METHOD_LABELS
 WORLDS = ("plane", "2d", "2d3d", "3d")
 NAV_WORLDS = ("nav2d", "nav3d")
 # results.json is written with sorted keys: the page lays things out in these orders instead.
-ROLES = ("training", "validation", "kim_2d", "tuning tiles", "test sets", "floor", "reporting tiles")
+ROLES = ("training", "validation", "kim_2d", "curve", "tuning tiles", "test sets", "floor", "reporting tiles")
 PLANNER_LABELS = {"fdm": "Ours", "pretrained": "Ours (pretrained)", "kim": "Kim et al. (3D-trained)",
                   "kim_2d": "Kim et al. (2D-trained, paper)", "heuristic": "Heuristic", "oracle": "Oracle"}
 PAPER_PLANNER = {"fdm": "fdm", "kim_2d": "kim", "heuristic": "heuristic"}
@@ -104,6 +104,8 @@ def setup_section(results: dict) -> list[str]:
                          + (f" per round, {s['rounds']} rounds" if s["rounds"] else ""),
              "validation": f"{s['val_envs']} envs x {s['val_seconds']:g} s (training world)",
              "kim_2d": f"{s['kim_2d_envs']} envs x {s['kim_2d_seconds']:g} s (2D world)",
+             "curve": (f"{s['curve']['envs']} envs x {s['curve']['seconds']:g} s (training world)"
+                       if s["curve"]["windows"] else "unused at this scale"),
              "tuning tiles": f"{s['navigation']['episodes']} episodes per set",
              "test sets": f"{s['test_envs']} envs x {s['test_seconds']:g} s per world ({', '.join(WORLDS)})",
              "floor": f"{s['floor_envs']} envs per world, windows from {', '.join(f'{t:g}' for t in s['floor_starts_s'])} s",
@@ -165,6 +167,31 @@ def prediction_section(results: dict) -> list[str]:
                          f"{difference(d['relative_difference'], d['relative_difference_ci95'], 1, 100)} | "
                          f"{difference(d['not_failing']['error_difference_m'], d['not_failing']['error_difference_ci95'])} | "
                          f"{difference(d['f1_difference'], d['f1_difference_ci95'])} |")
+    return lines
+
+
+def curve_section(results: dict) -> list[str]:
+    curve = results.get("curve") or {}
+    if not curve.get("points"):
+        return ["No learning curve at this scale."]
+    worlds = [w for w in WORLDS if w in results["prediction"]["worlds"]]
+    floor = next(iter(results["floor"].values()), {})
+    lines = [f"Ours trained on growing subsets (whole envs) of one random-command collection, each point for "
+             f"{curve['epochs']} epochs at batch {curve['batch_size']} and ours' selected learning rate, its best "
+             "validation checkpoint scored on the test sets: final error (m) [95 %], with the non-failing "
+             "windows' error in parentheses.", "",
+             "| Training windows | Optimiser steps | " + " | ".join(worlds) + " |", "|---|---|" + "---|" * len(worlds)]
+    for windows in sorted(curve["points"], key=int):
+        point = curve["points"][windows]
+        cells = [f"{_num(point['worlds'][w]['final_error_mean'])}{_interval(point['worlds'][w]['final_error_mean_ci95'])}"
+                 f" ({_num(point['worlds'][w]['not_failing_mean'])})" for w in worlds]
+        lines.append(f"| {point['model']['train_windows']:,} | {point['model']['steps']:,} | " + " | ".join(cells) + " |")
+    const_vel = [_num(results["prediction"]["worlds"][w]["const_vel"]["final_error_mean"]) for w in worlds]
+    lines.append("| constant velocity | - | " + " | ".join(const_vel) + " |")
+    if floor:
+        lines.append("| floor (non-failing windows) | - | "
+                     + " | ".join(_num(floor[w]["twin_distance_mean_m"], 3) for w in worlds) + " |")
+    lines += ["", "![training and validation losses of the curve's points](curve_losses.png)"]
     return lines
 
 
@@ -301,6 +328,10 @@ def render(results: dict) -> str:
         "## Prediction",
         "",
         *prediction_section(results),
+        "",
+        "## Learning curve",
+        "",
+        *curve_section(results),
         "",
         "## Predictability floor",
         "",

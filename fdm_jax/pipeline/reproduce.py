@@ -5,20 +5,22 @@ Stages, each skipped when its output is complete (OUT/stages.json records the co
    where Kim et al. plans, its 2D-world training set;
 2. train ours and Kim et al. once per learning-rate factor of the scale (the same sweep for both) on the
    same data and keep each one's run with the lowest validation loss; the input ablations at ours' rate;
-   Kim et al. for planning on the 2D world at Kim et al.'s rate;
+   Kim et al. for planning on the 2D world at Kim et al.'s rate; the learning curve's points (ours on
+   growing subsets of one collection, each by the same rule);
 3. fit every run's failure threshold on the validation set;
 4. tune every planner's settings on the tuning tile sets (the same grid for each);
 5. score, once per method, on the reporting sets, which nothing before this stage opens: the test sets
-   (prediction, with paired differences), the predictability floor and the reporting tile sets
+   (prediction, with paired differences, and the learning curve), the predictability floor and the
+   reporting tile sets
    (navigation with the paper's settings and with the tuned ones);
 6. write OUT/results.json and the page OUT/README.md generated from it (`fdm_jax.pipeline.page`).
 
 OUT/
-  stages.json, results.json, README.md
-  data/{train | rounds in runs/fdm_rounds, validation, kim_2d_train}
-  runs/{fdm_lr*, kim_lr*, no_*, kim_2d}, runs/selection.json
+  stages.json, results.json, README.md, curve_losses.png
+  data/{train | rounds in runs/fdm_rounds, validation, kim_2d_train, curve}
+  runs/{fdm_lr*, kim_lr*, no_*, kim_2d, curve_N}, runs/selection.json
   navigation/tuning/seed_S/, navigation/tuning/chosen.json
-  reporting/{OPENED, test_W, report/, floor.json, navigation/seed_S/}
+  reporting/{OPENED, test_W, report/, curve/, curve.json, floor.json, navigation/seed_S/}
 """
 
 from __future__ import annotations
@@ -32,9 +34,11 @@ from fdm_jax.data.collect import CollectArgs, collect_main
 from fdm_jax.eval.floor import FloorConfig, floor_metrics, twin_windows
 from fdm_jax.eval.report import EvalArgs, eval_main, load_run
 from fdm_jax.eval.threshold import NoFailingWindowsError, ThresholdArgs, threshold_main
-from fdm_jax.io import write_bytes_atomic, write_json_atomic
+from fdm_jax.eval.plots import training_curves_figure
+from fdm_jax.io import png_bytes, write_bytes_atomic, write_json_atomic
 from fdm_jax.models.const_vel import ConstantVelocityModel
-from fdm_jax.models.runs import THRESHOLD_FILE, checkpoint_provenance, load_model, read_failure_threshold
+from fdm_jax.models.runs import (THRESHOLD_FILE, checkpoint_provenance, load_model, read_failure_threshold,
+                                 read_history)
 from fdm_jax.pipeline import page
 from fdm_jax.pipeline.config import (ABLATIONS, NAV_WORLDS, PAPER_SETTINGS, PATH_TERM_2HZ, PRETRAINED_RUN,
                                      TEST_WORLDS, PlannerSettings, ScaleConfig, scale_config)
@@ -47,6 +51,7 @@ from fdm_jax.train.cli import TrainArgs, train_main
 from fdm_jax.train.families import get_training_family
 
 SUMMARY = "metrics.json"  # a finished run's summary (train_main)
+CURVE_FIGURE = "curve_losses.png"  # beside the page
 # Each navigation planner: the benchmark planner it runs as and whether a learned model drives it.
 PLANNER_KIND = {"fdm": "fdm", "pretrained": "fdm", "kim": "kim", "kim_2d": "kim", "heuristic": "heuristic",
                 "oracle": "oracle"}
@@ -173,6 +178,25 @@ def train_models(cfg: ScaleConfig, layout: Layout, stages: Stages, training: tup
     return runs
 
 
+def train_curve(cfg: ScaleConfig, layout: Layout, stages: Stages, validation: pathlib.Path, lr: float,
+                backend: str, progress: bool) -> dict[int, pathlib.Path]:
+    """The learning curve's runs: windows -> ours trained on about that many windows (whole envs) of one
+    random-command collection, every point for `cfg.curve.epochs` at `cfg.curve.batch_size` and rate `lr`."""
+    if not cfg.curve.windows:
+        return {}
+    data = _collect(cfg, stages, "train", layout.data / "curve", cfg.curve.envs, cfg.curve.seconds,
+                    cfg.protocol.curve, backend, progress)
+    runs = {}
+    for windows in cfg.curve.windows:
+        out = layout.runs / f"curve_{windows}"
+        stages.run(f"train {out.name}", (out / SUMMARY).exists(), lambda out=out, windows=windows: train_main(
+            TrainArgs(out=out, data=(data,), val=(validation,), model="fdm", preset=_preset(cfg),
+                      epochs=cfg.curve.epochs, batch_size=cfg.curve.batch_size, lr=lr, max_windows=windows, seed=0,
+                      resume=out.exists(), progress=progress)))
+        runs[windows] = out
+    return runs
+
+
 def planner_runs(cfg: ScaleConfig, runs: dict[str, pathlib.Path]) -> dict[str, pathlib.Path | None]:
     """Navigation planner -> its model's run (None for the heuristic and the oracle)."""
     with_model = {**runs, **({"pretrained": PRETRAINED_RUN} if cfg.pretrained else {})}
@@ -244,12 +268,17 @@ def _settings(name: str) -> PlannerSettings:
     return PlannerSettings(float(weight[1:]), int(replan[1:]), threshold)
 
 
+def collect_test_sets(cfg: ScaleConfig, layout: Layout, stages: Stages, backend: str,
+                      progress: bool) -> tuple[pathlib.Path, ...]:
+    """The reporting test sets, one per test world (REPORTING/test_W)."""
+    return tuple(_collect(cfg, stages, world, layout.reporting / f"test_{world}", cfg.test_envs, cfg.test_seconds,
+                          seed, backend, progress) for world, seed in zip(TEST_WORLDS, cfg.protocol.test))
+
+
 def score_prediction(cfg: ScaleConfig, layout: Layout, stages: Stages, runs: dict[str, pathlib.Path],
-                     backend: str, progress: bool) -> dict:
-    """Collects the test sets and evaluates every method and constant velocity on them (with paired
-    differences); REPORTING/report/metrics.json."""
-    tests = tuple(_collect(cfg, stages, world, layout.reporting / f"test_{world}", cfg.test_envs, cfg.test_seconds,
-                           seed, backend, progress) for world, seed in zip(TEST_WORLDS, cfg.protocol.test))
+                     tests: tuple[pathlib.Path, ...]) -> dict:
+    """Evaluates every method and constant velocity on the test sets (with paired differences);
+    REPORTING/report/metrics.json."""
     report = layout.reporting / "report"
     predicted = [run for method, run in runs.items() if method != "kim_2d"]
     with_pretrained = predicted + ([PRETRAINED_RUN] if cfg.pretrained else [])
@@ -262,6 +291,34 @@ def score_prediction(cfg: ScaleConfig, layout: Layout, stages: Stages, runs: dic
         scale={"name": cfg.name, "training_windows": checkpoint_provenance(runs["fdm"])["train_windows"],
                "commit": ", ".join(stages.commits() or [stages.commit])}))
     return json.loads((report / "metrics.json").read_text())
+
+
+def score_curve(cfg: ScaleConfig, layout: Layout, stages: Stages, runs: dict[int, pathlib.Path],
+                tests: tuple[pathlib.Path, ...]) -> dict:
+    """Each curve point scored on the test sets: {"points": {windows: {"model": provenance, "worlds": {W: final
+    error, its interval, non-failing error, F1}, "history": per-epoch losses}}}; REPORTING/curve.json."""
+    path = layout.reporting / "curve.json"
+
+    def curve():
+        points = {}
+        for windows, run in runs.items():
+            report = layout.reporting / "curve" / run.name
+            metrics = eval_main(EvalArgs(run=(run,), test=tests, out=report, const_vel=False))
+            points[str(windows)] = {
+                "model": checkpoint_provenance(run),
+                "worlds": {w: {"final_error_mean": m["fdm"]["final_error_mean"],
+                               "final_error_mean_ci95": m["fdm"]["final_error_mean_ci95"],
+                               "not_failing_mean": m["fdm"]["split"]["not_failing"]["mean"],
+                               "f1": m["fdm"]["f1"], "f1_ci95": m["fdm"]["f1_ci95"]}
+                           for w, m in metrics["worlds"].items()},
+                "history": [{k: line.get(k) for k in ("epoch", "step", "train_loss", "val_loss")}
+                            for line in read_history(run)]}
+        histories = {f"{int(w):,} windows": read_history(runs[int(w)]) for w in points}
+        write_bytes_atomic(layout.out / CURVE_FIGURE, png_bytes(training_curves_figure(histories)))
+        write_json_atomic(path, {"epochs": cfg.curve.epochs, "batch_size": cfg.curve.batch_size, "points": points})
+
+    stages.run("score curve", path.exists() or not runs, curve)
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def score_floor(cfg: ScaleConfig, layout: Layout, stages: Stages, runs: dict[str, pathlib.Path]) -> dict:
@@ -359,19 +416,23 @@ def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_
                           cfg.protocol.validation, backend, progress)
     training = training_data(cfg, layout, stages, validation, backend, progress)
     runs = train_models(cfg, layout, stages, training, validation, backend, progress)
+    fdm_lr = json.loads((runs["fdm"] / "run.json").read_text())["train_config"]["optim"]["learning_rate"]
+    curve_runs = train_curve(cfg, layout, stages, validation, fdm_lr, backend, progress)
     models = planner_runs(cfg, runs)
     tuned = tune_planners(cfg, layout, stages, models, backend)
     stages.sealed = None
     layout.reporting.mkdir(parents=True, exist_ok=True)
     layout.opened.touch()
-    prediction = score_prediction(cfg, layout, stages, runs, backend, progress)
+    tests = collect_test_sets(cfg, layout, stages, backend, progress)
+    prediction = score_prediction(cfg, layout, stages, runs, tests)
+    curve = score_curve(cfg, layout, stages, curve_runs, tests)
     floor = score_floor(cfg, layout, stages, runs)
     navigation = score_navigation(cfg, layout, stages, models, tuned, backend)
     results = {
         "scale": dataclasses.asdict(cfg), "seeds": {k: list(v) for k, v in cfg.protocol.seeds().items()},
         "commits": stages.commits(), "dirty": stages.dirty(), "stages": stages.log,
         "models": model_cards(cfg, runs, json.loads((layout.runs / "selection.json").read_text())),
-        "prediction": prediction, "floor": floor, "tuning": tuned, "navigation": navigation,
+        "prediction": prediction, "curve": curve, "floor": floor, "tuning": tuned, "navigation": navigation,
     }
     write_json_atomic(layout.out / "results.json", results)
     results = json.loads((layout.out / "results.json").read_text())  # the page is rendered from the file as read
@@ -380,13 +441,15 @@ def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_
 
 
 def publish(out: pathlib.Path, target: pathlib.Path) -> None:
-    """Copies a finished scale's README.md and results.json into `target` (e.g. results/demo), each by rename."""
+    """Copies a finished scale's page, results.json and the figure beside them into `target` (e.g.
+    results/demo), each by rename."""
     out = pathlib.Path(out)
     if not (out / "results.json").exists():
         raise FileNotFoundError(f"{out / 'results.json'} does not exist: run `reproduce --out {out}` to the end first")
     target.mkdir(parents=True, exist_ok=True)
-    for name in ("results.json", "README.md"):
-        write_bytes_atomic(target / name, (out / name).read_bytes())
+    for name in ("results.json", "README.md", CURVE_FIGURE):
+        if (out / name).exists():
+            write_bytes_atomic(target / name, (out / name).read_bytes())
 
 
 @dataclasses.dataclass(frozen=True)
