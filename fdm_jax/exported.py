@@ -15,8 +15,9 @@ same eagerly, under jit and from a file: nothing raises where a traced call coul
 units as in `fdm_jax.plan`: goal and poses in the robot's base frame at t0.
 
 The exported file is a zip archive of
-    export.json     the sidecar: input and output names, shapes and dtypes, platforms, the MPPI config,
-                    the run it came from, the jax version that wrote it
+    export.json     the sidecar: input and output names, shapes and dtypes, platforms, the MPPI config
+                    and its planning settings (planner.settings, replan_hz: the rate to call the planner
+                    at), the run it came from, the jax version that wrote it
     planner.jax     the planner step, serialized `jax.export` (StableHLO), for a batch of B robots:
                     (PlannerState [B], observation {field: [B, ...]}, goal_xy [B, 2], keys [B])
                       -> (PlannerState [B], command [B, 3], PlanInfo [B, ...])

@@ -1,6 +1,9 @@
 """`python -m fdm_jax export`: the exported planner and model give the jitted ones' outputs, for any batch
-size, and run in a process that cannot import flax or any of fdm_jax but the loader."""
+size, and run in a process that cannot import flax or any of fdm_jax but the loader; export.json records
+the planning settings it was given."""
 
+import json
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -12,7 +15,10 @@ import pytest
 import fdm_jax
 from fdm_jax.__main__ import main
 from fdm_jax.exported import SIDECAR, load_exported
+from fdm_jax.models.runs import THRESHOLD_FILE, best_checkpoint_epoch, config_from_dict, load_model
+from fdm_jax.plan import MPPIConfig, make_planner
 from fdm_jax.plan import export as E
+from fdm_jax.plan.planners import learned_mppi_config, planning_config
 
 # Only the loader may load: flax and every other fdm_jax package are refused in the subprocess.
 BLOCK = """
@@ -31,6 +37,65 @@ def exported(small_fdm_run, tmp_path_factory):
     root = tmp_path_factory.mktemp("export")
     result = E.export_main(E.ExportArgs(run=small_fdm_run, out=root / "planner.fdmx", population=16, iterations=1))
     return root, result
+
+
+# Settings other than every default; least_risky, because a one-epoch model rates every candidate risky
+# and the planner would stop otherwise, so that equal commands say something.
+SETTINGS = dict(path_weight=0.5, risk_threshold=0.3, unsafe_plan="least_risky", population=16, iterations=1,
+                replan_ticks=10)
+
+
+@pytest.fixture(scope="module")
+def with_settings(small_fdm_run, tmp_path_factory):
+    """The export of the one-epoch run with SETTINGS, for the CPU alone: (file, its export.json)."""
+    out = tmp_path_factory.mktemp("settings") / "planner.fdmx"
+    E.export_main(E.ExportArgs(run=small_fdm_run, out=out, platforms=("cpu",), check=False, **SETTINGS))
+    with zipfile.ZipFile(out) as archive:
+        return out, json.loads(archive.read(SIDECAR))
+
+
+def test_export_json_holds_the_settings_given(with_settings):
+    _, meta = with_settings
+    assert meta["planner"]["settings"] == {**SETTINGS, "risk_threshold_from": "--risk-threshold", "replan_hz": 5.0}
+    mppi = meta["planner"]["mppi"]
+    assert (mppi["population"], mppi["iterations"], mppi["unsafe_plan"]) == (16, 1, "least_risky")
+    assert (mppi["rewards"]["path_weight"], mppi["rewards"]["risk_threshold"]) == (0.5, 0.3)
+
+
+def test_the_defaults_are_the_benchmarks_recommended_row(exported, small_fdm_run, tmp_path):
+    """Per-step goal term 1, 2 Hz, the run's fitted threshold where it has one, else 0.5."""
+    settings = exported[1]["planner"]["settings"]
+    assert (settings["path_weight"], settings["replan_ticks"], settings["replan_hz"]) == (1.0, 25, 2.0)
+    assert (settings["risk_threshold"], settings["risk_threshold_from"]) == (0.5, "the paper's")
+    fitted = tmp_path / "run"
+    shutil.copytree(small_fdm_run, fitted)
+    fit = {"threshold": 0.2, "checkpoint_epoch": best_checkpoint_epoch(fitted)}
+    (fitted / THRESHOLD_FILE).write_text(json.dumps(fit))
+    trained = load_model(fitted)
+    cfg, settings = E.export_config(E.ExportArgs(run=fitted, out=tmp_path / "x.fdmx"), trained)
+    assert cfg.rewards.risk_threshold == settings["risk_threshold"] == 0.2
+    assert settings["risk_threshold_from"] == f"the run's {THRESHOLD_FILE}"
+    paper, _ = E.export_config(E.ExportArgs(run=fitted, out=tmp_path / "x.fdmx", fitted_threshold=False), trained)
+    assert paper.rewards.risk_threshold == 0.5
+
+
+def test_an_export_with_settings_plans_as_make_planner_with_their_config(with_settings, small_fdm_run):
+    out, meta = with_settings
+    trained = load_model(small_fdm_run)
+    settings = {name: SETTINGS[name] for name in ("population", "iterations", "unsafe_plan", "path_weight",
+                                                  "risk_threshold")}
+    cfg = planning_config(learned_mppi_config("fdm", trained.platform), **settings)
+    assert config_from_dict(MPPIConfig, meta["planner"]["mppi"]) == cfg
+    planners = (load_exported(out), make_planner(trained, cfg))
+    observation = E.sample_inputs(planners[0].inputs, 3, seed=5)
+    goals = np.array([[3.0, 0.0], [1.0, 2.0], [-2.0, 1.0]], np.float32)
+    states = [planner.init(batch=3) for planner in planners]
+    for key in jax.random.split(jax.random.key(2), 3):  # warm-started calls
+        results = [planner(state, observation, goals, key) for planner, state in zip(planners, states)]
+        for leaf, want in zip(*(jax.tree_util.tree_leaves(result) for result in results)):
+            np.testing.assert_array_equal(np.asarray(leaf), np.asarray(want))
+        states = [state for state, _, _ in results]
+        assert np.abs(np.asarray(results[1][1])).max() > 0.01  # it moves
 
 
 def test_exported_planner_and_model_match_the_jitted_ones(exported):

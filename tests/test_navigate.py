@@ -130,6 +130,15 @@ def test_online_observation_equals_the_training_window(sim, around_the_wall):
         np.testing.assert_allclose(online[name], sensed[name][0], atol=1e-4, err_msg=name)
 
 
+def test_a_standing_observation_is_what_the_loop_plans_from_first(sim, around_the_wall):
+    _, run = around_the_wall
+    first = jax.jit(observe.observation_from_history)(L.history_at(run.records, 1, 0), sim.grid)
+    standing = observe.standing_observation(sim, START[1], 0.0)
+    assert set(standing) == set(first)
+    for name in first:
+        np.testing.assert_allclose(standing[name], first[name], atol=1e-5, err_msg=name)
+
+
 def test_history_buffer_starts_standing_and_shifts():
     record = jax.tree.map(jnp.asarray, dict(a=np.array([1.0, 2.0])))
     buffer = observe.init_history(record)

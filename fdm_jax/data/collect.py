@@ -72,17 +72,18 @@ class CollectArgs:
     out: pathlib.Path
     """Collection directory; refused if it exists, unless --overwrite or --resume."""
     envs: int | None = None
-    """Envs in all (default: from --preset)."""
+    """Envs in all, at least 1 (default: from --preset)."""
     seconds: float | None = None
-    """Simulated seconds per env (default: from --preset)."""
+    """Simulated seconds per env, at least 5.5: one window, a 0.5 s history and 5 s ahead (default: from
+    --preset)."""
     backend: Literal[BACKEND_NAMES] = "auto"
     """Physics backend; auto: mjx on an accelerator, mujoco on a CPU."""
     seed: int = 0
     """Seeds the world, spawns, commands and window selection."""
     batch_envs: int | None = None
-    """Envs simulated (and held in memory) at once (default: from --preset)."""
+    """Envs simulated (and held in memory) at once, at least 1 (default: from --preset)."""
     windows_per_env_s: float = windows_lib.WindowConfig.windows_per_env_s
-    """Random windows drawn per simulated env-second (pre-failure windows come on top)."""
+    """Random windows drawn per simulated env-second, >= 0 (pre-failure windows come on top)."""
     preset: Literal["demo", "paper"] = "demo"
     """Sizes for the fields left out: demo (minutes on a 2-core CPU) or paper (10k envs)."""
     overwrite: bool = False
@@ -90,15 +91,16 @@ class CollectArgs:
     resume: bool = False
     """Continue the interrupted collection at --out (same arguments)."""
     planner_share: float = 0.0
-    """Share of envs driven by the MPPI planner towards random goals instead of random commands."""
+    """Share of envs (0 to 1) driven by the MPPI planner towards random goals instead of random commands."""
     planner_run: pathlib.Path | None = None
     """Training run whose model the planner uses (needed when --planner-share > 0)."""
     planner_population: int = 128
-    """Candidates per planning call of planner-driven envs, one MPPI iteration (the benchmark plans with 512
-    x 2: data needs plausible plans towards goals, at a quarter of the cost or less)."""
+    """Candidates per planning call of planner-driven envs, one MPPI iteration; at least 4, more than the
+    reward's 3 risk neighbours (the benchmark plans with 512 x 2: data needs plausible plans towards goals,
+    at a quarter of the cost or less)."""
     planner_explore: float = 0.0
-    """Probability that a planner-driven env executes a random candidate of its planning call instead of
-    the plan (`MPPIConfig.explore`): the candidates its model rates risky get labelled too."""
+    """Probability (0 to 1) that a planner-driven env executes a random candidate of its planning call
+    instead of the plan (`MPPIConfig.explore`): the candidates its model rates risky get labelled too."""
     respawn: bool = True
     """Restart an env that failed or left the world at a new spawn point (a new episode in its slot);
     --no-respawn keeps it frozen to the end of its batch."""

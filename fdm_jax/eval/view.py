@@ -62,9 +62,9 @@ class ViewArgs:
     run: pathlib.Path | None = None
     """Training run of the fdm or kim planner."""
     episodes: int = 4
-    """Navigation episodes (as `navigate --episodes`)."""
+    """Navigation episodes, at least 1 (as `navigate --episodes`)."""
     envs: int = 16
-    """Env slots of the collection drawn."""
+    """Env slots of the collection drawn, at least 1."""
     seed: int = 0
     """Seeds the world and the navigation episodes (as `navigate --seed`)."""
     platform: Literal[PLATFORM_NAMES] | None = None
@@ -74,7 +74,8 @@ class ViewArgs:
     path_weight: float = 0.0
     """The planner's per-step goal term (as `navigate --path-weight`)."""
     max_vertices: int = 250_000
-    """The terrain mesh is max-pooled down to at most this many vertices (walls and pillars stay up)."""
+    """The terrain mesh is max-pooled down to at most this many vertices, at least 1 (walls and pillars stay
+    up)."""
     save_xml: pathlib.Path | None = None
     """Also write the world and robot as one MJCF file for MuJoCo's viewer."""
 

@@ -16,6 +16,7 @@ import pathlib
 import statistics
 import time
 import zipfile
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -24,31 +25,95 @@ import numpy as np
 from fdm_jax import exported
 from fdm_jax.exported import PlannerState
 from fdm_jax.io import write_bytes_atomic
-from fdm_jax.models.runs import config_from_dict, config_to_dict, load_model
+from fdm_jax.models.runs import THRESHOLD_FILE, config_from_dict, config_to_dict, load_model, read_failure_threshold
 from fdm_jax.plan import mppi
 from fdm_jax.plan.api import batched_step, make_planner
 from fdm_jax.plan.model import planning_model
-from fdm_jax.plan.planners import kim_mppi_config
+from fdm_jax.plan.planners import learned_mppi_config, planning_config
+from fdm_jax.sim import env as env_lib
 
 PLATFORM_CHOICES = ("cpu", "cuda")
 
 
 @dataclasses.dataclass(frozen=True)
 class ExportArgs:
-    """Export a trained run's planner and model for deployment (JAX alone runs them: `fdm_jax.load_exported`)."""
+    """Export a trained run's planner and model for deployment (JAX alone runs them: `fdm_jax.load_exported`).
+
+    The planning settings default to the navigation benchmark's recommended row (experiments/results/medium):
+    a per-step goal term of weight 1, replanning at 2 Hz and the run's validation-fitted failure threshold.
+    The paper's settings (terminal-only goal term, threshold 0.5) stall near the goal.
+    """
 
     run: pathlib.Path
     """Training run directory of an fdm or kim model."""
     out: pathlib.Path
     """The file to write (a zip archive; e.g. planner.fdmx)."""
+    path_weight: float = 1.0
+    """Cost per metre of the mean distance to the goal over all steps, beside the terminal term (>= 0; 0 is
+    the paper's terminal-only goal term)."""
+    risk_threshold: float | None = None
+    """A candidate is risky if any step's failure probability exceeds this, in [0, 1) (default: see
+    --fitted-threshold); replaces the fitted threshold."""
+    fitted_threshold: bool = True
+    """Take the risk threshold from the run's failure threshold fitted on its validation set
+    (RUN/failure_threshold.json, written by `python -m fdm_jax threshold`) where it has one, else the
+    paper's 0.5; --no-fitted-threshold: 0.5."""
+    unsafe_plan: Literal[mppi.UNSAFE_PLAN_CHOICES] = "execute"
+    """Where the plan to execute is one the model rates risky: execute it (the paper's), stop, or execute the
+    least risky candidate (`MPPIConfig.unsafe_plan`)."""
     population: int | None = None
-    """MPPI candidates per iteration (default: the benchmark's, 512 for fdm, 256 for kim)."""
+    """MPPI candidates per iteration, at least 4 (more than the 3 risk neighbours; default: the benchmark's,
+    512 for fdm, 256 for kim)."""
     iterations: int | None = None
-    """MPPI iterations per call (default 2)."""
+    """MPPI iterations per call, at least 1 (default 2)."""
+    replan_ticks: int = 25
+    """Control ticks (20 ms) between planning calls, at least 1 (25: 2 Hz). The planner does not replan by
+    itself: the caller calls it at this rate, which export.json records (planner.settings.replan_hz)."""
     platforms: tuple[str, ...] = PLATFORM_CHOICES
     """Platforms the file runs on (cpu, cuda)."""
     check: bool = True
     """Reload the file, compare it with the jitted planner and model, and time both."""
+
+
+def check_args(args: ExportArgs) -> None:
+    """Raises ValueError naming the first bad planning setting."""
+    for name in ("population", "iterations", "replan_ticks"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {value}")
+    if not args.path_weight >= 0.0:
+        raise ValueError(f"--path-weight must be a cost >= 0, got {args.path_weight}")
+    if args.risk_threshold is not None and not 0.0 <= args.risk_threshold < 1.0:
+        raise ValueError(f"--risk-threshold must be a probability in [0, 1), got {args.risk_threshold}")
+
+
+def recorded_settings(cfg: mppi.MPPIConfig, replan_ticks: int, risk_threshold_from: str) -> dict:
+    """export.json's planner.settings: cfg's planning settings, where its risk threshold came from, and the
+    rate the caller calls the planner at (replan_ticks of 20 ms; replan_hz)."""
+    return {"population": cfg.population, "iterations": cfg.iterations, "path_weight": cfg.rewards.path_weight,
+            "risk_threshold": cfg.rewards.risk_threshold, "risk_threshold_from": risk_threshold_from,
+            "unsafe_plan": cfg.unsafe_plan, "replan_ticks": replan_ticks,
+            "replan_hz": 1.0 / (replan_ticks * env_lib.CONTROL_DT)}
+
+
+def export_config(args: ExportArgs, trained) -> tuple[mppi.MPPIConfig, dict]:
+    """The planner of `export` with these arguments for the run's model `trained`, and the settings its
+    export.json records (`recorded_settings`); args as `check_args` passes them."""
+    threshold, source = args.risk_threshold, "--risk-threshold"
+    if threshold is None and args.fitted_threshold:
+        threshold, source = read_failure_threshold(args.run), f"the run's {THRESHOLD_FILE}"
+    cfg = planning_config(learned_mppi_config(trained.family.name, trained.platform), population=args.population,
+                          iterations=args.iterations, unsafe_plan=args.unsafe_plan, path_weight=args.path_weight,
+                          risk_threshold=threshold)
+    return cfg, recorded_settings(cfg, args.replan_ticks, "the paper's" if threshold is None else source)
+
+
+def describe_settings(settings: dict) -> str:
+    """One line of `recorded_settings` for the log."""
+    return (f"population {settings['population']} x {settings['iterations']} iterations, path weight "
+            f"{settings['path_weight']:g}, risk threshold {settings['risk_threshold']:.3g} "
+            f"({settings['risk_threshold_from']}), unsafe plans: {settings['unsafe_plan']}; call it at "
+            f"{settings['replan_hz']:.3g} Hz")
 
 
 def _specs(shapes: dict, batch) -> dict:
@@ -71,22 +136,19 @@ def _layout(avals):
     return plain(jax.tree_util.tree_map(array, avals))
 
 
-def benchmark_config(trained, population: int | None = None, iterations: int | None = None) -> mppi.MPPIConfig:
-    """The MPPI config the navigation benchmark gives a trained model, with population / iterations replaced."""
-    base = mppi.MPPIConfig.for_platform(trained.platform)
-    cfg = base if trained.family.name == "fdm" else kim_mppi_config(base)
-    return dataclasses.replace(cfg, population=population or cfg.population, iterations=iterations or cfg.iterations)
-
-
 def export_run(run: pathlib.Path, out: pathlib.Path, cfg: mppi.MPPIConfig | None = None,
-               platforms: tuple[str, ...] = PLATFORM_CHOICES, trained=None) -> dict:
-    """Writes the export file of `run` (module docstring) and returns its sidecar. cfg: the planner's
-    (default: `benchmark_config`); trained: the run's model if the caller has loaded it already."""
+               platforms: tuple[str, ...] = PLATFORM_CHOICES, trained=None, settings: dict | None = None) -> dict:
+    """Writes the export file of `run` (module docstring) and returns its sidecar. cfg, settings: the planner
+    and what the sidecar records of it (`export_config`; default: those of `ExportArgs`' defaults; a cfg
+    alone records its own settings at ExportArgs' replanning rate); trained: the run's model if the caller
+    has loaded it already."""
     bad = sorted(set(platforms) - set(PLATFORM_CHOICES))
     if bad or not platforms:
         raise ValueError(f"--platforms {list(platforms)}: choose from {', '.join(PLATFORM_CHOICES)}")
     trained = trained or load_model(run)
-    cfg = cfg or benchmark_config(trained)
+    if cfg is None:
+        cfg, settings = export_config(ExportArgs(run=run, out=out), trained)
+    settings = settings or recorded_settings(cfg, ExportArgs.replan_ticks, "the MPPI config")
     model = planning_model(trained)
     batch, = jax.export.symbolic_shape("B")
     windows, = jax.export.symbolic_shape("N")
@@ -106,6 +168,7 @@ def export_run(run: pathlib.Path, out: pathlib.Path, cfg: mppi.MPPIConfig | None
             "inputs": dict(zip(("state", "observation", "goal_xy", "keys"), _layout(step_inputs))),
             "observation": {name: ["B", *shape] for name, shape in model.inputs.items()},
             "outputs": {"state": state, "command": command, "info": info},
+            "settings": settings,
             "mppi": config_to_dict(cfg),
             "initial_mean": np.asarray(mppi.initial_mean(cfg)).tolist(),
         },
@@ -164,15 +227,12 @@ def check_export(trained, out: pathlib.Path) -> dict:
 
 def export_main(args: ExportArgs) -> dict:
     """The `export` command: writes the file, then (with --check) verifies and times it."""
-    for name in ("population", "iterations"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise ValueError(f"--{name} must be a positive integer, got {value}")
+    check_args(args)  # before the model loads
     trained = load_model(args.run)  # loaded once for the export and its check
-    cfg = benchmark_config(trained, args.population, args.iterations)
-    meta = export_run(args.run, args.out, cfg, tuple(args.platforms), trained)
+    cfg, settings = export_config(args, trained)
+    meta = export_run(args.run, args.out, cfg, tuple(args.platforms), trained, settings)
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB): the {meta['family']} planner of {args.run} "
-          f"for {', '.join(meta['platforms'])}, population {meta['planner']['mppi']['population']}")
+          f"for {', '.join(meta['platforms'])}: {describe_settings(settings)}")
     if not args.check:
         return meta
     check = check_export(trained, args.out)

@@ -81,6 +81,21 @@ def candidate_paths_world(info: mppi.PlanInfo, record_xy: np.ndarray, record_yaw
     return np.concatenate([np.broadcast_to(record_xy, (len(xy), 1, 2)), xy], axis=1)
 
 
+def planning_event(tick: int, info: mppi.PlanInfo, record_xy: np.ndarray, record_yaw: float) -> PlanningEvent:
+    """The event of one robot's planning call (info: its `PlanInfo`) at its pose (xy [2] world m, yaw rad)."""
+    return PlanningEvent(tick, candidate_paths_world(info, record_xy, record_yaw), np.asarray(info.rewards.reward),
+                         np.asarray(info.failure_prob).max(axis=-1))
+
+
+def plan_figure(world: World, xy, yaw: float, goal_xy, info: mppi.PlanInfo,
+                success_radius_m: float = BenchmarkConfig.success_radius_m):
+    """One planning call of a robot at xy [2] world m, heading yaw rad, towards goal_xy [2] world m: the
+    last iteration's candidates (info: the call's `PlanInfo`, one robot) over the height map, by risk."""
+    xy = np.asarray(xy, np.float64)
+    return episode_figure(world, xy[None], np.asarray(goal_xy), [planning_event(0, info, xy, float(yaw))],
+                          "one planning call", success_radius_m)
+
+
 def plot_events(n_ticks: int, replan_ticks: int, count: int = 3) -> list[int]:
     """`count` planning events spread over an episode of n_ticks ticks."""
     n_events = max(1, -(-n_ticks // replan_ticks))
@@ -93,9 +108,8 @@ def episode_events(loop, params, loop_result, keys, env: int, end_tick: int, cou
     for event in plot_events(end_tick, loop.replan_ticks, count):
         _, info = loop.replay(params, loop_result, keys, env, event)
         tick = event * loop.replan_ticks
-        paths = candidate_paths_world(info, records["pos_world"][env, tick, :2], float(records["yaw"][env, tick]))
-        events.append(PlanningEvent(tick, paths, np.asarray(info.rewards.reward),
-                                    np.asarray(info.failure_prob).max(axis=-1)))
+        events.append(planning_event(tick, info, records["pos_world"][env, tick, :2],
+                                     float(records["yaw"][env, tick])))
     return events
 
 

@@ -32,7 +32,8 @@ from fdm_jax.models.runs import THRESHOLD_FILE, read_failure_threshold
 from fdm_jax.plan.closed_loop import ClosedLoop, planning_policy
 from fdm_jax.plan.episodes import BenchmarkConfig, EpisodeResults, benchmark_metrics, jittered_goals, run_episodes
 from fdm_jax.plan.figures import plot_episode
-from fdm_jax.plan.planners import LEARNED, PLANNERS, BenchmarkPlanner, load_planner, planner_platform, without_risk
+from fdm_jax.plan.planners import (LEARNED, PLANNERS, BenchmarkPlanner, load_planner, planner_platform,
+                                   planning_config, without_risk)
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.sim import rollout
 from fdm_jax.sim.backends import BACKEND_NAMES
@@ -59,9 +60,9 @@ class NavigateArgs:
     run: pathlib.Path | None = None
     """Training run directory of the fdm or kim model."""
     episodes: int = 16
-    """Episodes, one tile each (the world gets ceil(sqrt(episodes))^2 tiles)."""
+    """Episodes, one tile each, at least 1 (the world gets ceil(sqrt(episodes))^2 tiles)."""
     batch_envs: int = 16
-    """Episodes simulated at once."""
+    """Episodes simulated at once, at least 1."""
     platform: Literal[PLATFORM_NAMES] | None = None
     """Robot platform (default: the run's for fdm and kim, quadruped for heuristic and oracle)."""
     backend: Literal[BACKEND_NAMES] = "auto"
@@ -74,7 +75,7 @@ class NavigateArgs:
     risk_ablation: bool = False
     """Also run the planner with lambda_risk = 0 (row PLANNER_no_risk)."""
     replan_ticks: int | None = None
-    """Control ticks (20 ms) between planning events; default 5 (10 Hz), the oracle 25 (2 Hz)."""
+    """Control ticks (20 ms) between planning events, at least 1; default 5 (10 Hz), the oracle 25 (2 Hz)."""
     row: str | None = None
     """Name of the planner's row in metrics.json (default: the planner's name)."""
     execute: Literal["best", "mean"] | None = None
@@ -86,31 +87,33 @@ class NavigateArgs:
     """Cost per metre of the mean distance to the goal over all steps, beside the terminal term (0: the
     paper's terminal-only goal term)."""
     risk_threshold: float | None = None
-    """A candidate is risky if any step's failure probability exceeds this (default: the planner's, 0.5)."""
+    """A candidate is risky if any step's failure probability exceeds this, in [0, 1) (default: the
+    planner's, 0.5)."""
     risk_steps: int | None = None
-    """Only the first N prediction steps (0.5 s each) count towards the risk term (default: all, the
+    """Only the first N >= 1 prediction steps (0.5 s each) count towards the risk term (default: all, the
     paper's; `RewardConfig.risk_steps`)."""
     risk_grade: float = 0.0
-    """Cost per unit of a risky candidate's highest step failure probability, beside lambda_risk, so that
+    """Cost (>= 0) per unit of a risky candidate's highest step failure probability, beside lambda_risk, so that
     risky candidates rank by how risky they are (0: the paper's flat cost; `RewardConfig.risk_grade`)."""
     fitted_threshold: bool = False
     """fdm, kim: take the risk threshold from the run's failure threshold fitted on its validation set
     (`python -m fdm_jax threshold`) instead of 0.5."""
     oracle_perturbation: float = 0.0
-    """Oracle only: push each of its clones by a random horizontal velocity of this size (m/s, normal per
+    """Oracle only: push each of its clones by a random horizontal velocity of this size (>= 0 m/s, normal per
     axis), so that it knows the robot as a model at the predictability floor could (0: exact clones)."""
     oracle_clones: int = 1
-    """Oracle only, with --oracle-perturbation: pushed clones per candidate; a candidate's failure
+    """Oracle only, with --oracle-perturbation: pushed clones per candidate, at least 1; a candidate's failure
     probability is the share of its clones that fail (`fdm_jax.plan.oracle`)."""
     population: int | None = None
-    """MPPI candidates per iteration (default: the planner's; the oracle's 32)."""
+    """MPPI candidates per iteration, more than the reward's risk neighbours: at least 4, the heuristic 5
+    (default: the planner's; the oracle's 32)."""
     iterations: int | None = None
-    """MPPI refinements per planning call (default: the planner's, 2)."""
+    """MPPI refinements per planning call, at least 1 (default: the planner's, 2)."""
     arrival_speed: float | None = None
-    """If set, success also needs the base slower than this (m/s) within the goal radius (the paper's "and
+    """If set, success also needs the base slower than this (> 0 m/s) within the goal radius (the paper's "and
     slow"); default: arrival alone."""
     plot_episodes: int = 3
-    """Episodes drawn as PNGs (with candidates at a few planning events)."""
+    """Episodes drawn as PNGs, >= 0 (with candidates at a few planning events)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -293,20 +296,14 @@ def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()
     sim = rollout.Simulator(platform, world, args.backend)
     planner = load_planner(args.planner, args.run, sim, args.oracle_perturbation, sampling_seed(args),
                            args.oracle_clones)
-    reward_overrides = {"path_weight": args.path_weight, "risk_steps": args.risk_steps,
-                        "risk_grade": args.risk_grade}
-    if args.risk_threshold is not None:
-        reward_overrides["risk_threshold"] = args.risk_threshold
+    risk_threshold = args.risk_threshold
     if args.fitted_threshold:
-        if (fitted := read_failure_threshold(args.run)) is None:
+        if (risk_threshold := read_failure_threshold(args.run)) is None:
             raise ValueError(f"--fitted-threshold: {args.run} has no {THRESHOLD_FILE}; fit it first: "
                              f"python -m fdm_jax threshold --run {args.run} --val VALIDATION_DIR")
-        reward_overrides["risk_threshold"] = fitted
-    mppi_cfg = dataclasses.replace(planner.mppi, execute=args.execute or planner.mppi.execute,
-                                   unsafe_plan=args.unsafe_plan or planner.mppi.unsafe_plan,
-                                   population=args.population or planner.mppi.population,
-                                   iterations=args.iterations or planner.mppi.iterations,
-                                   rewards=dataclasses.replace(planner.mppi.rewards, **reward_overrides))
+    mppi_cfg = planning_config(planner.mppi, population=args.population, iterations=args.iterations,
+                               execute=args.execute, unsafe_plan=args.unsafe_plan, path_weight=args.path_weight,
+                               risk_threshold=risk_threshold, risk_steps=args.risk_steps, risk_grade=args.risk_grade)
     base_key = jax.random.key(sampling_seed(args))
     keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.arange(args.episodes))
     rows = {args.row or args.planner: mppi_cfg}

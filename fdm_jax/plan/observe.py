@@ -6,7 +6,9 @@ computes what a dataset window holds at its t0 (history_state, history_proprio, 
 `fdm_jax.data.windows.history_features`, the one definition both use; height_scan and lidar at the newest
 pose), so a model plans on exactly the inputs it was trained on.
 
-Every function here is for one robot and pure JAX (vmap over robots, use inside jit and scan).
+Every function here is for one robot and pure JAX (vmap over robots, use inside jit and scan), but for
+`standing_observation`, which asks a `Simulator` on the host for the observation of a robot at rest: a
+planner's input without a closed loop, a collection or a dataset.
 """
 
 from __future__ import annotations
@@ -15,11 +17,13 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from fdm_jax.data import windows
 from fdm_jax.geometry import pose_in_frame
 from fdm_jax.sim import sensors
 from fdm_jax.sim.env import TickRecord
+from fdm_jax.sim.rollout import Simulator
 from fdm_jax.terrain.grid import HeightGrid
 
 
@@ -66,6 +70,16 @@ def observation_from_history(history: TickRecord, grid: HeightGrid,
     observation["height_scan"] = sensors.height_scan(grid, pos_world, yaw, cfg.height_scan)
     observation["lidar"] = sensors.lidar(grid, pos_world, yaw, cfg.lidar)
     return observation
+
+
+def standing_observation(sim: Simulator, xy, yaw: float,
+                         cfg: ObservationConfig = ObservationConfig()) -> dict[str, jnp.ndarray]:
+    """The observation of one robot standing at rest on sim's world at xy [2] world m with heading yaw rad:
+    what a closed loop's first planning call sees there (the history buffer filled with the standing
+    record). Fields and shapes as `observation_from_history`."""
+    _, state = sim.initial(*sim.standing(np.reshape(xy, (1, 2)), np.reshape(yaw, (1,))))
+    record = jax.tree.map(lambda x: x[0], state.record)
+    return observation_from_history(init_history(record, cfg), sim.grid, cfg)
 
 
 def goal_in_robot_frame(goal_xy_world: jnp.ndarray, record: TickRecord) -> jnp.ndarray:

@@ -37,6 +37,33 @@ def kim_mppi_config(base: mppi.MPPIConfig) -> mppi.MPPIConfig:
                                rewards=dataclasses.replace(base.rewards, risk_weight=base.rewards.risk_weight / 10))
 
 
+def learned_mppi_config(family: str, platform: str) -> mppi.MPPIConfig:
+    """The benchmark's MPPI config of a trained model of `family` on `platform`: the paper's for the FDM,
+    `kim_mppi_config` for Kim et al."""
+    base = mppi.MPPIConfig.for_platform(platform)
+    return base if family == "fdm" else kim_mppi_config(base)
+
+
+def planning_config(base: mppi.MPPIConfig, *, population: int | None = None, iterations: int | None = None,
+                    execute: str | None = None, unsafe_plan: str | None = None, path_weight: float = 0.0,
+                    risk_threshold: float | None = None, risk_steps: int | None = None,
+                    risk_grade: float = 0.0) -> mppi.MPPIConfig:
+    """A planner's MPPI config `base` with a user's planning settings, the flags of `navigate` and `export`.
+
+    population, iterations, execute, unsafe_plan, risk_threshold: None keeps base's. path_weight, risk_steps
+    and risk_grade are set as given (`RewardConfig`); their defaults are the paper's: no per-step goal term,
+    every step's risk, a flat risk cost.
+    """
+    def given(value, kept):
+        return kept if value is None else value
+
+    rewards = dataclasses.replace(base.rewards, path_weight=path_weight, risk_steps=risk_steps, risk_grade=risk_grade,
+                                  risk_threshold=given(risk_threshold, base.rewards.risk_threshold))
+    return dataclasses.replace(base, population=given(population, base.population),
+                               iterations=given(iterations, base.iterations), execute=given(execute, base.execute),
+                               unsafe_plan=given(unsafe_plan, base.unsafe_plan), rewards=rewards)
+
+
 def without_risk(cfg: mppi.MPPIConfig) -> mppi.MPPIConfig:
     """The risk-term ablation: lambda_risk = 0 and no risk grade (which also zeroes the neighbour term built
     on them, and so the unsafe-plan rule, which needs a risk term)."""
@@ -73,4 +100,4 @@ def load_planner(planner: str, run: pathlib.Path | None, sim: Simulator, oracle_
     if trained.family.name != planner:
         raise ValueError(f"--run {run} holds a {trained.family.name!r} model, not {planner!r}; "
                          f"pass --planner {trained.family.name} or a run of the {planner} model")
-    return BenchmarkPlanner(planning_model(trained), base if planner == "fdm" else kim_mppi_config(base))
+    return BenchmarkPlanner(planning_model(trained), learned_mppi_config(planner, sim.platform.name))

@@ -64,10 +64,10 @@ class TrainArgs:
     """FDM input ablation (with --init: the init run's, which a given ablation must match)."""
     preset: Literal["demo", "paper"] = "demo"
     epochs: int | None = None
-    """Epochs in all (with --rounds: per round); default from --preset."""
+    """Epochs in all, at least 1 (with --rounds: per round); default from --preset."""
     batch_size: int | None = None
     lr: float | None = None
-    """Learning rate (default: the family's)."""
+    """Learning rate, > 0 (default: the family's)."""
     weight_decay: float = OptimConfig.weight_decay
     decoupled_weight_decay: bool = False
     """AdamW-style decay (paper) instead of L2 (authors' code)."""
@@ -78,7 +78,8 @@ class TrainArgs:
     """Train-time noise, missing patches and occlusion."""
     val_fraction: float = 0.1
     max_windows: int | None = None
-    """Train on a random subset of whole envs holding about this many windows (data-scaling curves)."""
+    """Train on a random subset of whole envs holding about this many windows, at least 1 (data-scaling
+    curves)."""
     rounds: int | None = None
     """Collect-then-train rounds (needs --platform, --world); 0 or unset: train on --data."""
     platform: Literal[PLATFORM_NAMES] = "quadruped"
@@ -86,9 +87,10 @@ class TrainArgs:
     world: Literal[WORLD_NAMES] = "train"
     """World to collect in, in rounds (a new seed each round)."""
     envs: int | None = None
-    """Envs per round (default: the collect preset's)."""
+    """Envs per round, at least 1 (default: the collect preset's)."""
     seconds: float | None = None
-    """Simulated seconds per env per round (default: the collect preset's)."""
+    """Simulated seconds per env per round, at least 5.5 (as `collect --seconds`; default: the collect
+    preset's)."""
     backend: Literal["auto", "mjx", "mujoco"] = "auto"
     planner_share: float = 0.4
     """With --rounds: share of envs driven by MPPI with the current model in the last round (rising
