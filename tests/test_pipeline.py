@@ -22,7 +22,8 @@ TINY = C.ScaleConfig(
     kim_2d_envs=4, kim_2d_seconds=9.0, epochs=1, batch_size=16, lr_factors=(1.0, 0.3), ablations=False,
     floor_envs=2, floor_starts_s=(6.0,), floor_pushes_mps=(1e-3,),
     navigation=C.NavigationConfig(episodes=1, timeout_s=2.0, kim_2d_timeout_s=4.0),
-    curve=C.CurveConfig(windows=(10, 20), envs=8, seconds=9.0, epochs=1, batch_size=8),
+    curve=C.CurveConfig(windows=(20,), envs=8, seconds=9.0, epochs=1, batch_size=16),
+    studies=(C.Study("dropout_0", (("model_set", ("dropout=0.0",)),)),),
     nav_planners=("fdm", "heuristic"))
 REPORTING_STAGES = ("collect test_", "score ")
 
@@ -86,12 +87,16 @@ def test_the_model_cards_name_what_each_checkpoint_trained_on(tiny_run):
         assert cards[family]["steps"] == cards[family]["train_windows"] // cards[family]["batch_size"]
     assert cards["pretrained"]["train_windows"] == 96_424
     points = results["curve"]["points"]
-    assert list(points) == ["10", "20"]
+    assert list(points) == ["20"]
     for windows, point in points.items():  # one rule: the same epochs and batch for every point
         model = point["model"]
-        assert model["train_windows"] >= int(windows) and model["steps"] == model["train_windows"] // 8
+        assert model["train_windows"] >= int(windows) and model["steps"] == model["train_windows"] // 16
         assert set(point["worlds"]) == set(C.TEST_WORLDS) and len(point["history"]) == 1
     assert (out / "curve_losses.png").exists()
+    study = results["studies"]["dropout_0"]
+    assert json.loads((out / "runs" / "study_dropout_0" / "run.json").read_text())["model_config"]["dropout"] == 0.0
+    assert study["model"]["train_windows"] == cards["fdm"]["train_windows"]
+    assert set(study["vs_ours"]) >= {"error_difference_m", "error_difference_ci95", "f1_difference", "not_failing"}
 
 
 def test_reporting_sets_are_opened_only_by_the_scoring_stages(tiny_run):

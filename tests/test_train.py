@@ -526,3 +526,16 @@ def test_holdout_keeps_each_env_on_one_side():
     two = np.repeat([0, 1], 10)
     train_idx, val_idx = holdout_split(len(two), 0.6, seed=0, groups=two)
     assert len(set(two[train_idx])) == len(set(two[val_idx])) == 1 and len(val_idx) == 10
+
+
+def test_model_and_loss_changes_are_applied_by_field_and_refused_by_unknown_name():
+    from fdm_jax.train.cli import with_assignments
+
+    changed = with_assignments(FDMConfig(), ("dropout=0.0", "state_head_features=[256, 128]", "ablation=no_state"),
+                               "model-set")
+    assert changed.dropout == 0.0 and changed.state_head_features == (256, 128) and changed.ablation == "no_state"
+    assert with_assignments(FDMLossConfig(), ("failure_weight=1",), "loss-set").failure_weight == 1
+    with pytest.raises(ValueError, match="--loss-set 'failure=1'.*failure_weight"):
+        with_assignments(FDMLossConfig(), ("failure=1",), "loss-set")
+    with pytest.raises(ValueError, match="FIELD=VALUE"):
+        with_assignments(FDMConfig(), ("dropout",), "model-set")

@@ -171,15 +171,15 @@ def compared_pairs(methods) -> list[tuple[str, str]]:
     return pairs + ([("kim", "const_vel")] if {"kim", "const_vel"} <= set(methods) else [])
 
 
-def paired_metrics(results: WorldResults) -> dict:
+def paired_metrics(results: WorldResults, pairs: list[tuple[str, str]] | None = None) -> dict:
     """"A_vs_B" -> `metrics.paired_difference` over all windows, with "not_failing": the same over the
-    windows that do not truly fail."""
+    windows that do not truly fail; for `pairs` (default `compared_pairs`)."""
     def prob(method):
         return None if method in NO_FAILURE_PREDICTION else results.failure_prob[method]
 
     not_failing = ~metrics_lib.truly_failing(results.future_failure)
     paired = {}
-    for a, b in compared_pairs(results.errors):
+    for a, b in compared_pairs(results.errors) if pairs is None else pairs:
         args = (results.errors[a], results.errors[b], prob(a), prob(b), results.future_failure, results.env_id)
         paired[f"{a}_vs_{b}"] = {**metrics_lib.paired_difference(*args),
                                  "not_failing": metrics_lib.paired_difference(*args, mask=not_failing)}

@@ -159,6 +159,30 @@ class CurveConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class Study:
+    """One change to ours' recipe, trained on the same data at ours' selected learning rate and judged against
+    ours on the validation set only. changes: (TrainArgs field, value) pairs, e.g. ("augment", False),
+    ("model_set", ("dropout=0.0",)), ("loss_set", ("failure_weight=1.0",))."""
+
+    name: str
+    changes: tuple[tuple[str, object], ...]
+
+
+# What may limit ours at a scale: regularisation, the loss balance between failing and other windows, the
+# forecast's width and the number of optimiser steps.
+STUDIES = (
+    Study("no_augmentation", (("augment", False),)),
+    Study("adamw_0.1", (("weight_decay", 0.1), ("decoupled_weight_decay", True))),
+    Study("dropout_0", (("model_set", ("dropout=0.0",)),)),
+    Study("dropout_0.4", (("model_set", ("dropout=0.4",)),)),
+    Study("failure_weight_1", (("loss_set", ("failure_weight=1.0",)),)),
+    Study("position_weight_3.4", (("loss_set", ("position_weight=3.4",)),)),
+    Study("forecast_hidden_256", (("model_set", ("forecast_hidden=256",)),)),
+    Study("cosine_schedule", (("schedule", "cosine"),)),
+)
+
+
+@dataclasses.dataclass(frozen=True)
 class ScaleConfig:
     """Sizes of every stage at one scale, with its protocol.
 
@@ -189,6 +213,8 @@ class ScaleConfig:
     floor_pushes_mps: tuple[float, ...] = (1e-3, 1e-2)
     navigation: NavigationConfig = NavigationConfig()
     curve: CurveConfig = CurveConfig()
+    studies: tuple[Study, ...] = ()
+    """Recipe changes judged on the validation set (`Study`)."""
     nav_planners: tuple[str, ...] = ("fdm", "pretrained", "heuristic")
     """Navigation planners: fdm (ours, trained here), pretrained (the committed model), kim (Kim et al. of the
     comparison), kim_2d (Kim et al. trained on the 2D world, as the paper plans with it), heuristic, oracle
@@ -209,6 +235,9 @@ class ScaleConfig:
         if unknown or ("pretrained" in self.nav_planners and not self.pretrained):
             raise ValueError(f"ScaleConfig {self.name!r}: nav_planners {self.nav_planners}: choose among "
                              f"{NAV_PLANNERS} (pretrained only with pretrained=True)")
+        names = [study.name for study in self.studies]
+        if len(set(names)) != len(names):
+            raise ValueError(f"ScaleConfig {self.name!r}: study names {names} repeat")
         if not self.lr_factors or min(self.lr_factors) <= 0:
             raise ValueError(f"ScaleConfig {self.name!r}: lr_factors {self.lr_factors} must be positive and non-empty")
 
@@ -226,14 +255,15 @@ SCALES = {
         train_envs=2_500, train_seconds=20.0, val_envs=256, val_seconds=20.0, test_envs=256, test_seconds=20.0,
         kim_2d_envs=1_000, kim_2d_seconds=20.0, epochs=8, batch_size=2048, rounds=4, lr_factors=(1.0, 0.3, 0.1),
         floor_envs=128, navigation=NavigationConfig(episodes=32, grid=WIDE_GRID), nav_planners=NAV_PLANNERS,
-        curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000), envs=37_500)),
+        curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000), envs=37_500), studies=STUDIES),
     # docs/reference.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; about 50k test windows per world.
     "paper": ScaleConfig(
         name="paper", protocol=protocol_at(30_000, rounds=15, tuning_sets=2, reporting_sets=4),
         train_envs=10_000, train_seconds=20.0, val_envs=1_000, val_seconds=20.0, test_envs=6_000, test_seconds=20.0,
         kim_2d_envs=10_000, kim_2d_seconds=20.0, epochs=8, batch_size=2048, rounds=15, lr_factors=(1.0, 0.3, 0.1),
         floor_envs=256, navigation=NavigationConfig(episodes=80, grid=WIDE_GRID), nav_planners=NAV_PLANNERS,
-        curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000, 1_000_000, 1_200_000), envs=150_000)),
+        curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000, 1_000_000, 1_200_000), envs=150_000),
+        studies=STUDIES),
 }
 
 

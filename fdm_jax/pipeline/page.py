@@ -170,6 +170,24 @@ def prediction_section(results: dict) -> list[str]:
     return lines
 
 
+def studies_section(results: dict) -> list[str]:
+    studies = results.get("studies") or {}
+    if not studies:
+        return ["No studies at this scale."]
+    lines = ["Each change to ours' recipe, trained on the same data at ours' learning rate and epochs, against ours "
+             "on the validation set (never the test sets): study - ours, paired over the same windows, whole envs "
+             "resampled.", "",
+             "| Study | Changes | Windows, steps | Final error (m) | Not failing (m) | F1 |", "|---|---|---|---|---|---|"]
+    for name, st in studies.items():
+        d = st["vs_ours"]
+        changes = "; ".join(f"{k} = {v}" for k, v in st["changes"])
+        lines.append(f"| {name} | {changes} | {st['model']['train_windows']:,}, {st['model']['steps']:,} | "
+                     f"{difference(d['error_difference_m'], d['error_difference_ci95'])} | "
+                     f"{difference(d['not_failing']['error_difference_m'], d['not_failing']['error_difference_ci95'])} | "
+                     f"{difference(d['f1_difference'], d['f1_difference_ci95'])} |")
+    return lines
+
+
 def curve_section(results: dict) -> list[str]:
     curve = results.get("curve") or {}
     if not curve.get("points"):
@@ -328,6 +346,10 @@ def render(results: dict) -> str:
         "## Prediction",
         "",
         *prediction_section(results),
+        "",
+        "## What limits the model (validation set)",
+        "",
+        *studies_section(results),
         "",
         "## Learning curve",
         "",

@@ -6,7 +6,8 @@ Stages, each skipped when its output is complete (OUT/stages.json records the co
 2. train ours and Kim et al. once per learning-rate factor of the scale (the same sweep for both) on the
    same data and keep each one's run with the lowest validation loss; the input ablations at ours' rate;
    Kim et al. for planning on the 2D world at Kim et al.'s rate; the learning curve's points (ours on
-   growing subsets of one collection, each by the same rule);
+   growing subsets of one collection, each by the same rule); the studies (changes to ours' recipe, each
+   judged against ours on the validation set);
 3. fit every run's failure threshold on the validation set;
 4. tune every planner's settings on the tuning tile sets (the same grid for each);
 5. score, once per method, on the reporting sets, which nothing before this stage opens: the test sets
@@ -18,7 +19,7 @@ Stages, each skipped when its output is complete (OUT/stages.json records the co
 OUT/
   stages.json, results.json, README.md, curve_losses.png
   data/{train | rounds in runs/fdm_rounds, validation, kim_2d_train, curve}
-  runs/{fdm_lr*, kim_lr*, no_*, kim_2d, curve_N}, runs/selection.json
+  runs/{fdm_lr*, kim_lr*, no_*, kim_2d, curve_N, study_NAME}, runs/selection.json, runs/studies.json
   navigation/tuning/seed_S/, navigation/tuning/chosen.json
   reporting/{OPENED, test_W, report/, curve/, curve.json, floor.json, navigation/seed_S/}
 """
@@ -32,7 +33,8 @@ from typing import Literal
 
 from fdm_jax.data.collect import CollectArgs, collect_main
 from fdm_jax.eval.floor import FloorConfig, floor_metrics, twin_windows
-from fdm_jax.eval.report import EvalArgs, eval_main, load_run
+from fdm_jax.data import open_dataset
+from fdm_jax.eval.report import EvalArgs, EvalConfig, eval_main, load_run, paired_metrics, predict_world
 from fdm_jax.eval.threshold import NoFailingWindowsError, ThresholdArgs, threshold_main
 from fdm_jax.eval.plots import training_curves_figure
 from fdm_jax.io import png_bytes, write_bytes_atomic, write_json_atomic
@@ -195,6 +197,40 @@ def train_curve(cfg: ScaleConfig, layout: Layout, stages: Stages, validation: pa
                       resume=out.exists(), progress=progress)))
         runs[windows] = out
     return runs
+
+
+def run_studies(cfg: ScaleConfig, layout: Layout, stages: Stages, training: tuple[pathlib.Path, ...],
+                validation: pathlib.Path, ours: pathlib.Path, progress: bool) -> dict:
+    """Each study trained like ours (same data, ours' rate and epochs) with its changes, then judged against
+    ours on the validation set: {name: {"changes", "model", "vs_ours": paired differences (study - ours,
+    whole envs resampled), with "not_failing"}}; runs/studies.json."""
+    path = layout.runs / "studies.json"
+    if not cfg.studies:
+        return {}
+    meta = json.loads((ours / "run.json").read_text())
+    lr = meta["train_config"]["optim"]["learning_rate"]
+    runs = {}
+    for study in cfg.studies:
+        out = layout.runs / f"study_{study.name}"
+        stages.run(f"train {out.name}", (out / SUMMARY).exists(), lambda out=out, study=study: train_main(
+            dataclasses.replace(TrainArgs(out=out, data=training, val=(validation,), model="fdm", preset=_preset(cfg),
+                                          epochs=cfg.epochs, batch_size=cfg.batch_size, lr=lr, seed=0,
+                                          resume=out.exists(), progress=progress), **dict(study.changes))))
+        runs[study.name] = out
+
+    def judge():
+        windows = open_dataset(validation)
+        judged = {}
+        for study in cfg.studies:
+            results = predict_world({"fdm": load_model(ours), "study": load_model(runs[study.name])}, windows,
+                                    EvalConfig().batch_size, desc=study.name)
+            judged[study.name] = {"changes": [[k, v] for k, v in study.changes],
+                                  "model": checkpoint_provenance(runs[study.name]),
+                                  "vs_ours": paired_metrics(results, [("study", "fdm")])["study_vs_fdm"]}
+        write_json_atomic(path, judged)
+
+    stages.run("judge studies", path.exists(), judge)
+    return json.loads(path.read_text())
 
 
 def planner_runs(cfg: ScaleConfig, runs: dict[str, pathlib.Path]) -> dict[str, pathlib.Path | None]:
@@ -418,6 +454,7 @@ def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_
     runs = train_models(cfg, layout, stages, training, validation, backend, progress)
     fdm_lr = json.loads((runs["fdm"] / "run.json").read_text())["train_config"]["optim"]["learning_rate"]
     curve_runs = train_curve(cfg, layout, stages, validation, fdm_lr, backend, progress)
+    studies = run_studies(cfg, layout, stages, training, validation, runs["fdm"], progress)
     models = planner_runs(cfg, runs)
     tuned = tune_planners(cfg, layout, stages, models, backend)
     stages.sealed = None
@@ -432,7 +469,7 @@ def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_
         "scale": dataclasses.asdict(cfg), "seeds": {k: list(v) for k, v in cfg.protocol.seeds().items()},
         "commits": stages.commits(), "dirty": stages.dirty(), "stages": stages.log,
         "models": model_cards(cfg, runs, json.loads((layout.runs / "selection.json").read_text())),
-        "prediction": prediction, "curve": curve, "floor": floor, "tuning": tuned, "navigation": navigation,
+        "studies": studies, "prediction": prediction, "curve": curve, "floor": floor, "tuning": tuned, "navigation": navigation,
     }
     write_json_atomic(layout.out / "results.json", results)
     results = json.loads((layout.out / "results.json").read_text())  # the page is rendered from the file as read

@@ -76,6 +76,11 @@ class TrainArgs:
     1e-6 over the run's epochs (with --data only: rounds extend a run epoch by epoch)."""
     augment: bool = True
     """Train-time noise, missing patches and occlusion."""
+    model_set: tuple[str, ...] = ()
+    """Architecture changes FIELD=VALUE of the family's model config (VALUE as JSON: dropout=0.1,
+    forecast_hidden=256, state_head_features=[256,128]); repeat for several; not with --init."""
+    loss_set: tuple[str, ...] = ()
+    """Loss changes FIELD=VALUE of the family's loss config (e.g. failure_weight=1.0); repeat for several."""
     val_fraction: float = 0.1
     max_windows: int | None = None
     """Train on a random subset of whole envs holding about this many windows, at least 1 (data-scaling
@@ -125,6 +130,22 @@ def _model_config(family, ablation: str, init: pathlib.Path | None):
     if "ablation" not in {f.name for f in dataclasses.fields(family.model.config_type)}:
         raise ValueError(f"--ablation {ablation} applies to the fdm model only, not to {family.name!r}")
     return family.model.config_type(ablation=ablation)
+
+
+def with_assignments(config, assignments: tuple[str, ...], flag: str):
+    """`config` (a frozen dataclass) with FIELD=VALUE assignments, VALUE read as JSON where it parses (0.1,
+    256, [128, 64]) and as a string where not; a field the config lacks is refused, naming the flag."""
+    fields = {f.name for f in dataclasses.fields(config)}
+    values = dataclasses.asdict(config)
+    for item in assignments:
+        name, sep, text = item.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"--{flag} {item!r}: give FIELD=VALUE with FIELD one of {sorted(fields)}")
+        try:
+            values[name] = json.loads(text)
+        except json.JSONDecodeError:
+            values[name] = text
+    return config_from_dict(type(config), values)
 
 
 def _init_config(family, ablation: str, init: pathlib.Path):
@@ -201,6 +222,10 @@ def _splits(train_data, val_paths, val_fraction: float, seed: int):
     return train_idx, train_data, val_idx
 
 
+def _loss_config(args: TrainArgs, family):
+    return with_assignments(family.loss_config_type(), args.loss_set, "loss-set")
+
+
 def _subset(train_data, train_idx: np.ndarray, max_windows: int, seed: int) -> np.ndarray:
     """About max_windows of train_idx, whole envs at a time (all of them if there are fewer)."""
     if max_windows < 1:
@@ -220,7 +245,7 @@ def _train_on_data(args: TrainArgs, family, model_config, on_epoch) -> dict:
     train_idx, val_data, val_idx = _splits(train_data, args.val, args.val_fraction, args.seed)
     if args.max_windows is not None:
         train_idx = _subset(train_data, train_idx, args.max_windows, args.seed)
-    return fit(family.name, model_config, family.loss_config_type(), cfg, train_data, train_idx, val_data, val_idx,
+    return fit(family.name, model_config, _loss_config(args, family), cfg, train_data, train_idx, val_data, val_idx,
                args.out, resume=args.resume, overwrite=args.overwrite,
                data_id={"data": _resolved(args.data), "val": _resolved(args.val), "val_fraction": args.val_fraction,
                         "max_windows": args.max_windows},
@@ -261,7 +286,7 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int, on_epoc
         train_data = _open([rounds_dir / f"round_{k}" for k in range(round_index + 1)])
         cfg = _train_config(args, family, per_round * (round_index + 1))
         continuing = round_index > 0 or args.resume
-        summary = fit(family.name, model_config, family.loss_config_type(), cfg, train_data,
+        summary = fit(family.name, model_config, _loss_config(args, family), cfg, train_data,
                       np.arange(len(train_data)), val_data, np.arange(len(val_data)), args.out, resume=continuing,
                       log_extra={"round": round_index}, data_id={"val": _resolved(args.val)},
                       on_epoch=on_epoch)
@@ -283,7 +308,9 @@ def train_main(args: TrainArgs) -> dict:
                          "round: train rounds with --schedule plateau, or give --data")
     if args.resume and args.overwrite:
         raise ValueError("--resume continues the run in --out and --overwrite replaces it: give one of them")
-    model_config = _model_config(family, args.ablation, args.init)
+    if args.init is not None and args.model_set:
+        raise ValueError("--model-set changes the architecture, which a fine-tune (--init) keeps: leave one out")
+    model_config = with_assignments(_model_config(family, args.ablation, args.init), args.model_set, "model-set")
     finished = pathlib.Path(args.out) / SUMMARY_FILE
     if args.resume and finished.exists():
         # The run is complete: resuming changes nothing (its summary stays the one of the real training).
