@@ -34,11 +34,14 @@ MEDIUM_OUT ?= $(OUT)/medium
 medium: setup
 	$(FDM) reproduce --scale medium --out $(MEDIUM_OUT) $(REPRODUCE_FLAGS)
 
+# --resume continues what an earlier call left, and is refused where there is nothing yet.
 collect: setup
-	$(FDM) collect --preset demo --platform quadruped --world train --out $(OUT)/data/train --resume
+	$(FDM) collect --preset demo --platform quadruped --world train --out $(OUT)/data/train \
+		$(if $(wildcard $(OUT)/data/train),--resume)
 
 train: collect
-	$(FDM) train --preset demo --data $(OUT)/data/train --model fdm --out $(OUT)/runs/fdm --resume
+	$(FDM) train --preset demo --data $(OUT)/data/train --model fdm --out $(OUT)/runs/fdm \
+		$(if $(wildcard $(OUT)/runs/fdm),--resume)
 
 bench: setup
 	$(FDM) bench collect --json $(OUT)/bench_collect.json

@@ -33,6 +33,7 @@ from typing import Literal
 
 import tyro
 
+from fdm_jax import configure_runtime
 from fdm_jax.data.collect import CollectArgs, collect_main
 from fdm_jax.data.storage import read_json
 from fdm_jax.io import write_json_atomic
@@ -166,6 +167,7 @@ def run_candidate_training(args: CandidateTrainingArgs, cfg: BenchmarkConfig = B
 
 
 if __name__ == "__main__":
+    configure_runtime()
     result = run_candidate_training(tyro.cli(CandidateTrainingArgs))
     for world, rows in result["rows"].items():
         for name, row in rows.items():

@@ -52,6 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
+from fdm_jax import configure_runtime
 from fdm_jax.data.collect import package_versions
 from fdm_jax.data.storage import read_json, write_collection
 from fdm_jax.data.windows import WindowConfig
@@ -501,4 +502,5 @@ def main(args: CandidateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> dict:
 
 
 if __name__ == "__main__":
+    configure_runtime()
     main(tyro.cli(CandidateArgs))

@@ -15,6 +15,7 @@ import pathlib
 
 import tyro
 
+from fdm_jax import configure_runtime
 from fdm_jax.io import emit_json
 from fdm_jax.plan.navigate import read_metrics
 from fdm_jax.plan.pooled import pool, write_pooled
@@ -49,4 +50,5 @@ def main(args: PoolArgs) -> dict:
 
 
 if __name__ == "__main__":
+    configure_runtime()
     main(tyro.cli(PoolArgs))

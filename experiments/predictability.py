@@ -16,6 +16,7 @@ import dataclasses
 
 import tyro
 
+from fdm_jax import configure_runtime
 from fdm_jax.eval.floor import FloorConfig, floor_metrics, twin_windows
 from fdm_jax.io import emit_json
 from fdm_jax.models.const_vel import ConstantVelocityModel
@@ -66,4 +67,5 @@ def main(args: PredictabilityArgs) -> dict:
 
 
 if __name__ == "__main__":
+    configure_runtime()
     main(tyro.cli(PredictabilityArgs))

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from fdm_jax import load_model
+from fdm_jax import configure_runtime, load_model
 from fdm_jax.io import emit_json
 from fdm_jax.plan import mppi, observe
 from fdm_jax.plan.api import select_inputs
@@ -82,5 +82,6 @@ def straight_walks(args: StairClimbArgs) -> dict:
 
 
 if __name__ == "__main__":
+    configure_runtime()
     args = tyro.cli(StairClimbArgs)
     emit_json(straight_walks(args), args.json)

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
+from fdm_jax import configure_runtime
 from fdm_jax.data import windows as W
 from fdm_jax.data.commands import random_command_rollout
 from fdm_jax.geometry import integrate_velocities
@@ -95,4 +96,5 @@ def main(args: TrackingArgs) -> dict:
 
 
 if __name__ == "__main__":
+    configure_runtime()
     main(tyro.cli(TrackingArgs))

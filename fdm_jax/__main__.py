@@ -9,11 +9,15 @@ from __future__ import annotations
 import _thread
 import dataclasses
 import importlib
+import importlib.metadata
 import sys
-from pathlib import Path
 from typing import Literal
 
 import tyro
+
+from fdm_jax import configure_runtime
+from fdm_jax.cli_parse import UsageError, parse, print_help
+from fdm_jax.io import OutFile
 
 PROG = "python -m fdm_jax"
 
@@ -24,7 +28,7 @@ class BenchArgs:
 
     what: tyro.conf.Positional[Literal["collect", "train", "plan"]]
     """collect (simulation and collection), train (the FDM's train step) or plan (one MPPI call)."""
-    json: Path | None = None
+    json: OutFile | None = None
     """Write the results to this JSON file as well."""
 
 
@@ -45,7 +49,8 @@ def _ensemble(args):
 
 
 def _eval(args):
-    from fdm_jax.eval.report import eval_main
+    from fdm_jax.eval.report import eval_main, refuse_existing_report
+    refuse_existing_report(args)
     return eval_main(args)
 
 
@@ -115,7 +120,7 @@ USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError, NotADirectoryErro
 
 
 def usage() -> str:
-    lines = [f"usage: {PROG} [--debug] COMMAND [--help | ARGS]", "", "commands:"]
+    lines = [f"usage: {PROG} [--debug] COMMAND [--help | ARGS]", f"       {PROG} --version", "", "commands:"]
     lines += [f"  {name:<10}{text}" for name, (_, _, text) in COMMANDS.items()]
     return "\n".join(lines)
 
@@ -129,35 +134,58 @@ def redeliver_interrupts(unraisable, default=sys.unraisablehook) -> None:
         default(unraisable)
 
 
+def _top_level(argv: list[str]) -> None:
+    """Answers a call without a command: --help, --version, else the usage and exit code 2."""
+    if argv[:1] in (["-h"], ["--help"]):
+        print(usage())
+    elif argv[:1] == ["--version"]:
+        print(f"fdm_jax {importlib.metadata.version('fdm_jax')}")
+    else:
+        print(usage() + ("" if not argv else f"\n\n{PROG}: unknown command {argv[0]!r}"), file=sys.stderr)
+        raise SystemExit(2)
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv[:1]
     argv = argv[1:] if debug else argv
     if not argv or argv[0] not in COMMANDS:
-        if argv and argv[0] in ("-h", "--help"):
-            print(usage())
-            return
-        print(usage() + ("" if not argv else f"\n\n{PROG}: unknown command {argv[0]!r}"), file=sys.stderr)
-        raise SystemExit(2)
+        _top_level(argv)
+        return
+    command, flags = argv[0], argv[1:]
+    target, run, text = COMMANDS[command]
+
+    def parsed():
+        return parse(_load(target), flags, prog=f"{PROG} {command}", description=text)
+
+    if flags in (["-h"], ["--help"]):
+        print_help(command, parsed)
+        return
     from absl import logging as absl_logging
 
+    configure_runtime()  # before the command's modules load: --help alone skips it, needing no jax
+    try:
+        args = parsed()
+    except UsageError as err:
+        if debug:
+            raise
+        print(f"{PROG} {command}: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
     # orbax reports every read-only checkpoint open as a warning; the CLI's own summary says what matters.
     absl_logging.set_verbosity(absl_logging.ERROR)
-    target, run, text = COMMANDS[argv[0]]
-    args = tyro.cli(_load(target), args=argv[1:], prog=f"{PROG} {argv[0]}", description=text)
     sys.unraisablehook = redeliver_interrupts
     try:
         run(args)
     except KeyboardInterrupt:
         if debug:
             raise
-        print(f"{PROG} {argv[0]}: interrupted; what was finished is kept (collect and train continue with "
+        print(f"{PROG} {command}: interrupted; what was finished is kept (collect and train continue with "
               "--resume)", file=sys.stderr)
         raise SystemExit(130) from None
     except USER_ERRORS as err:
         if debug:
             raise
-        print(f"{PROG} {argv[0]}: error: {err}\n(rerun with `{PROG} --debug {argv[0]} ...` for the traceback)",
+        print(f"{PROG} {command}: error: {err}\n(rerun with `{PROG} --debug {command} ...` for the traceback)",
               file=sys.stderr)
         raise SystemExit(2) from None
 

@@ -1,7 +1,13 @@
-"""Fixtures shared by several test files."""
+"""Fixtures shared by several test files, and the runtime settings every test runs under."""
 
 import numpy as np
 import pytest
+
+import fdm_jax
+
+# Before any test computes: the XLA:CPU scheduler setting MJX needs, and the compilation cache that keeps
+# the suite fast on a second run (`fdm_jax.configure_runtime`).
+fdm_jax.configure_runtime()
 
 
 @pytest.fixture(scope="session")

@@ -33,6 +33,11 @@ def made(tmp_path_factory):
     shutil.copytree(root / "data", root / "bad_progress")
     (root / "bad_progress" / storage.METADATA_NAME).unlink()  # an interrupted collection, its progress damaged
     (root / "bad_progress" / storage.PROGRESS_NAME).write_text("{\"batches")
+    shutil.copytree(root / "run", root / "no_family")
+    meta = json.loads((root / "run" / "run.json").read_text())
+    (root / "no_family" / "run.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "family"}))
+    (root / "report").mkdir()
+    (root / "report" / "report.md").write_text("# an earlier report\n")
     return root
 
 
@@ -70,9 +75,31 @@ ROWS = [
     (["export", "--run", "{d}/run", "--out", "{d}/x.fdmx", "--population", "0"], 2,
      "--population must be a positive integer"),
     (["export", "--run", "{d}/run", "--out", "{d}/x.fdmx", "--platforms", "tpu"], 2, "choose from cpu, cuda"),
+    # flags refused as they are parsed, in one line
+    (COLLECT + ["--out", "{d}/x", "--seconds", "abc"], 2, "--seconds takes FLOAT, got 'abc'"),
+    (COLLECT + ["--out", "{d}/x", "--envs", "2.5"], 2, "--envs takes INT, got '2.5'"),
+    (["navigate", "--world", "nav2d", "--planner", "heuristic", "--out", "{d}/x", "--execute", "None"], 2,
+     "invalid choice 'None' for --execute; choose from best, mean"),
+    (["train", "--data", "{d}/data", "--out", "{d}/x", "--model", "gpt"], 2, "choose from fdm, kim"),
+    (COLLECT + ["--out", "{d}/x", "--bogus"], 2, "unrecognized --bogus"),
+    (["collect", "--world", "plane"], 2, "missing --platform, --out"),
+    (["bench", "plan", "--json", "{d}"], 2, "--json {d} is a directory; give a file path"),
+    (["eval", "--run", "{d}/run", "--test", "{d}/data", "--out", "{d}/data/metadata.json"], 2,
+     "metadata.json is a file; give a directory path"),
+    (["train", "--data", "{d}/data", "--out", "{d}/x", "--tensorboard", "{d}/data/metadata.json/tb"], 2,
+     "cannot be created: {d}/data/metadata.json is a file"),
     # missing or foreign files
     (["train", "--data", "{d}/nowhere", "--out", "{d}/x"], 2, "no collection at"),
     (["train", "--data", "{d}/run", "--out", "{d}/x"], 2, "is a training run, not a collection"),
+    (["train", "--data", "{d}/data/metadata.json", "--out", "{d}/x"], 2,
+     "{d}/data/metadata.json is a file, not a collection: pass its directory {d}/data"),
+    (["eval", "--run", "{d}/nowhere", "--test", "{d}/data", "--out", "{d}/x"], 2,
+     "{d}/nowhere is not a training run: it does not exist (train one with"),
+    (["eval", "--run", "{d}/data", "--test", "{d}/data", "--out", "{d}/x"], 2,
+     "{d}/data is not a training run: it is a collection (`collect --out`): train on it with "
+     "`python -m fdm_jax train --data {d}/data`"),
+    (["eval", "--run", "{d}/run/run.json", "--test", "{d}/data", "--out", "{d}/x"], 2,
+     "it is a file; pass its directory {d}/run"),
     (["eval", "--run", "{d}/nowhere", "--test", "{d}/data", "--out", "{d}/x"], 2, "is not a training run"),
     (["eval", "--run", "{d}/run", "--test", "{d}/nowhere", "--out", "{d}/x"], 2, "no collection at"),
     (["eval", "--run", "{d}/run", "--run", "{d}/run", "--test", "{d}/data", "--out", "{d}/x"], 2, "both method"),
@@ -85,12 +112,24 @@ ROWS = [
     (["train", "--data", "{d}/no_chunk", "--out", "{d}/x"], 2, "lacks 1 of its"),
     (["train", "--data", "{d}/bad_meta", "--out", "{d}/x"], 2, "metadata.json is corrupt"),
     (["eval", "--run", "{d}/bad_run", "--test", "{d}/data", "--out", "{d}/x"], 2, "run.json is corrupt"),
+    (["eval", "--run", "{d}/no_family", "--test", "{d}/data", "--out", "{d}/x"], 2,
+     "no_family/run.json lacks family: it was not written by fdm_jax or was edited"),
     (COLLECT + ["--out", "{d}/bad_progress", "--resume"], 2, "progress.json is corrupt"),
     # work that must not be lost
     (COLLECT + ["--out", "{d}/data"], 2, "pass --overwrite to replace it or --resume"),
     (COLLECT + ["--out", "{d}/run", "--overwrite"], 2, "is not a fdm_jax collection; refusing to delete it"),
     (["train", "--data", "{d}/data", "--out", "{d}/run"], 2, "already holds a run"),
     (["train", "--data", "{d}/no_chunk", "--out", "{d}/run", "--overwrite"], 2, "lacks 1 of its"),
+    (COLLECT + ["--out", "{d}/x", "--resume"], 2,
+     "--resume: there is no collection at {d}/x to continue; leave out --resume to start it"),
+    (["train", "--data", "{d}/data", "--out", "{d}/x", "--resume"], 2,
+     "--resume: there is no run at {d}/x to continue; leave out --resume to start it"),
+    (["train", "--data", "{d}/no_chunk", "--out", "{d}/run", "--resume"], 2,
+     "cannot resume {d}/run: its data is"),
+    (["train", "--data", "{d}/data", "--val-fraction", "0.5", "--out", "{d}/run", "--resume", "--model", "kim"], 2,
+     "cannot resume {d}/run: its family is 'fdm', this run's is 'kim'"),
+    (["eval", "--run", "{d}/run", "--test", "{d}/data", "--out", "{d}/report"], 2,
+     "{d}/report already holds a report; pass --overwrite to replace it"),
 ]
 
 
@@ -101,7 +140,7 @@ def test_a_bad_input_is_one_clear_message(made, capsys, argv, code, phrase):
         main([a.format(d=made) for a in argv])
     err = capsys.readouterr().err
     assert exit_info.value.code == code, err
-    assert phrase in err and "Traceback" not in err, err
+    assert phrase.format(d=made) in err and "Traceback" not in err, err
     after = {p: p.stat().st_mtime_ns for p in made.rglob("*") if p.is_file()}
     assert {p: t for p, t in after.items() if p in before} == before, "a refused command changed a file"
     assert not (made / "x").exists() and not (made / "x.fdmx").exists(), "a refused command left output"

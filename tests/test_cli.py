@@ -1,6 +1,9 @@
-"""The command line: user errors are one clear message and exit code 2, never a traceback (unless
---debug); the usage names every command; nothing is printed about the optional warp backend."""
+"""The command line in a real subprocess: user errors are one clear message and exit code 2, never a
+traceback (unless --debug); the usage names every command; nothing is printed about the optional warp
+backend; --version; `import fdm_jax` changes no process setting; --help is fast."""
 
+import importlib.metadata
+import os
 import pathlib
 import subprocess
 import sys
@@ -37,3 +40,49 @@ def test_usage_lists_the_commands():
     assert result.returncode == 2
     for command in ("collect", "train", "eval", "navigate", "bench"):
         assert command in result.stderr
+
+
+def test_a_parse_error_is_one_line_naming_the_flag_the_value_and_the_type(tmp_path):
+    result = cli("collect", "--platform", "quadruped", "--world", "plane", "--out", str(tmp_path / "d"),
+                 "--seconds", "abc")
+    assert result.returncode == 2
+    assert result.stderr == "python -m fdm_jax collect: error: --seconds takes FLOAT, got 'abc'\n"
+
+
+def test_version_is_the_installed_package_version():
+    result = cli("--version")
+    assert result.returncode == 0 and result.stdout == f"fdm_jax {importlib.metadata.version('fdm_jax')}\n"
+
+
+def python(code: str, **env: str) -> str:
+    """What `code` prints in a fresh interpreter, with `env` added to the environment."""
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                            env={**os.environ, **env})
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result.stdout.strip()
+
+
+def test_importing_the_package_changes_no_process_setting():
+    assert python("import os, sys, fdm_jax; print(os.environ['XLA_FLAGS'], 'jax' in sys.modules)",
+                  XLA_FLAGS="--xla_dump_to=/tmp/x") == "--xla_dump_to=/tmp/x False"
+
+
+def test_configure_runtime_sets_the_scheduler_flag_and_the_cache_once_and_a_users_setting_wins(tmp_path):
+    code = ("import os, jax, fdm_jax; fdm_jax.configure_runtime(); fdm_jax.configure_runtime(); "
+            "print(os.environ['XLA_FLAGS'], '|', jax.config.jax_compilation_cache_dir)")
+    assert python(code, XLA_FLAGS="--a=1", FDM_JAX_CACHE=str(tmp_path)) == (
+        f"--a=1 --xla_cpu_enable_concurrency_optimized_scheduler=false | {tmp_path}")
+    mine = "--xla_cpu_enable_concurrency_optimized_scheduler=true"
+    assert python(code, XLA_FLAGS=mine, FDM_JAX_CACHE=str(tmp_path)).startswith(f"{mine} |")
+
+
+def test_help_needs_no_jax_once_rendered(tmp_path):
+    """`python -m fdm_jax --help` never imports jax; a command's --help imports it the first time only (the
+    text is cached), which makes it take milliseconds instead of seconds."""
+    code = ("import sys; from fdm_jax.__main__ import main; main({argv}); "
+            "print('jax' in sys.modules, file=sys.stderr)")
+    for argv, imports in ((["--help"], "False"), (["train", "--help"], None), (["train", "--help"], "False")):
+        result = subprocess.run([sys.executable, "-c", code.format(argv=argv)], cwd=ROOT, capture_output=True,
+                                text=True, timeout=300, env={**os.environ, "HOME": str(tmp_path)})
+        assert result.returncode == 0 and "usage: python -m fdm_jax" in result.stdout, result.stderr[-2000:]
+        assert imports is None or result.stderr.strip() == imports, argv

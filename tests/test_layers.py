@@ -13,14 +13,14 @@ PACKAGE = ROOT / "fdm_jax"
 
 # Bottom to top: a layer may import itself and the layers of lower rank. train and eval share a rank and
 # import neither each other; the pipeline (the reproduce stages) composes both below the command line. "core" is the top-level modules (io, blocks,
-# geometry, perf, stats, paper); "cli" is fdm_jax/__main__.py.
+# geometry, perf, stats, paper, keys); "cli" is fdm_jax/__main__.py and cli_parse.py.
 RANK = {"core": 0, "terrain": 1, "robots": 2, "sim": 3, "data": 4, "models": 5, "plan": 6, "train": 7, "eval": 7,
         "pipeline": 8, "cli": 9}
 
 
 def layer_of(module: str) -> str:
     parts = module.split(".")
-    if parts[1:] == ["__main__"]:
+    if parts[1:] in (["__main__"], ["cli_parse"]):
         return "cli"
     if len(parts) > 1 and (PACKAGE / parts[1]).is_dir():
         return parts[1]

@@ -24,7 +24,7 @@ import tqdm
 from fdm_jax.data import commands as commands_lib
 from fdm_jax.data import storage
 from fdm_jax.data import windows as windows_lib
-from fdm_jax.io import write_json_atomic
+from fdm_jax.io import OutDir, write_json_atomic
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.sim import env as env_lib
 from fdm_jax.sim import rollout
@@ -69,7 +69,7 @@ class CollectArgs:
     """Robot platform."""
     world: Literal[WORLD_NAMES]
     """World to collect in; built from --seed."""
-    out: pathlib.Path
+    out: OutDir
     """Collection directory; refused if it exists, unless --overwrite or --resume."""
     envs: int | None = None
     """Envs in all, at least 1 (default: from --preset)."""
@@ -89,7 +89,8 @@ class CollectArgs:
     overwrite: bool = False
     """Delete an existing collection at --out first."""
     resume: bool = False
-    """Continue the interrupted collection at --out (same arguments)."""
+    """Continue the interrupted collection at --out (same arguments; an --out that does not exist is
+    refused)."""
     planner_share: float = 0.0
     """Share of envs (0 to 1) driven by the MPPI planner towards random goals instead of random commands."""
     planner_run: pathlib.Path | None = None
@@ -168,15 +169,13 @@ def run_identity(args: CollectArgs) -> dict:
     return {**identity, "planner_run": None if args.planner_run is None else str(args.planner_run)}
 
 
-def _is_collection(path: pathlib.Path) -> bool:
-    return any((path / name).exists() for name in
-               (storage.STORE_NAME, storage.PROGRESS_NAME, storage.METADATA_NAME))
-
-
 def check_out_dir(args: CollectArgs) -> dict | None:
     """Decides what to do with --out before any work: returns the progress to resume from, or None
     for a fresh start. Raises if the directory is in the way."""
     out = args.out
+    if args.resume and not out.exists():
+        raise FileNotFoundError(f"--resume: there is no collection at {out} to continue; leave out --resume "
+                                "to start it")
     occupied = out.exists() and (not out.is_dir() or any(out.iterdir()))
     if not occupied:
         return None
@@ -196,7 +195,7 @@ def check_out_dir(args: CollectArgs) -> dict | None:
         return progress
     if not args.overwrite:
         raise FileExistsError(f"{out} exists; pass --overwrite to replace it or --resume to continue it")
-    if not _is_collection(out):
+    if not storage.is_collection(out):
         raise FileExistsError(f"{out} exists and is not a fdm_jax collection; refusing to delete it")
     return None
 
@@ -311,6 +310,10 @@ def collect_main(args: CollectArgs,
     }
     write_json_atomic(out / storage.METADATA_NAME, metadata)
     print(format_summary(metadata, out, time.perf_counter() - started))
+    if not metadata["windows"]:  # nothing could train or evaluate on it: say so now, not at the next command
+        raise ValueError(f"{out} holds no windows ({args.envs} envs x {args.seconds:g} s at --windows-per-env-s "
+                         f"{args.windows_per_env_s:g}, none failing); collect again with --overwrite and more "
+                         "--envs, --seconds or --windows-per-env-s")
     return storage.read_json(out / storage.METADATA_NAME)
 
 

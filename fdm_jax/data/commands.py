@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from fdm_jax.keys import check_key
 from fdm_jax.sim import rollout
 from fdm_jax.sim.env import CONTROL_DT
 from fdm_jax.terrain.grid import World
@@ -108,7 +109,7 @@ def _draw_segment(key: jax.Array, cfg: CommandConfig) -> tuple[jnp.ndarray, jnp.
 
 def command_init(key: jax.Array, cfg: CommandConfig = CommandConfig()) -> CommandState:
     """A fresh sampler: the first command uniform in the ranges, the first segment drawn."""
-    k_cmd, k_seg = jax.random.split(key)
+    k_cmd, k_seg = jax.random.split(check_key(key))
     linear, beta, sigma = _draw_segment(k_seg, cfg)
     command = jax.random.uniform(k_cmd, (3,), minval=cfg.low, maxval=cfg.high)
     return CommandState(command=command, linear=linear, beta=beta, sigma=sigma, age=jnp.ones((), jnp.int32))
@@ -117,7 +118,7 @@ def command_init(key: jax.Array, cfg: CommandConfig = CommandConfig()) -> Comman
 def command_next(state: CommandState, key: jax.Array, cfg: CommandConfig = CommandConfig()
                  ) -> tuple[CommandState, jnp.ndarray]:
     """The next command ([3]) and the state that issued it; starts a new segment when the current one is full."""
-    k_seg, k_rand, k_noise = jax.random.split(key, 3)
+    k_seg, k_rand, k_noise = jax.random.split(check_key(key), 3)
     new_segment = state.age >= cfg.redraw_every
     fresh = _draw_segment(k_seg, cfg)
     linear, beta, sigma = (jnp.where(new_segment, f, old) for f, old in
@@ -134,7 +135,7 @@ def sample_command_sequence(key: jax.Array, n_commands: int, cfg: CommandConfig 
     """[n_commands, 3] commands of one env from a fresh sampler (the first is ``command_init``'s)."""
     if n_commands < 1:
         raise ValueError(f"sample_command_sequence: n_commands = {n_commands}, must be at least 1")
-    k_init, k_steps = jax.random.split(key)
+    k_init, k_steps = jax.random.split(check_key(key))
     state = command_init(k_init, cfg)
     _, rest = jax.lax.scan(lambda s, k: command_next(s, k, cfg), state, jax.random.split(k_steps, n_commands - 1))
     return jnp.concatenate([state.command[None], rest], axis=0)
@@ -146,7 +147,7 @@ def sample_command_sequence(key: jax.Array, n_commands: int, cfg: CommandConfig 
 def command_schedule(key: jax.Array, n_envs: int, n_ticks: int, cfg: CommandConfig) -> np.ndarray:
     """Time-correlated commands for every env, one per 0.5 s hold: [N, n_commands, 3]."""
     n_commands = -(-n_ticks // rollout.COMMAND_HOLD_TICKS)
-    keys = jax.random.split(key, n_envs)
+    keys = jax.random.split(check_key(key), n_envs)
     return np.asarray(jax.vmap(lambda k: sample_command_sequence(k, n_commands, cfg))(keys))
 
 
@@ -166,6 +167,7 @@ def random_command_rollout(platform, world: World, backend: str, key: jax.Array,
     respawn: an env that failed or left the world starts a new episode at a fresh spawn point (`episode`
     counts them); False keeps it frozen to the end. Pass a `simulator` to reuse its compiled functions.
     """
+    check_key(key)  # before a simulator is built
     sim = simulator or rollout.Simulator(platform, world, backend)
     n_ticks = int(round(seconds / CONTROL_DT))
     spawn_key, command_key, respawn_key = jax.random.split(key, 3)

@@ -30,6 +30,9 @@ class WindowDataset:
     def __init__(self, path: pathlib.Path, max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES, verify: bool = False):
         self.path = pathlib.Path(path)
         metadata_path = self.path / storage.METADATA_NAME
+        if self.path.is_file():
+            directory = f": pass its directory {self.path.parent}" if storage.is_collection(self.path.parent) else ""
+            raise NotADirectoryError(f"{self.path} is a file, not a collection{directory}")
         if not self.path.is_dir():
             raise FileNotFoundError(f"no collection at {self.path}: run `python -m fdm_jax collect --out {self.path}`")
         if not metadata_path.exists() and (self.path / "run.json").exists():

@@ -34,6 +34,11 @@ METADATA_NAME = "metadata.json"
 WINDOW_CHUNK = 256
 
 
+def is_collection(path: pathlib.Path) -> bool:
+    """Whether `path` holds a collection, finished or not (its store, progress or metadata)."""
+    return any((pathlib.Path(path) / name).exists() for name in (STORE_NAME, PROGRESS_NAME, METADATA_NAME))
+
+
 def read_json(path: pathlib.Path) -> dict:
     """A collection's JSON file; a damaged one is a ValueError naming it."""
     try:

@@ -30,7 +30,7 @@ from tqdm import tqdm
 from fdm_jax.eval import metrics as metrics_lib
 from fdm_jax import paper
 from fdm_jax.eval import plots
-from fdm_jax.io import Paths, png_bytes, write_bytes_atomic, write_json_atomic
+from fdm_jax.io import OutDir, Paths, png_bytes, write_bytes_atomic, write_json_atomic
 from fdm_jax.models.integrate import PREDICTION_DT_S
 
 METHODS_ENV = ("const_vel", "kim", "fdm", "pretrained")  # rows of the paper's table methods_env (and ours pretrained)
@@ -491,13 +491,29 @@ class EvalArgs:
     """Run directories (`python -m fdm_jax train --out`; repeat --run), one per method: fdm, kim, ablations."""
     test: Paths
     """Test collections (`python -m fdm_jax collect --out`; repeat --test), one per world."""
-    out: pathlib.Path
-    """Report directory."""
+    out: OutDir
+    """Report directory; refused if it holds a report, unless --overwrite."""
     const_vel: bool = True
     """Also evaluate the constant-velocity baseline."""
     batch_size: int = EvalConfig.batch_size
+    """Windows per prediction call."""
     examples_per_world: int = EvalConfig.examples_per_world
+    """Windows drawn in paths_WORLD.png (half of them truly failing where the world has such)."""
     seed: int = EvalConfig.seed
+    """Seeds the choice of the example windows."""
+    overwrite: bool = False
+    """Replace the report in --out."""
+
+
+REPORT_FILES = ("metrics.json", "report.md")
+
+
+def refuse_existing_report(args: EvalArgs) -> None:
+    """The command line's guard: raises FileExistsError where --out holds a report and --overwrite is not
+    given (`eval_main` itself replaces one, as a rerun of an interrupted pipeline stage needs)."""
+    if not args.overwrite and any((args.out / name).exists() for name in REPORT_FILES):
+        raise FileExistsError(f"{args.out} already holds a report; pass --overwrite to replace it, or use a new "
+                              "--out")
 
 
 def summary_lines(metrics: dict) -> list[str]:

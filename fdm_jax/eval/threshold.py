@@ -51,6 +51,7 @@ class ThresholdArgs:
     val: pathlib.Path
     """Validation collection (`collect --out`): not a test set. A rounds run's is RUN/rounds/validation."""
     batch_size: int = 2048
+    """Windows per prediction call."""
 
 
 def threshold_main(args: ThresholdArgs) -> dict:

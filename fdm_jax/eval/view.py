@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 
 from fdm_jax.data import storage
-from fdm_jax.io import write_bytes_atomic
+from fdm_jax.io import OutFile, write_bytes_atomic
 from fdm_jax.plan.episodes import BenchmarkConfig
 from fdm_jax.plan.figures import RISK_CMAP, episode_events
 from fdm_jax.plan.navigate import Benchmark, NavigateArgs, benchmark_world, setup_benchmark
@@ -51,7 +51,7 @@ GOAL_RGB = (44, 160, 44)
 class ViewArgs:
     """A rerun recording of a world with a collection's paths or navigation episodes (module docstring)."""
 
-    out: pathlib.Path
+    out: OutFile
     """The .rrd file to write."""
     data: pathlib.Path | None = None
     """A collection directory: its world and its robots' paths."""
@@ -76,7 +76,7 @@ class ViewArgs:
     max_vertices: int = 250_000
     """The terrain mesh is max-pooled down to at most this many vertices, at least 1 (walls and pillars stay
     up)."""
-    save_xml: pathlib.Path | None = None
+    save_xml: OutFile | None = None
     """Also write the world and robot as one MJCF file for MuJoCo's viewer."""
 
 

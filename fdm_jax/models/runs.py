@@ -35,8 +35,9 @@ import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging as absl_logging
 
+from fdm_jax.data import storage
 from fdm_jax.geometry import mean_pose
-from fdm_jax.io import Paths
+from fdm_jax.io import OutDir, Paths
 from fdm_jax.models.families import ModelFamily, check_window_shapes, get_family
 from fdm_jax.models.fdm import count_params
 
@@ -75,14 +76,42 @@ def config_from_dict(cls: type, values: dict):
     return cls(**{name: convert(hints.get(name), value) for name, value in values.items()})
 
 
+# The run.json fields that loading, resuming and describing a run read, by family.
+RUN_FIELDS = ("family", "platform", "input_shapes", "model_config", "train_config")
+ENSEMBLE_FIELDS = ("family", "platform", "members")
+
+
+def _not_a_run(run_dir: pathlib.Path) -> str:
+    """What a path given as a training run is instead, and what to pass."""
+    if not run_dir.exists():
+        return f"it does not exist (train one with `python -m fdm_jax train --out {run_dir}`)"
+    if run_dir.is_file():
+        directory = f"; pass its directory {run_dir.parent}" if (run_dir.parent / RUN_FILE).is_file() else ""
+        return f"it is a file{directory}"
+    if storage.is_collection(run_dir):
+        return (f"it is a collection (`collect --out`): train on it with `python -m fdm_jax train --data {run_dir}` "
+                "and pass that run's --out")
+    return f"{RUN_FILE} is missing (train with --out {run_dir})"
+
+
 def read_run_meta(run_dir: pathlib.Path) -> dict:
-    path = pathlib.Path(run_dir) / RUN_FILE
+    """run.json of a run or ensemble directory; raises CheckpointError saying what the path is instead, or
+    which fields a damaged run.json lacks."""
+    run_dir = pathlib.Path(run_dir)
+    path = run_dir / RUN_FILE
     if not path.is_file():
-        raise CheckpointError(f"{run_dir} is not a training run: {RUN_FILE} is missing (train with --out {run_dir})")
+        raise CheckpointError(f"{run_dir} is not a training run: {_not_a_run(run_dir)}")
     try:
-        return json.loads(path.read_text())
+        meta = json.loads(path.read_text())
     except json.JSONDecodeError as err:
         raise CheckpointError(f"{path} is corrupt ({err}); retrain or restore the run directory") from err
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path} is corrupt (not a JSON object); retrain or restore the run directory")
+    fields = ENSEMBLE_FIELDS if meta.get("family") == ENSEMBLE_FAMILY else RUN_FIELDS
+    if missing := [name for name in fields if name not in meta]:
+        raise CheckpointError(f"{path} lacks {', '.join(missing)}: it was not written by fdm_jax or was edited; "
+                              "retrain or restore the run directory")
+    return meta
 
 
 THRESHOLD_FILE = "failure_threshold.json"  # written by `python -m fdm_jax threshold` (fdm_jax/eval/threshold.py)
@@ -428,7 +457,7 @@ def write_ensemble(out: pathlib.Path, member_runs: list[pathlib.Path]) -> Traine
 class EnsembleArgs:
     """Combine trained runs of one model (e.g. training seeds) into an ensemble run that predicts their mean."""
 
-    out: pathlib.Path
+    out: OutDir
     """New ensemble directory; every command that takes a run (eval, threshold, navigate, export) reads it."""
     member: Paths
     """Training runs (two or more; repeat --member), of one family, configuration, input layout and platform."""

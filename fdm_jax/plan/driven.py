@@ -16,6 +16,7 @@ import numpy as np
 
 from fdm_jax.data import collect
 from fdm_jax.data.commands import RESPAWNS_PER_ENV_S
+from fdm_jax.keys import check_key
 from fdm_jax.models.runs import load_model
 from fdm_jax.plan import mppi
 from fdm_jax.plan.closed_loop import (ClosedLoop, GoalSampler, initial_policy_state, planning_policy,
@@ -45,7 +46,7 @@ def planner_commands_rollout(sim: rollout.Simulator, model: PlanningModel, cfg: 
     step is exactly the command the robot executed.
     """
     n_ticks = int(round(seconds / env_lib.CONTROL_DT))
-    spawn_key, goal_key, plan_key, respawn_key = jax.random.split(key, 4)
+    spawn_key, goal_key, plan_key, respawn_key = jax.random.split(check_key(key), 4)
     qpos, qvel = sim.spawn(int(jax.random.randint(spawn_key, (), 0, 2**31 - 1)), n_envs)
     start_xy = jnp.asarray(qpos[:, :2], jnp.float32)
     goal_world = jax.vmap(goals.draw)(jax.random.split(goal_key, n_envs), start_xy)

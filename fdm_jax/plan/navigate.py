@@ -27,7 +27,7 @@ import numpy as np
 import tqdm
 
 from fdm_jax import paper
-from fdm_jax.io import write_bytes_atomic, write_json_atomic
+from fdm_jax.io import OutDir, write_bytes_atomic, write_json_atomic
 from fdm_jax.models.runs import THRESHOLD_FILE, read_failure_threshold
 from fdm_jax.plan.closed_loop import ClosedLoop, planning_policy
 from fdm_jax.plan.episodes import BenchmarkConfig, EpisodeResults, benchmark_metrics, jittered_goals, run_episodes
@@ -55,7 +55,7 @@ class NavigateArgs:
     planner: Literal[PLANNERS]
     """fdm or kim (the model of --run), heuristic (constant velocity on a traversability map) or oracle (the
     simulator itself as the model: the benchmark's upper bound; mujoco backend)."""
-    out: pathlib.Path
+    out: OutDir
     """Output directory (metrics.json, report.md, PNGs); results for other worlds/planners there are kept."""
     run: pathlib.Path | None = None
     """Training run directory of the fdm or kim model."""

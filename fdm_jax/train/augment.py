@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fdm_jax.blocks import map_in_chunks
+from fdm_jax.keys import check_key
 
 NO_HIT = 1.5  # height-scan value where nothing was measured
 SCAN_BASE_OFFSET_M = 0.5  # scan value = terrain z + 0.5 - base z
@@ -157,7 +158,7 @@ def augment_batch(key: jax.Array, batch: dict, cfg: AugmentConfig) -> dict:
 
     batch: `history_proprio` [N, H, P], `height_scan` [N, rows, cols] raw (not yet normalised).
     """
-    keys = jax.random.split(key, 4)
+    keys = jax.random.split(check_key(key), 4)
     proprio = batch["history_proprio"]
     scale = jnp.asarray(proprio_noise_scale(cfg, proprio.shape[-1]))
     proprio = proprio + scale * jax.random.uniform(keys[0], proprio.shape, minval=-1.0, maxval=1.0)

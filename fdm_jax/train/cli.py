@@ -17,17 +17,17 @@ from typing import Literal
 
 import numpy as np
 
-from fdm_jax.io import Paths, write_json_atomic
+from fdm_jax.io import OutDir, Paths, write_json_atomic
 from fdm_jax.models.fdm import ABLATIONS
 from fdm_jax.models.runs import ENSEMBLE_FAMILY, SUMMARY_FILE, config_from_dict, read_run_meta
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.terrain import WORLD_NAMES
 from fdm_jax.train.augment import AugmentConfig
 from fdm_jax.train.checkpoint import clear_run
-from fdm_jax.train.families import get_training_family
+from fdm_jax.train.families import TRAINABLE, get_training_family
 from fdm_jax.train.loader import ConcatDataset, holdout_split
 from fdm_jax.train.optim import OptimConfig
-from fdm_jax.train.trainer import TrainConfig, fit, format_score
+from fdm_jax.train.trainer import TrainConfig, check_unchanged, fit, format_score
 
 # The rounds' validation world: a seed no round uses (rounds use seed, seed + 1, ...; test sets seed + 1000).
 VALIDATION_SEED_OFFSET = 500
@@ -52,23 +52,27 @@ PRESETS = {
 class TrainArgs:
     """Train a forward dynamics model; writes RUN_DIR (run.json, metrics.jsonl, checkpoints, metrics.json)."""
 
-    out: pathlib.Path
+    out: OutDir
     """Run directory; refused if it holds a run, unless --resume or --overwrite."""
     data: Paths = ()
     """Training collection directories (repeat --data for several); excludes --rounds."""
     val: Paths = ()
     """Validation collections; without them a share (--val-fraction) of the training windows is held out."""
-    model: str = "fdm"
-    """Model family: fdm or kim (fdm_jax.train.families)."""
+    model: Literal[TRAINABLE] = "fdm"
+    """Model family: ours (fdm) or the Kim et al. baseline (kim); fdm_jax.train.families."""
     ablation: Literal[ABLATIONS] = "none"
     """FDM input ablation (with --init: the init run's, which a given ablation must match)."""
     preset: Literal["demo", "paper"] = "demo"
+    """Sizes for the fields left out (epochs, batch size, rounds): demo (minutes on a 2-core CPU) or paper."""
     epochs: int | None = None
     """Epochs in all, at least 1 (with --rounds: per round); default from --preset."""
     batch_size: int | None = None
+    """Windows per optimiser step, at least 1 (default: the demo preset's 256; with --preset paper the
+    family's, 2048 for fdm and 512 for kim)."""
     lr: float | None = None
     """Learning rate, > 0 (default: the family's)."""
     weight_decay: float = OptimConfig.weight_decay
+    """Weight decay of the optimiser, >= 0 (see --decoupled-weight-decay)."""
     decoupled_weight_decay: bool = False
     """AdamW-style decay (paper) instead of L2 (authors' code)."""
     schedule: Literal["plateau", "cosine"] = "plateau"
@@ -82,6 +86,7 @@ class TrainArgs:
     loss_set: tuple[str, ...] = ()
     """Loss changes FIELD=VALUE of the family's loss config (e.g. failure_weight=1.0); repeat for several."""
     val_fraction: float = 0.1
+    """Share of the training envs held out for validation where no --val is given, in (0, 1)."""
     max_windows: int | None = None
     """Train on a random subset of whole envs holding about this many windows, at least 1 (data-scaling
     curves)."""
@@ -97,22 +102,25 @@ class TrainArgs:
     """Simulated seconds per env per round, at least 5.5 (as `collect --seconds`; default: the collect
     preset's)."""
     backend: Literal["auto", "mjx", "mujoco"] = "auto"
+    """Physics backend of the rounds' collections; auto: mjx on an accelerator, mujoco on a CPU."""
     planner_share: float = 0.4
     """With --rounds: share of envs driven by MPPI with the current model in the last round (rising
     linearly from 0 in the first round, as in the paper)."""
     seed: int = 0
+    """Seeds the initialisation, the batches, the validation hold-out and the rounds' worlds."""
     resume: bool = False
-    """Continue the run in --out from its last checkpoint (a run stopped before its first checkpoint
-    starts afresh)."""
+    """Continue the run in --out from its last checkpoint with the same data and settings (a run stopped
+    before its first checkpoint starts afresh; an --out that does not exist is refused)."""
     overwrite: bool = False
     """Replace the run in --out (with --rounds, its collections too), once the inputs are checked."""
     init: pathlib.Path | None = None
     """Fine-tune: start from the best weights and input normaliser of this training run instead of a fresh
     initialisation, with its architecture (--model must name its family); with --data only."""
-    tensorboard: pathlib.Path | None = None
+    tensorboard: OutDir | None = None
     """Also write the per-epoch scalars (losses, validation error, F1, learning rate) as TensorBoard
-    events to this directory."""
+    events to this directory (view them with `tensorboard --logdir DIR`, from the tensorboard extra)."""
     progress: bool = True
+    """Show a progress bar per epoch."""
 
 
 def _given(value, default):
@@ -207,6 +215,14 @@ def _resolved(paths) -> list[str]:
     return [str(pathlib.Path(p).resolve()) for p in paths]
 
 
+def _data_id(args: TrainArgs) -> dict:
+    """What identifies the data of a run, as its run.json records them: a resumed run must name the same."""
+    if args.rounds:
+        return {"val": _resolved(args.val)}
+    return {"data": _resolved(args.data), "val": _resolved(args.val), "val_fraction": args.val_fraction,
+            "max_windows": args.max_windows}
+
+
 def _open(paths) -> ConcatDataset:
     from fdm_jax.data import open_dataset
 
@@ -247,8 +263,7 @@ def _train_on_data(args: TrainArgs, family, model_config, on_epoch) -> dict:
         train_idx = _subset(train_data, train_idx, args.max_windows, args.seed)
     return fit(family.name, model_config, _loss_config(args, family), cfg, train_data, train_idx, val_data, val_idx,
                args.out, resume=args.resume, overwrite=args.overwrite,
-               data_id={"data": _resolved(args.data), "val": _resolved(args.val), "val_fraction": args.val_fraction,
-                        "max_windows": args.max_windows},
+               data_id=_data_id(args),
                on_epoch=on_epoch, init=args.init)
 
 
@@ -288,7 +303,7 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int, on_epoc
         continuing = round_index > 0 or args.resume
         summary = fit(family.name, model_config, _loss_config(args, family), cfg, train_data,
                       np.arange(len(train_data)), val_data, np.arange(len(val_data)), args.out, resume=continuing,
-                      log_extra={"round": round_index}, data_id={"val": _resolved(args.val)},
+                      log_extra={"round": round_index}, data_id=_data_id(args),
                       on_epoch=on_epoch)
     return {**summary, "rounds": rounds, "training_windows": len(train_data)}
 
@@ -311,9 +326,15 @@ def train_main(args: TrainArgs) -> dict:
     if args.init is not None and args.model_set:
         raise ValueError("--model-set changes the architecture, which a fine-tune (--init) keeps: leave one out")
     model_config = with_assignments(_model_config(family, args.ablation, args.init), args.model_set, "model-set")
+    if args.resume and not pathlib.Path(args.out).exists():
+        raise FileNotFoundError(f"--resume: there is no run at {args.out} to continue; leave out --resume to "
+                                "start it")
     finished = pathlib.Path(args.out) / SUMMARY_FILE
     if args.resume and finished.exists():
-        # The run is complete: resuming changes nothing (its summary stays the one of the real training).
+        # The run is complete: resuming changes nothing (its summary stays the one of the real training), but
+        # other data or another model would go unnoticed.
+        check_unchanged(read_run_meta(args.out), {"family": family.name, "data": _data_id(args)}, args.out,
+                        ("family", "data"))
         summary = json.loads(finished.read_text())
         print(f"{args.out} is already trained ({summary['epochs']} epochs); nothing to resume")
         return summary

@@ -78,3 +78,5 @@ register_training(TrainingFamily(
     default_learning_rate=kim_lib.KimTrainDefaults.learning_rate,
     default_batch_size=kim_lib.KimTrainDefaults.batch_size,
 ))
+
+TRAINABLE = tuple(_TRAINING)  # the families registered above: the command line's choices of `train --model`

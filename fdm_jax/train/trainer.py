@@ -188,9 +188,10 @@ def _resumed_settings(train_config: dict) -> dict:
     return {"optim.schedule": "plateau", **flat}
 
 
-def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
-    expected = json.loads(json.dumps(expected))  # compare as stored: tuples become lists
-    for key in ("family", "platform", "input_shapes", "model_config", "loss_config", "data", "schedule_steps"):
+def check_unchanged(meta: dict, expected: dict, run_dir: pathlib.Path, keys) -> None:
+    """Refuses to resume the run in `run_dir` where its run.json (`meta`) differs from `expected`, this run's
+    as run.json would hold it (lists, not tuples), in one of `keys`."""
+    for key in keys:
         if key == "data" and (meta.get(key) is None or expected[key] is None):
             continue  # a run written before data were recorded, or a caller that names none
         if meta.get(key) != expected[key]:
@@ -198,6 +199,12 @@ def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
                 f"cannot resume {run_dir}: its {key} is {meta.get(key)!r}, this run's is {expected[key]!r}; "
                 "use a new --out or the original settings"
             )
+
+
+def _check_resumable(meta: dict, expected: dict, run_dir: pathlib.Path) -> None:
+    expected = json.loads(json.dumps(expected))  # compare as stored: tuples become lists
+    check_unchanged(meta, expected, run_dir,
+                    ("family", "platform", "input_shapes", "model_config", "loss_config", "data", "schedule_steps"))
     theirs, ours = _resumed_settings(meta["train_config"]), _resumed_settings(expected["train_config"])
     changed = [f"{key} ({theirs.get(key)!r} there, {ours.get(key)!r} now)"
                for key in sorted(set(theirs) | set(ours)) if theirs.get(key) != ours.get(key)]
