@@ -37,7 +37,7 @@ from fdm_jax.data import open_dataset
 from fdm_jax.eval.report import EvalArgs, EvalConfig, eval_main, load_run, paired_metrics, predict_world
 from fdm_jax.eval.threshold import NoFailingWindowsError, ThresholdArgs, threshold_main
 from fdm_jax.eval.plots import training_curves_figure
-from fdm_jax.io import png_bytes, write_bytes_atomic, write_json_atomic
+from fdm_jax.io import OutDir, png_bytes, write_bytes_atomic, write_json_atomic
 from fdm_jax.models.const_vel import ConstantVelocityModel
 from fdm_jax.models.runs import (THRESHOLD_FILE, checkpoint_provenance, load_model, read_failure_threshold,
                                  read_history)
@@ -495,13 +495,13 @@ class ReproduceArgs:
 
     scale: Literal["demo", "medium", "paper"] = "demo"
     """Sizes and protocol (`fdm_jax.pipeline.config.SCALES`): demo (minutes), medium (hours), paper."""
-    out: pathlib.Path = pathlib.Path("out")
+    out: OutDir = pathlib.Path("out")
     """Output directory; an interrupted run continues there."""
     backend: Literal["auto", "mjx", "mujoco"] = "auto"
     """Physics backend; auto: mjx on an accelerator, mujoco on a CPU."""
     allow_dirty: bool = False
     """Run stages from a checkout with uncommitted changes (the page then says so)."""
-    publish: pathlib.Path | None = None
+    publish: OutDir | None = None
     """Also copy the page and results.json into this directory (e.g. results/demo)."""
     progress: bool = True
     """Show progress bars."""

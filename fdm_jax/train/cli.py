@@ -80,11 +80,12 @@ class TrainArgs:
     1e-6 over the run's epochs (with --data only: rounds extend a run epoch by epoch)."""
     augment: bool = True
     """Train-time noise, missing patches and occlusion."""
-    model_set: tuple[str, ...] = ()
-    """Architecture changes FIELD=VALUE of the family's model config (VALUE as JSON: dropout=0.1,
-    forecast_hidden=256, state_head_features=[256,128]); repeat for several; not with --init."""
-    loss_set: tuple[str, ...] = ()
-    """Loss changes FIELD=VALUE of the family's loss config (e.g. failure_weight=1.0); repeat for several."""
+    model_set: tuple[str, ...] | None = None
+    """Architecture changes FIELD=VALUE of the family's model config, VALUE as JSON (e.g. --model-set
+    dropout=0.1 state_head_features=[256,128]); not with --init; by default none."""
+    loss_set: tuple[str, ...] | None = None
+    """Loss changes FIELD=VALUE of the family's loss config (e.g. --loss-set failure_weight=1.0); by default
+    none."""
     val_fraction: float = 0.1
     """Share of the training envs held out for validation where no --val is given, in (0, 1)."""
     max_windows: int | None = None
@@ -140,12 +141,12 @@ def _model_config(family, ablation: str, init: pathlib.Path | None):
     return family.model.config_type(ablation=ablation)
 
 
-def with_assignments(config, assignments: tuple[str, ...], flag: str):
+def with_assignments(config, assignments: tuple[str, ...] | None, flag: str):
     """`config` (a frozen dataclass) with FIELD=VALUE assignments, VALUE read as JSON where it parses (0.1,
     256, [128, 64]) and as a string where not; a field the config lacks is refused, naming the flag."""
     fields = {f.name for f in dataclasses.fields(config)}
     values = dataclasses.asdict(config)
-    for item in assignments:
+    for item in assignments or ():
         name, sep, text = item.partition("=")
         if not sep or name not in fields:
             raise ValueError(f"--{flag} {item!r}: give FIELD=VALUE with FIELD one of {sorted(fields)}")
