@@ -282,27 +282,33 @@ def g_name(g: dict) -> str:
     return f"w{g['path_weight']:g}_r{g['replan_ticks']}_{g['threshold']}"
 
 
+def _plain(value, interval, digits: int = 2, scale: float = 1.0) -> str:
+    return f"{_num(value, digits, scale, True)}{_interval(interval, digits, scale, True)}"
+
+
 def not_established(results: dict) -> list[str]:
-    """Every paired difference of the page that is a tie or favours the other method."""
+    """Every paired difference of ours (trained here or pretrained) that is a tie or favours the other."""
     lines = []
     for world in WORLDS:
         for name, d in results["prediction"]["paired"][world].items():
             a, b = name.split("_vs_")
+            if a not in ("fdm", "pretrained"):
+                continue
             interval = d["error_difference_ci95"]
             if not interval_excludes_zero(interval):
                 lines.append(f"- {world}: {METHOD_LABELS[a]} vs {METHOD_LABELS[b]}, final error: a tie "
-                             f"({difference(d['error_difference_m'], interval)} m).")
+                             f"({_plain(d['error_difference_m'], interval)} m).")
             elif interval[0] > 0:
                 lines.append(f"- {world}: {METHOD_LABELS[a]} has a larger final error than {METHOD_LABELS[b]} "
-                             f"({difference(d['error_difference_m'], interval)} m).")
+                             f"({_plain(d['error_difference_m'], interval)} m).")
     for world in NAV_WORLDS:
         for name, d in results["navigation"].get(world, {}).get("paired", {}).items():
             if not interval_excludes_zero(d["ci95"]):
                 lines.append(f"- {world}: {name.replace('_vs_', ' vs ')}, success: a tie "
-                             f"({difference(d['difference'], d['ci95'], 1, 100)} points).")
+                             f"({_plain(d['difference'], d['ci95'], 1, 100)} points).")
             elif d["ci95"][1] < 0:
                 lines.append(f"- {world}: {name.replace('_vs_', ' vs ')}, success: lower "
-                             f"({difference(d['difference'], d['ci95'], 1, 100)} points).")
+                             f"({_plain(d['difference'], d['ci95'], 1, 100)} points).")
     return lines or ["- none"]
 
 
@@ -372,7 +378,7 @@ def render(results: dict) -> str:
         "## Regenerate",
         "",
         f"`python -m fdm_jax reproduce --scale {name} --out OUT` reruns every stage not yet complete in OUT and "
-        "writes this page as OUT/README.md; `--publish results/{name}` copies it and results.json here.",
+        f"writes this page as OUT/README.md; `--publish results/{name}` copies it and results.json here.",
         "",
     ]
     return "\n".join(parts)
