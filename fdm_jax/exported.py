@@ -263,6 +263,10 @@ class ExportedPlanner(Planner):
 def load_exported(path) -> ExportedPlanner:
     """Reads a file written by `python -m fdm_jax export`; raises ValueError naming the file if it is not one."""
     path = pathlib.Path(path)
+    if path.is_dir():
+        hint = (f"`python -m fdm_jax export --run {path} --out planner.fdmx` writes one from this training run"
+                if (path / "run.json").exists() else "pass the .fdmx file itself")
+        raise IsADirectoryError(f"{path} is a directory, not an exported planner: {hint}")
     try:
         with zipfile.ZipFile(path) as archive:
             meta = json.loads(archive.read(SIDECAR))

@@ -149,3 +149,16 @@ def test_a_file_that_is_not_an_export_is_named(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["export", "--run", str(tmp_path / "nothing"), "--out", str(bad)])
     assert exit_info.value.code == 2 and "is not a training run" in capsys.readouterr().err
+
+
+def test_a_directory_is_no_exported_planner_and_the_error_says_what_to_pass(small_fdm_run, tmp_path):
+    with pytest.raises(IsADirectoryError, match=r"export --run .* --out planner.fdmx"):
+        load_exported(small_fdm_run)  # a training run
+    with pytest.raises(IsADirectoryError, match="pass the .fdmx file"):
+        load_exported(tmp_path)
+
+
+def test_export_refuses_an_existing_directory_as_its_out_before_any_work(small_fdm_run, tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["export", "--run", str(small_fdm_run), "--out", str(tmp_path)])
+    assert stop.value.code == 2 and "--out" in capsys.readouterr().err

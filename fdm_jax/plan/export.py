@@ -24,7 +24,7 @@ import numpy as np
 
 from fdm_jax import exported
 from fdm_jax.exported import PlannerState
-from fdm_jax.io import write_bytes_atomic
+from fdm_jax.io import OutFile, write_bytes_atomic
 from fdm_jax.models.runs import THRESHOLD_FILE, config_from_dict, config_to_dict, load_model, read_failure_threshold
 from fdm_jax.plan import mppi
 from fdm_jax.plan.api import batched_step, make_planner
@@ -46,8 +46,8 @@ class ExportArgs:
 
     run: pathlib.Path
     """Training run directory of an fdm or kim model."""
-    out: pathlib.Path
-    """The file to write (a zip archive; e.g. planner.fdmx)."""
+    out: OutFile
+    """The file to write (a zip archive; e.g. planner.fdmx); checked before any work."""
     path_weight: float = 1.0
     """Cost per metre of the mean distance to the goal over all steps, beside the terminal term (>= 0; 0 is
     the paper's terminal-only goal term)."""
@@ -69,7 +69,7 @@ class ExportArgs:
     replan_ticks: int = 25
     """Control ticks (20 ms) between planning calls, at least 1 (25: 2 Hz). The planner does not replan by
     itself: the caller calls it at this rate, which export.json records (planner.settings.replan_hz)."""
-    platforms: tuple[str, ...] = PLATFORM_CHOICES
+    platforms: tuple[Literal[PLATFORM_CHOICES], ...] = PLATFORM_CHOICES
     """Platforms the file runs on (cpu, cuda)."""
     check: bool = True
     """Reload the file, compare it with the jitted planner and model, and time both."""
