@@ -45,7 +45,6 @@ from fdm_jax.pipeline import page
 from fdm_jax.pipeline.config import (ABLATIONS, NAV_WORLDS, PAPER_SETTINGS, PATH_TERM_2HZ, PRETRAINED_RUN,
                                      TEST_WORLDS, PlannerSettings, ScaleConfig, scale_config)
 from fdm_jax.pipeline.stages import Stages
-from fdm_jax.plan.driven import collection_rollout
 from fdm_jax.plan.episodes import BenchmarkConfig
 from fdm_jax.plan.navigate import NavigateArgs, navigate_main, read_metrics
 from fdm_jax.plan.pooled import paired_difference, pool_row, summarize, tile_set
