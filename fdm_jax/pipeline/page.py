@@ -165,9 +165,15 @@ def prediction_section(results: dict) -> list[str]:
             lines.append(f"| {world if i == 0 else ''} | {METHOD_LABELS[a]} vs {METHOD_LABELS[b]} | "
                          f"{difference(d['error_difference_m'], d['error_difference_ci95'])} | "
                          f"{difference(d['relative_difference'], d['relative_difference_ci95'], 1, 100)} | "
-                         f"{difference(d['not_failing']['error_difference_m'], d['not_failing']['error_difference_ci95'])} | "
-                         f"{difference(d['f1_difference'], d['f1_difference_ci95'])} |")
+                         f"{_not_failing_and_f1(d)} |")
     return lines
+
+
+def _not_failing_and_f1(d: dict) -> str:
+    """The non-failing error and F1 cells of a `metrics.paired_difference` row."""
+    nf = d["not_failing"]
+    return (f"{difference(nf['error_difference_m'], nf['error_difference_ci95'])} | "
+            f"{difference(d['f1_difference'], d['f1_difference_ci95'])}")
 
 
 def studies_section(results: dict) -> list[str]:
@@ -182,9 +188,7 @@ def studies_section(results: dict) -> list[str]:
         d = st["vs_ours"]
         changes = "; ".join(f"{k} = {v}" for k, v in st["changes"])
         lines.append(f"| {name} | {changes} | {st['model']['train_windows']:,}, {st['model']['steps']:,} | "
-                     f"{difference(d['error_difference_m'], d['error_difference_ci95'])} | "
-                     f"{difference(d['not_failing']['error_difference_m'], d['not_failing']['error_difference_ci95'])} | "
-                     f"{difference(d['f1_difference'], d['f1_difference_ci95'])} |")
+                     f"{difference(d['error_difference_m'], d['error_difference_ci95'])} | {_not_failing_and_f1(d)} |")
     return lines
 
 
