@@ -1,4 +1,4 @@
-"""Command line: python -m fdm_jax {collect,train,ensemble,eval,threshold,navigate,reproduce,view,export,bench} ... (each command's --help lists its fields).
+"""Command line: python -m fdm_jax {collect,train,ensemble,eval,threshold,train-policy,navigate,reproduce,view,export,bench} ... (each command's --help lists its fields).
 
 Each command imports only the layers it needs (`docs/architecture.md`): `navigate`, `eval` and `collect`
 run without the training package.
@@ -69,6 +69,11 @@ def _reproduce(args):
     return reproduce_main(args)
 
 
+def _train_policy(args):
+    from fdm_jax.locomotion.train import train_policy_main
+    return train_policy_main(args)
+
+
 def _view(args):
     from fdm_jax.eval.view import view_main
     return view_main(args)
@@ -100,6 +105,8 @@ COMMANDS = {
     "eval": ("fdm_jax.eval.report:EvalArgs", _eval, "compare trained models and baselines on test sets"),
     "threshold": ("fdm_jax.eval.threshold:ThresholdArgs", _threshold,
                   "fit a run's failure threshold (best F1) on a validation set"),
+    "train-policy": ("fdm_jax.locomotion.train:TrainPolicyArgs", _train_policy,
+                     "train a locomotion policy with brax's PPO on our terrain"),
     "navigate": ("fdm_jax.plan.navigate:NavigateArgs", _navigate, "closed-loop navigation benchmark of a planner"),
     "view": ("fdm_jax.eval.view:ViewArgs", _view, "a rerun recording (.rrd) of a world, robot paths and candidates"),
     "export": ("fdm_jax.plan.export:ExportArgs", _export, "a trained run's planner and model as jax.export files"),

@@ -13,8 +13,8 @@ PACKAGE = ROOT / "fdm_jax"
 
 # Bottom to top: a layer may import itself and the layers of lower rank. train and eval share a rank and
 # import neither each other; the pipeline (the reproduce stages) composes both below the command line. "core" is the top-level modules (io, blocks,
-# geometry, perf, stats, paper, keys); "cli" is fdm_jax/__main__.py and cli_parse.py.
-RANK = {"core": 0, "terrain": 1, "robots": 2, "sim": 3, "data": 4, "models": 5, "plan": 6, "train": 7, "eval": 7,
+# geometry, perf, stats, paper, keys, provenance); "cli" is fdm_jax/__main__.py and cli_parse.py.
+RANK = {"core": 0, "terrain": 1, "robots": 2, "sim": 3, "data": 4, "models": 5, "locomotion": 5, "plan": 6, "train": 7, "eval": 7,
         "pipeline": 8, "cli": 9}
 
 

@@ -10,14 +10,11 @@ from __future__ import annotations
 
 import json
 import pathlib
-import subprocess
 import time
 from collections.abc import Callable
 
 from fdm_jax.io import write_json_atomic
-
-REPO = pathlib.Path(__file__).resolve().parents[2]
-
+from fdm_jax.provenance import checkout_commit
 
 class DirtyCheckoutError(RuntimeError):
     pass
@@ -25,17 +22,6 @@ class DirtyCheckoutError(RuntimeError):
 
 class SealedError(RuntimeError):
     """A stage that chooses something would run after the reporting sets were scored."""
-
-
-def checkout_commit(repo: pathlib.Path = REPO) -> str:
-    """The checkout's short commit, "+dirty" where tracked files differ from it; "unknown" outside git."""
-    def git(*args):
-        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=repo, check=True).stdout.strip()
-
-    try:
-        return git("rev-parse", "--short", "HEAD") + ("+dirty" if git("status", "--porcelain", "-uno") else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 class Stages:

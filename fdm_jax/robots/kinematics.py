@@ -15,6 +15,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from fdm_jax.geometry import rotation_from_quat
+
 
 @dataclasses.dataclass(frozen=True)
 class QuadrupedGeometry:
@@ -54,15 +56,19 @@ class QuadrupedGeometry:
         return self.hips + jnp.stack([jnp.zeros(4), self.lateral, jnp.zeros(4)], axis=-1)
 
 
-def leg_forward(geometry: QuadrupedGeometry, q_leg: jnp.ndarray, lateral) -> jnp.ndarray:
-    """Foot centre relative to the HAA joint (base-frame axes) for joint angles [3] (HAA, HFE, KFE) -> [3]."""
-    l1, l2 = geometry.thigh_length, geometry.shank_length
+def _leg_point(l1: float, l2: float, q_leg: jnp.ndarray, lateral) -> jnp.ndarray:
+    """The point l2 along the shank of a leg with thigh l1, relative to the HAA joint (base-frame axes)."""
     haa, hfe, kfe = q_leg
     x = -(l1 * jnp.sin(hfe) + l2 * jnp.sin(hfe + kfe))
     z_leg = -(l1 * jnp.cos(hfe) + l2 * jnp.cos(hfe + kfe))
     y = lateral * jnp.cos(haa) - z_leg * jnp.sin(haa)
     z = lateral * jnp.sin(haa) + z_leg * jnp.cos(haa)
     return jnp.array([x, y, z])
+
+
+def leg_forward(geometry: QuadrupedGeometry, q_leg: jnp.ndarray, lateral) -> jnp.ndarray:
+    """Foot centre relative to the HAA joint (base-frame axes) for joint angles [3] (HAA, HFE, KFE) -> [3]."""
+    return _leg_point(geometry.thigh_length, geometry.shank_length, q_leg, lateral)
 
 
 def leg_inverse(geometry: QuadrupedGeometry, foot_rel_hip: jnp.ndarray, lateral, knee) -> jnp.ndarray:
@@ -89,6 +95,22 @@ def legs_forward(geometry: QuadrupedGeometry, joints: jnp.ndarray) -> jnp.ndarra
     """[12] joint angles (legs LF, RF, LH, RH) -> [4, 3] foot centres in the base frame."""
     rel = jax.vmap(leg_forward, in_axes=(None, 0, 0))(geometry, joints.reshape(4, 3), geometry.lateral)
     return geometry.hips + rel
+
+
+def _to_world(qpos: jnp.ndarray, points_base: jnp.ndarray) -> jnp.ndarray:
+    return qpos[0:3] + points_base @ rotation_from_quat(qpos[3:7]).T
+
+
+def feet_world(geometry: QuadrupedGeometry, qpos: jnp.ndarray) -> jnp.ndarray:
+    """qpos [19] -> [4, 3] foot centres, world frame."""
+    return _to_world(qpos, legs_forward(geometry, qpos[7:19]))
+
+
+def knees_world(geometry: QuadrupedGeometry, qpos: jnp.ndarray) -> jnp.ndarray:
+    """qpos [19] -> [4, 3] knee (KFE) joints, world frame."""
+    rel = jax.vmap(lambda q, lat: _leg_point(geometry.thigh_length, 0.0, q, lat))(
+        qpos[7:19].reshape(4, 3), geometry.lateral)
+    return _to_world(qpos, geometry.hips + rel)
 
 
 def legs_inverse(geometry: QuadrupedGeometry, feet_base: jnp.ndarray) -> jnp.ndarray:

@@ -25,7 +25,8 @@ import jax.numpy as jnp
 from flax import struct
 
 from fdm_jax.geometry import matrix_to_rpy, rotate_2d, rotation_from_quat, rpy_to_matrix
-from fdm_jax.robots.kinematics import QuadrupedGeometry, legs_forward, legs_inverse, legs_jacobian
+from fdm_jax.robots.kinematics import QuadrupedGeometry, legs_inverse, legs_jacobian
+from fdm_jax.robots.kinematics import feet_world as measured_feet_world
 from fdm_jax.terrain.grid import HeightGrid, height_at
 
 # Diagonal pairs LF+RH and RF+LH, half a cycle apart.
@@ -139,11 +140,6 @@ def _base_pose(qpos: jnp.ndarray, qvel: jnp.ndarray):
     vel_heading = rotate_2d(qvel[0:2], -rpy[2])
     yaw_rate = (rot @ qvel[3:6])[2]
     return qpos[0:3], rot, rpy, vel_heading, yaw_rate, qvel[3:6]
-
-
-def _feet_world(geometry: QuadrupedGeometry, qpos: jnp.ndarray) -> jnp.ndarray:
-    """[4, 3] actual foot centres, world frame."""
-    return qpos[0:3] + legs_forward(geometry, qpos[7:19]) @ rotation_from_quat(qpos[3:7]).T
 
 
 def _terrain_reader(cfg: TrotConfig, grid: HeightGrid, ground_z):
@@ -304,7 +300,7 @@ def _legs_in_base(cfg, geometry, feet_world, base, rot, rpy, ang_vel_base, heigh
 
 def trot_init(cfg: TrotConfig, geometry: QuadrupedGeometry, qpos: jnp.ndarray) -> TrotState:
     """Controller state for a robot standing at ``qpos`` [19] with its feet on the ground."""
-    feet = _feet_world(geometry, qpos)
+    feet = measured_feet_world(geometry, qpos)
     yaw = matrix_to_rpy(rotation_from_quat(qpos[3:7]))[2]
     feet_z = feet[:, 2] - cfg.touchdown_depth
     return TrotState(
@@ -344,7 +340,7 @@ def trot_step(cfg: TrotConfig, geometry: QuadrupedGeometry, state: TrotState, qp
     landing = ~swinging & swinging_before
 
     alpha = dt / (cfg.body_filter_time + dt)
-    feet_actual = _feet_world(geometry, qpos)
+    feet_actual = measured_feet_world(geometry, qpos)
     stance_share = jnp.where(swinging, 0.0, 1.0)
     ground_seen = (jnp.sum(feet_actual[:, 2] * stance_share) / jnp.maximum(stance_share.sum(), 1.0)
                    - geometry.foot_radius)

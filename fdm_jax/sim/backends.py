@@ -63,20 +63,24 @@ class MjxBackend:
         self.mj_model = model
         self.model = mjx.put_model(model)
 
-        def one(q, v):
-            return mjx.forward(self.model, mjx.make_data(self.model).replace(qpos=q, qvel=v))
-        self._init = jax.jit(jax.vmap(one))
+        self._init = jax.jit(jax.vmap(self.init_one))
+
+    def init_one(self, qpos: jnp.ndarray, qvel: jnp.ndarray) -> mjx.Data:
+        """One env: qpos [nq], qvel [nv] -> mjx.Data with kinematics computed (pure, safe inside jit)."""
+        return mjx.forward(self.model, mjx.make_data(self.model).replace(qpos=qpos, qvel=qvel))
 
     def init(self, qpos: jnp.ndarray, qvel: jnp.ndarray) -> mjx.Data:
         """qpos [N, nq], qvel [N, nv] -> batched mjx.Data with kinematics computed."""
         return self._init(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
 
+    def advance_one(self, data: mjx.Data, ctrl: jnp.ndarray) -> mjx.Data:
+        """One env: ctrl [nu] held for PHYSICS_STEPS_PER_TICK steps."""
+        data = data.replace(ctrl=ctrl)
+        return jax.lax.fori_loop(0, PHYSICS_STEPS_PER_TICK, lambda _, x: mjx.step(self.model, x), data)
+
     def advance(self, data: mjx.Data, ctrl: jnp.ndarray) -> mjx.Data:
         """ctrl [N, nu] held for PHYSICS_STEPS_PER_TICK steps."""
-        def one(d, u):
-            d = d.replace(ctrl=u)
-            return jax.lax.fori_loop(0, PHYSICS_STEPS_PER_TICK, lambda _, x: mjx.step(self.model, x), d)
-        return jax.vmap(one)(data, ctrl)
+        return jax.vmap(self.advance_one)(data, ctrl)
 
     @staticmethod
     def qpos_qvel(data: mjx.Data):
@@ -164,6 +168,51 @@ class MujocoBackend:
         if idx.size:
             new[idx] = self.init(np.asarray(qpos)[idx], np.asarray(qvel)[idx])
         return new
+
+
+class HostTick:
+    """One control tick of MuJoCo C as a JAX function: a `jax.pure_callback` over the whole batch.
+
+    Unlike `MujocoBackend`, whose state lives on the host between calls, the state here is a JAX array, so
+    the tick composes with `jit`, `vmap` and `scan` like `MjxBackend`'s: under `vmap` the callback is called
+    once with the batch (``vmap_method="broadcast_all"``) and steps every env on the thread pool. The state
+    is float32 (the JAX default): each tick rounds it, so trajectories match `MujocoBackend`'s float64 ones
+    to float32 precision only. That is what policy training needs; collection keeps `MujocoBackend`.
+    """
+
+    _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+    def __init__(self, model: mujoco.MjModel, nthread: int | None = None):
+        self.mj_model = model
+        nthread = nthread or host_threads()
+        self._runner = mujoco.rollout.Rollout(nthread=nthread)
+        self._datas = [mujoco.MjData(model) for _ in range(nthread)]
+        self.nstate = mujoco.mj_stateSize(model, self._SPEC)
+        # FULLPHYSICS is laid out as [time, qpos, qvel, act, ...]; a fresh state's other entries are zero.
+        self._tail = self.nstate - 1 - model.nq - model.nv
+
+    def close(self):
+        self._runner.close()
+
+    def init(self, qpos: jnp.ndarray, qvel: jnp.ndarray) -> jnp.ndarray:
+        """One env: qpos [nq], qvel [nv] -> state [nstate] at time 0 (pure JAX)."""
+        return jnp.concatenate([jnp.zeros(1), qpos, qvel, jnp.zeros(self._tail)]).astype(jnp.float32)
+
+    def qpos_qvel(self, state: jnp.ndarray):
+        nq, nv = self.mj_model.nq, self.mj_model.nv
+        return state[..., 1:1 + nq], state[..., 1 + nq:1 + nq + nv]
+
+    def _host(self, state: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
+        batch = state.shape[:-1]
+        flat = np.asarray(state, np.float64).reshape(-1, self.nstate)
+        control = np.asarray(ctrl, np.float64).reshape(len(flat), 1, -1)
+        out, _ = self._runner.rollout(self.mj_model, self._datas, flat, control, nstep=PHYSICS_STEPS_PER_TICK)
+        return out[:, -1].reshape(batch + (self.nstate,)).astype(np.float32)
+
+    def advance(self, state: jnp.ndarray, ctrl: jnp.ndarray) -> jnp.ndarray:
+        """One env (callers vmap): state [nstate], ctrl [nu] held for PHYSICS_STEPS_PER_TICK steps."""
+        shape = jax.ShapeDtypeStruct(state.shape, jnp.float32)
+        return jax.pure_callback(self._host, shape, state, ctrl.astype(jnp.float32), vmap_method="broadcast_all")
 
 
 def make_backend(name: str, model: mujoco.MjModel):

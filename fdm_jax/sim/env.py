@@ -114,7 +114,7 @@ def frozen(failed, valid):
     return failed | ~valid
 
 
-def _inside_world(grid: HeightGrid, xy: jnp.ndarray, margin: float) -> jnp.ndarray:
+def inside_world(grid: HeightGrid, xy: jnp.ndarray, margin: float) -> jnp.ndarray:
     return jnp.all((xy >= grid.origin + margin) & (xy <= grid.extent - margin))
 
 
@@ -139,7 +139,7 @@ def _sense(platform: Platform, terrain: Terrain, cfg: EnvConfig, qpos, qvel, com
         # A diverged step says nothing of the terrain: MuJoCo C resets the env to the model's default pose,
         # wherever that lies, so its labels there would be of a teleported robot.
         failed=failure.failed & ~unstable,
-        valid=was_valid & _inside_world(terrain.grid, base.pos_world[:2], cfg.edge_margin) & ~unstable,
+        valid=was_valid & inside_world(terrain.grid, base.pos_world[:2], cfg.edge_margin) & ~unstable,
         unstable=unstable,
         energy=sensors.energy(torque, cfg.energy),
         base_vel=jnp.concatenate([base.lin_vel_base, base.ang_vel_base]),

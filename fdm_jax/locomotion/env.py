@@ -1,0 +1,271 @@
+"""The policy-training env: our quadruped on one of our worlds, in brax's `Env` interface.
+
+A policy acts at 50 Hz (`fdm_jax.sim.env.CONTROL_DT`) with a residual over the scripted trot's joint
+targets: ctrl = trot(command) + action_scale * action, action in [-1, 1]^12 (brax's tanh policy). A zero
+action walks exactly the scripted gait, so PPO starts from a robot that walks and learns what the trot
+gets wrong (issue: "a residual policy over the trot's joint targets ... cuts the sample count").
+Commands come from the collection's own time-correlated sampler (`fdm_jax.data.commands`, a new one every
+0.5 s), the distribution the policy will be driven by. Episodes end at the env's failure labels
+(`fdm_jax.sim.failure`) or after `episode_s`.
+
+Everything but the physics is pure JAX on one env (brax's `VmapWrapper` vmaps it); the physics is MJX
+(`MjxBackend.advance_one`) or MuJoCo C (`HostTick`, one callback per batch), chosen by `backend`.
+
+Rewards are legged_gym's rough-terrain set (``RewardScales``), each scaled by the control period.
+Observations [obs_size]: command 3, projected gravity 3, base linear and angular velocity 6 (base frame),
+joint positions minus the standing pose 12, joint velocities 12, last action 12, gait phase (sin, cos) 2,
+and for a perceptive policy the height scan of `scan` (legged_gym's 17 x 11 points at 0.1 m), terrain z
+minus base z.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import Env, State
+
+from fdm_jax.data import commands as commands_lib
+from fdm_jax.robots import Platform, get_platform
+from fdm_jax.robots.kinematics import feet_world, knees_world
+from fdm_jax.sim import env as env_lib
+from fdm_jax.sim import failure as failure_lib
+from fdm_jax.sim import sensors
+from fdm_jax.sim.backends import HostTick, MjxBackend, resolve_backend
+from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS
+from fdm_jax.sim.scene import build_model
+from fdm_jax.terrain import sample_spawns
+from fdm_jax.terrain.grid import height_at
+from fdm_jax.terrain.worlds import build_world
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardScales:
+    """legged_gym's `LeggedRobotCfg.rewards.scales` (rough terrain), per second (multiplied by the tick).
+
+    tracking_*: exp(-error^2 / tracking_sigma); feet_air_time: (air time - 0.5 s) at each touchdown while
+    commanded to move; collision: knees within `knee_clearance` of the terrain (our MJCF collides only
+    base and feet, so shank and thigh contact is read from the kinematics).
+    """
+
+    tracking_lin_vel: float = 1.0
+    tracking_ang_vel: float = 0.5
+    lin_vel_z: float = -2.0
+    ang_vel_xy: float = -0.05
+    torques: float = -1e-5
+    action_rate: float = -0.01
+    feet_air_time: float = 1.0
+    collision: float = -1.0
+    termination: float = -1.0 / env_lib.CONTROL_DT  # -1 per failure, whatever the tick
+    tracking_sigma: float = 0.25
+    knee_clearance: float = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class LocomotionConfig:
+    """platform: the body and its trot (`quadruped`: perceptive; `quadruped_quiet`: blind). perceptive:
+    whether the policy observes the height scan. world/world_seed: the terrain (`build_world`).
+    action_scale: rad per unit action. push_*: a random base velocity change (m/s, horizontal) every
+    push_interval_s, legged_gym's disturbance."""
+
+    platform: str = "quadruped"
+    perceptive: bool = True
+    world: str = "train"
+    world_seed: int = 0
+    spawn_points: int = 4096
+    episode_s: float = 20.0
+    action_scale: float = 0.1
+    push_interval_s: float = 8.0
+    push_max_mps: float = 0.5
+    commands: commands_lib.CommandConfig = commands_lib.CommandConfig()
+    rewards: RewardScales = RewardScales()
+    scan: sensors.HeightScanConfig = sensors.HeightScanConfig(x_range=(-0.8, 0.8), y_range=(-0.5, 0.5),
+                                                              offset=0.0)
+
+    @property
+    def episode_ticks(self) -> int:
+        return int(round(self.episode_s / env_lib.CONTROL_DT))
+
+
+def default_config() -> LocomotionConfig:
+    return LocomotionConfig()
+
+
+def _standing_joints(platform: Platform) -> jnp.ndarray:
+    return platform.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(()))[7:]
+
+
+class LocomotionEnv(Env):
+    """brax `Env`: reset(key [2]) -> State; step(State, action [12]) -> State, one env (vmap for a batch).
+
+    State.pipeline_state is the physics state (HostTick's [nstate] vector or mjx.Data); State.info holds
+    the controller, command sampler, failure state, actions, feet air time, tick, key and the episode's
+    start, to which an env returns after `done` (brax's `AutoResetWrapper` restores the start's physics and
+    observation, this env the rest). The episode length passed to brax must be `cfg.episode_ticks`.
+    """
+
+    def __init__(self, cfg: LocomotionConfig = LocomotionConfig(), backend: str = "auto"):
+        self.cfg = cfg
+        self.platform = get_platform(cfg.platform)
+        self.world = build_world(cfg.world, cfg.world_seed)
+        self.grid = self.world.grid()
+        self.model = build_model(self.platform.mjcf_path, self.world)
+        self.env_cfg = env_lib.default_config(self.model)
+        self.colliders = failure_lib.BoxColliders.from_model(self.model, "base")
+        self.physics = MjxBackend(self.model) if resolve_backend(backend) == "mjx" else HostTick(self.model)
+        xy, yaw = sample_spawns(self.world, cfg.world_seed, cfg.spawn_points)
+        self._spawns = (jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32))
+        self._standing = _standing_joints(self.platform)
+        self._scan_size = int(jnp.prod(jnp.array(cfg.scan.shape))) if cfg.perceptive else 0
+
+    # brax's Env interface -----------------------------------------------------------------------------
+
+    @property
+    def observation_size(self) -> int:
+        return 3 + 3 + 6 + 4 * 12 - 12 + 2 + self._scan_size
+
+    @property
+    def action_size(self) -> int:
+        return self.platform.n_joints
+
+    @property
+    def backend(self) -> str:
+        return self.physics.__class__.__name__
+
+    def reset(self, rng: jax.Array) -> State:
+        """rng: brax's raw key data [2] uint32 (State.info keeps raw data too, as brax's wrappers do)."""
+        k_spawn, k_cmd, k_next = jax.random.split(jax.random.wrap_key_data(rng), 3)
+        i = jax.random.randint(k_spawn, (), 0, self._spawns[0].shape[0])
+        qpos = env_lib.spawn_qpos(self.platform, self.grid, self._spawns[0][i], self._spawns[1][i])
+        qvel = jnp.zeros(self.model.nv)
+        physics = self._init_physics(qpos, qvel)
+        qpos, qvel = self._qpos_qvel(physics)
+        sampler = commands_lib.command_init(k_cmd, self.cfg.commands)
+        start = {
+            "controller": self.platform.controller_init(qpos),
+            "failure": failure_lib.FailureState.initial(),
+            "action": jnp.zeros(self.action_size),
+            "air_time": jnp.zeros(4),
+        }
+        info = {**start, "start": start, "sampler": sampler, "command": sampler.command,
+                "tick": jnp.zeros((), jnp.int32), "rng": jax.random.key_data(k_next)}
+        obs = self._observe(qpos, qvel, sampler.command, start["action"], start["controller"])
+        metrics = {name: jnp.zeros(()) for name in self._reward_names()}
+        return State(physics, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        cfg, info = self.cfg, state.info
+        action = jnp.clip(action, -1.0, 1.0)
+        qpos0, qvel0 = self._qpos_qvel(state.pipeline_state)
+        command = info["command"]
+        controller, trot_ctrl = self.platform.controller_step(info["controller"], qpos0, qvel0, command, self.grid)
+        ctrl = trot_ctrl + cfg.action_scale * action
+        rng, k_push, k_cmd = jax.random.split(jax.random.wrap_key_data(info["rng"]), 3)
+        physics = self._advance(state.pipeline_state, ctrl)
+        qpos, qvel = self._qpos_qvel(physics)
+
+        base = sensors.base_kinematics(qpos, qvel)
+        failure, _ = failure_lib.failure_step(info["failure"], self.grid, base, command, self.colliders,
+                                              env_lib.CONTROL_DT, self.env_cfg.failure)
+        finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))
+        inside = env_lib.inside_world(self.grid, qpos[:2], self.env_cfg.edge_margin)
+        failed = failure.failed | ~finite
+        tick = info["tick"] + 1
+        done = failed | ~inside | (tick >= cfg.episode_ticks)
+
+        contact = self._feet_contact(qpos)
+        air_time = info["air_time"] + env_lib.CONTROL_DT
+        touchdown = contact & (air_time > env_lib.CONTROL_DT)
+        terms = self._reward_terms(base, qpos, qvel, ctrl, action, info["action"], command, air_time, touchdown,
+                                   failed)
+        reward = sum(getattr(cfg.rewards, name) * value for name, value in terms.items()) * env_lib.CONTROL_DT
+        # legged_gym's only_positive_rewards: a clipped total keeps early episodes from learning to fall.
+        reward = jnp.where(failed, reward, jnp.maximum(reward, 0.0))
+        air_time = jnp.where(contact, 0.0, air_time)
+
+        # A new command every COMMAND_HOLD_TICKS, as in collection; a push every push_interval_s.
+        sampler, next_command = commands_lib.command_next(info["sampler"], k_cmd, cfg.commands)
+        redraw = tick % COMMAND_HOLD_TICKS == 0
+        sampler = jax.tree.map(lambda new, old: jnp.where(redraw, new, old), sampler, info["sampler"])
+        command = jnp.where(redraw, next_command, command)
+        physics = self._maybe_push(physics, tick, k_push)
+
+        running = {"controller": controller, "failure": failure, "action": action, "air_time": air_time}
+        start = info["start"]
+        restarted = jax.tree.map(lambda s, r: jnp.where(done, s, r), start, running)
+        new_info = {**info, **restarted, "sampler": sampler, "command": command,
+                    "tick": jnp.where(done, 0, tick), "rng": jax.random.key_data(rng)}
+        obs = self._observe(qpos, qvel, command, action, controller)
+        obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, 0.0)
+        metrics = {**state.metrics, **terms}
+        return state.replace(pipeline_state=physics, obs=obs, reward=reward, done=done.astype(jnp.float32),
+                             metrics=metrics, info=new_info)
+
+    # physics --------------------------------------------------------------------------------------------
+
+    def _init_physics(self, qpos, qvel):
+        if isinstance(self.physics, MjxBackend):
+            return self.physics.init_one(qpos, qvel)
+        return self.physics.init(qpos, qvel)
+
+    def _advance(self, physics, ctrl):
+        if isinstance(self.physics, MjxBackend):
+            return self.physics.advance_one(physics, ctrl)
+        return self.physics.advance(physics, ctrl)
+
+    def _qpos_qvel(self, physics):
+        if isinstance(self.physics, MjxBackend):
+            return physics.qpos, physics.qvel
+        return self.physics.qpos_qvel(physics)
+
+    def _maybe_push(self, physics, tick, key):
+        every = int(round(self.cfg.push_interval_s / env_lib.CONTROL_DT))
+        kick = jax.random.uniform(key, (2,), minval=-self.cfg.push_max_mps, maxval=self.cfg.push_max_mps)
+        kick = jnp.where(tick % every == 0, kick, 0.0)
+        if isinstance(self.physics, MjxBackend):
+            return physics.replace(qvel=physics.qvel.at[0:2].add(kick))
+        return physics.at[1 + self.model.nq:3 + self.model.nq].add(kick)
+
+    # observation and rewards ----------------------------------------------------------------------------
+
+    def _observe(self, qpos, qvel, command, action, controller) -> jnp.ndarray:
+        base = sensors.base_kinematics(qpos, qvel)
+        parts = [command, base.projected_gravity, base.lin_vel_base, base.ang_vel_base,
+                 self.platform.joint_positions(qpos) - self._standing, self.platform.joint_velocities(qvel),
+                 action, jnp.sin(2 * jnp.pi * controller.phase)[None], jnp.cos(2 * jnp.pi * controller.phase)[None]]
+        if self.cfg.perceptive:
+            parts.append(sensors.height_scan(self.grid, base.pos_world, base.yaw, self.cfg.scan).ravel())
+        return jnp.concatenate(parts)
+
+    def _feet_contact(self, qpos) -> jnp.ndarray:
+        feet = feet_world(self.platform.robot.geometry, qpos)
+        ground = height_at(self.grid, feet[:, :2])
+        return feet[:, 2] - self.platform.robot.geometry.foot_radius - ground < 0.01
+
+    def _knee_penetration(self, qpos) -> jnp.ndarray:
+        knees = knees_world(self.platform.robot.geometry, qpos)
+        return jnp.sum(knees[:, 2] - height_at(self.grid, knees[:, :2]) < self.cfg.rewards.knee_clearance)
+
+    @staticmethod
+    def _reward_names() -> tuple[str, ...]:
+        return ("tracking_lin_vel", "tracking_ang_vel", "lin_vel_z", "ang_vel_xy", "torques", "action_rate",
+                "feet_air_time", "collision", "termination")
+
+    def _reward_terms(self, base, qpos, qvel, ctrl, action, last_action, command, air_time, touchdown, failed):
+        sigma = self.cfg.rewards.tracking_sigma
+        lin_error = jnp.sum(jnp.square(command[:2] - base.lin_vel_base[:2]))
+        yaw_error = jnp.square(command[2] - base.ang_vel_base[2])
+        moving = jnp.linalg.norm(command[:2]) > 0.1
+        torque = self.platform.joint_torque(ctrl, qpos, qvel)
+        return {
+            "tracking_lin_vel": jnp.exp(-lin_error / sigma),
+            "tracking_ang_vel": jnp.exp(-yaw_error / sigma),
+            "lin_vel_z": jnp.square(base.lin_vel_base[2]),
+            "ang_vel_xy": jnp.sum(jnp.square(base.ang_vel_base[:2])),
+            "torques": jnp.sum(jnp.square(torque)),
+            "action_rate": jnp.sum(jnp.square(action - last_action)),
+            "feet_air_time": jnp.sum((air_time - 0.5) * touchdown) * moving,
+            "collision": self._knee_penetration(qpos).astype(jnp.float32),
+            "termination": failed.astype(jnp.float32),
+        }

@@ -1,0 +1,227 @@
+"""Locomotion policies trained with brax's PPO (`brax.training.agents.ppo.train`) on `LocomotionEnv`.
+
+`train_policy(cfg, out)` trains in chunks of `chunk_steps` env steps, each one `ppo.train` call restoring
+the last chunk's parameters and observation statistics from its orbax checkpoint, so a killed run resumes
+at its last finished chunk (Adam's moments start afresh each chunk: brax restores parameters only).
+Progress goes to `out/progress.jsonl` (one line per eval: total steps, eval reward, episode length, the
+reward terms) and to TensorBoard under `out/tb`. The finished policy is `out/policy.msgpack` (flax's
+msgpack of the normaliser and policy parameters: data only, never a pickle) beside `out/policy.json` (its
+configs, steps trained and commit); `fdm_jax.locomotion.policy` loads it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import time
+from typing import Literal
+
+import jax
+
+from fdm_jax.io import OutDir, write_bytes_atomic, write_json_atomic
+from fdm_jax.locomotion import brax_compat
+from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv, RewardScales
+from fdm_jax.locomotion.policy import PolicyNetwork, save_policy
+from fdm_jax.provenance import checkout_commit
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """brax PPO's settings (names as `ppo.train`'s). One iteration collects num_envs x unroll_length x
+    (batch_size * num_minibatches / num_envs) env steps; evals run every num_timesteps / num_evals."""
+
+    num_timesteps: int = 50_000_000
+    chunk_steps: int = 5_000_000
+    num_envs: int = 512
+    unroll_length: int = 20
+    batch_size: int = 256
+    num_minibatches: int = 8
+    num_updates_per_batch: int = 4
+    learning_rate: float = 3e-4
+    entropy_cost: float = 1e-2
+    discounting: float = 0.97
+    gae_lambda: float = 0.95
+    max_grad_norm: float = 1.0
+    evals_per_chunk: int = 2
+    num_eval_envs: int = 64
+    seed: int = 0
+
+    def __post_init__(self):
+        if (self.batch_size * self.num_minibatches) % self.num_envs:
+            raise ValueError(f"PPOConfig: batch_size * num_minibatches = {self.batch_size * self.num_minibatches} "
+                             f"must be a multiple of num_envs = {self.num_envs} (brax's PPO splits the "
+                             "envs' unrolls into minibatches)")
+        if self.chunk_steps <= 0 or self.num_timesteps <= 0:
+            raise ValueError("PPOConfig: num_timesteps and chunk_steps must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyTrainConfig:
+    env: LocomotionConfig = LocomotionConfig()
+    ppo: PPOConfig = PPOConfig()
+    network: PolicyNetwork = PolicyNetwork()
+
+
+def _progress(out: pathlib.Path) -> list[dict]:
+    path = out / "progress.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _check_resumable(out: pathlib.Path, cfg: PolicyTrainConfig) -> None:
+    saved = out / "train_config.json"
+    wanted = _config_json(cfg)
+    if saved.exists() and json.loads(saved.read_text()) != wanted:
+        raise ValueError(f"{saved} holds another training config than the one asked for: resume with the same "
+                         "settings, or train into a new --out directory")
+    write_json_atomic(saved, wanted)
+
+
+def _config_json(cfg: PolicyTrainConfig) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def _last_checkpoint(chunk_dir: pathlib.Path) -> pathlib.Path | None:
+    steps = sorted(p for p in chunk_dir.iterdir() if p.is_dir() and p.name.isdigit()) if chunk_dir.exists() else []
+    return steps[-1] if steps else None
+
+
+def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto", commit: str | None = None,
+                 progress: bool = True) -> dict:
+    """Train (or resume) into `out`; returns policy.json's content. A chunk is done when its checkpoint
+    directory `out/chunks/NNN/done` exists."""
+    from brax.training.agents.ppo import train as ppo
+
+    brax_compat.install()
+    out.mkdir(parents=True, exist_ok=True)
+    _check_resumable(out, cfg)
+    env = LocomotionEnv(cfg.env, backend=backend)
+    p = cfg.ppo
+    n_chunks = -(-p.num_timesteps // p.chunk_steps)
+    network_factory = cfg.network.factory()
+    writer = _tensorboard(out / "tb")
+    params, done_steps = None, 0
+    try:
+        for chunk in range(n_chunks):
+            chunk_dir = out / "chunks" / f"{chunk:03d}"
+            marker = chunk_dir / "done.json"
+            if marker.exists():
+                done_steps = json.loads(marker.read_text())["total_steps"]
+                continue
+            previous = _last_checkpoint(out / "chunks" / f"{chunk - 1:03d}") if chunk else None
+            _drop_progress_of(out, chunk)  # an interrupted chunk runs again from its start
+            offset, started = done_steps, time.time()
+
+            def log(step, metrics, offset=offset, started=started, chunk=chunk):
+                if chunk and step == 0:
+                    return  # the previous chunk's last eval, of the same parameters
+                line = {"total_steps": offset + int(step), "chunk": chunk, "seconds": time.time() - started,
+                        **{k: float(v) for k, v in metrics.items() if jax.numpy.ndim(v) == 0}}
+                with open(out / "progress.jsonl", "a") as f:
+                    f.write(json.dumps(line) + "\n")
+                for key, value in line.items():
+                    if key.startswith("eval/") and writer is not None:
+                        writer.add_scalar(key, value, line["total_steps"])
+                if progress and "eval/episode_reward" in line:
+                    print(f"steps {line['total_steps']:>11,}  eval reward {line['eval/episode_reward']:8.2f}  "
+                          f"length {line.get('eval/avg_episode_length', float('nan')):6.0f}  "
+                          f"({line['seconds']:.0f} s into chunk {chunk})", flush=True)
+
+            steps = min(p.chunk_steps, p.num_timesteps - chunk * p.chunk_steps)
+            make_policy, params, _ = ppo.train(
+                environment=env, num_timesteps=steps, episode_length=cfg.env.episode_ticks,
+                num_envs=p.num_envs, unroll_length=p.unroll_length, batch_size=p.batch_size,
+                num_minibatches=p.num_minibatches, num_updates_per_batch=p.num_updates_per_batch,
+                learning_rate=p.learning_rate, entropy_cost=p.entropy_cost, discounting=p.discounting,
+                gae_lambda=p.gae_lambda, max_grad_norm=p.max_grad_norm, normalize_observations=True,
+                num_evals=p.evals_per_chunk + 1, num_eval_envs=p.num_eval_envs, seed=p.seed + chunk,
+                network_factory=network_factory, progress_fn=log,
+                save_checkpoint_path=str(chunk_dir.resolve()),
+                restore_checkpoint_path=None if previous is None else str(previous.resolve()))
+            done_steps += _trained_steps(out, chunk, offset)
+            write_json_atomic(marker, {"total_steps": done_steps})
+    finally:
+        if writer is not None:
+            writer.close()
+    if params is None:  # every chunk was already done: the policy is the last chunk's checkpoint
+        params = _restore(_last_checkpoint(out / "chunks" / f"{n_chunks - 1:03d}"))
+    meta = {"train_config": _config_json(cfg), "total_steps": done_steps, "commit": commit,
+            "observation_size": env.observation_size, "action_size": env.action_size,
+            "curve": [{k: v for k, v in line.items() if k in ("total_steps", "eval/episode_reward",
+                                                             "eval/avg_episode_length")}
+                      for line in _progress(out) if "eval/episode_reward" in line]}
+    save_policy(out, params[0], params[1], meta)
+    return meta
+
+
+def _drop_progress_of(out: pathlib.Path, chunk: int) -> None:
+    kept = [line for line in _progress(out) if line["chunk"] != chunk]
+    write_bytes_atomic(out / "progress.jsonl", "".join(json.dumps(line) + "\n" for line in kept).encode())
+
+
+def _trained_steps(out: pathlib.Path, chunk: int, offset: int) -> int:
+    """Env steps the chunk ran (brax rounds up to whole iterations): its last progress line's."""
+    lines = [line for line in _progress(out) if line["chunk"] == chunk]
+    return lines[-1]["total_steps"] - offset if lines else 0
+
+
+def _restore(checkpoint: pathlib.Path):
+    from brax.training.agents.ppo import checkpoint as ppo_checkpoint
+
+    return ppo_checkpoint.load(str(checkpoint.resolve()))
+
+
+def _tensorboard(logdir: pathlib.Path):
+    from tensorboardX import SummaryWriter
+
+    return SummaryWriter(str(logdir), flush_secs=10)
+
+
+POLICY_PLATFORMS = ("quadruped", "quadruped_quiet")
+
+
+def platform_config(platform: str) -> PolicyTrainConfig:
+    """The training config of a learned platform: `quadruped` perceptive (height scan observed) on the
+    training world; `quadruped_quiet` blind over the low-clearance trot, with ten times the torque penalty,
+    as the paper's "quiet" Barry policy."""
+    if platform == "quadruped":
+        return PolicyTrainConfig()
+    if platform == "quadruped_quiet":
+        rewards = dataclasses.replace(RewardScales(), torques=10 * RewardScales().torques)
+        return PolicyTrainConfig(env=LocomotionConfig(platform=platform, perceptive=False, rewards=rewards))
+    raise ValueError(f"unknown policy platform {platform!r}: choose one of {', '.join(POLICY_PLATFORMS)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainPolicyArgs:
+    """Train a locomotion policy with brax's PPO on our terrain (resumable: rerun the same command)."""
+
+    platform: Literal["quadruped", "quadruped_quiet"] = "quadruped"
+    """Which learned platform (`platform_config`)."""
+    out: OutDir = pathlib.Path("runs/policy")
+    """Run directory: checkpoints, progress.jsonl, TensorBoard (tb/), and policy.msgpack + policy.json."""
+    steps: int | None = None
+    """Env steps in all (default: the platform config's)."""
+    num_envs: int | None = None
+    """Parallel envs (default: the platform config's)."""
+    seed: int = 0
+    """PPO's seed (each chunk adds its index)."""
+    backend: Literal["auto", "mjx", "mujoco"] = "auto"
+    """Physics: auto is mujoco (MuJoCo C) on a CPU, mjx on an accelerator."""
+    progress: bool = True
+    """Print a line per eval."""
+
+
+def train_policy_main(args: TrainPolicyArgs) -> dict:
+    cfg = platform_config(args.platform)
+    ppo_changes = {"seed": args.seed}
+    if args.steps is not None:
+        ppo_changes["num_timesteps"] = args.steps
+    if args.num_envs is not None:
+        ppo_changes["num_envs"] = args.num_envs
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, **ppo_changes))
+    meta = train_policy(cfg, args.out, backend=args.backend, commit=checkout_commit(), progress=args.progress)
+    print(f"trained {args.platform} for {meta['total_steps']:,} env steps -> {args.out / 'policy.msgpack'}")
+    return meta

@@ -1,0 +1,128 @@
+"""The policy-training env (brax `Env` over our worlds) on both physics paths, the brax shim, and PPO."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from brax.envs.wrappers.training import wrap
+
+from fdm_jax.locomotion import brax_compat
+from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv
+from fdm_jax.locomotion.policy import load_policy
+from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, platform_config, train_policy
+from fdm_jax.sim.backends import HostTick, MujocoBackend
+
+PLANE = LocomotionConfig(world="plane", spawn_points=16, episode_s=0.2)
+
+
+def _rollout(env, n_envs, n_steps, action=0.0):
+    wrapped = wrap(env, episode_length=env.cfg.episode_ticks)
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), n_envs))
+    step = jax.jit(wrapped.step)
+    states = [state]
+    for _ in range(n_steps):
+        states.append(step(states[-1], jnp.full((n_envs, env.action_size), action)))
+    return states
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
+def test_env_jits_with_shapes_and_no_nan(backend):
+    env = LocomotionEnv(PLANE, backend=backend)
+    states = _rollout(env, n_envs=2, n_steps=3)
+    for state in states:
+        assert state.obs.shape == (2, env.observation_size)
+        assert bool(jnp.all(jnp.isfinite(state.obs))) and bool(jnp.all(jnp.isfinite(state.reward)))
+    assert set(states[-1].metrics) >= {"tracking_lin_vel", "feet_air_time", "termination"}
+    # Standing robots on a plane neither fail nor leave.
+    assert float(states[-1].done.sum()) == 0.0
+
+
+def test_episode_restarts_from_its_start_after_the_time_limit():
+    env = LocomotionEnv(PLANE, backend="mujoco")
+    states = _rollout(env, n_envs=2, n_steps=env.cfg.episode_ticks)
+    last = states[-1]
+    assert bool(jnp.all(last.done == 1.0))
+    assert bool(jnp.all(last.info["tick"] == 0))
+    start = states[0].info["start"]["controller"]
+    assert bool(jnp.allclose(last.info["controller"].phase, start.phase))
+    np.testing.assert_allclose(last.obs, states[0].obs, atol=1e-6)  # brax restores the first observation
+
+
+def test_host_tick_is_the_mujoco_backend_to_float32():
+    env = LocomotionEnv(PLANE, backend="mujoco")
+    host = MujocoBackend(env.model, nthread=1)
+    tick = HostTick(env.model, nthread=1)
+    qpos = np.asarray(env.platform.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(())))[None]
+    qvel = np.zeros((1, env.model.nv))
+    np.testing.assert_allclose(np.asarray(jax.vmap(tick.init)(jnp.asarray(qpos), jnp.asarray(qvel))),
+                               host.init(qpos, qvel), atol=1e-6)
+    ctrl = np.full((1, env.model.nu), 0.1)
+    batched = jax.jit(jax.vmap(tick.advance))(jnp.asarray(host.init(qpos, qvel), jnp.float32), jnp.asarray(ctrl))
+    np.testing.assert_allclose(np.asarray(batched), host.advance(host.init(qpos, qvel), ctrl), atol=1e-4)
+    assert tick.nstate == mujoco.mj_stateSize(env.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+
+
+def test_zero_action_walks_the_scripted_trot():
+    """A residual policy at zero tracks a forward command as the trot does: it moves forward, upright."""
+    env = LocomotionEnv(LocomotionConfig(world="plane", spawn_points=16, episode_s=10.0), backend="mujoco")
+    states = _rollout(env, n_envs=4, n_steps=100)
+    assert float(sum(s.done.sum() for s in states[1:])) == 0.0
+    assert float(jnp.mean(states[-1].metrics["tracking_lin_vel"])) > 0.3
+
+
+def test_shim_replicates_along_a_new_axis_for_pmap():
+    brax_compat.install()
+    tree = {"a": jnp.arange(3.0), "b": jnp.ones((2, 2))}
+    replicated = jax.device_put_replicated(tree, jax.local_devices()[:1])
+    assert replicated["a"].shape == (1, 3) and replicated["b"].shape == (1, 2, 2)
+    np.testing.assert_allclose(jax.pmap(lambda t: t["a"] * 2)(replicated), [[0.0, 2.0, 4.0]])
+    with pytest.raises(ValueError, match="at least one device"):
+        brax_compat.device_put_replicated(tree, [])
+
+
+TINY_PPO = PolicyTrainConfig(
+    env=PLANE,
+    ppo=PPOConfig(num_timesteps=640, chunk_steps=320, num_envs=16, unroll_length=5, batch_size=16,
+                  num_minibatches=4, num_updates_per_batch=1, evals_per_chunk=1, num_eval_envs=4))
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory):
+    out = tmp_path_factory.mktemp("policy")
+    return out, train_policy(TINY_PPO, out, backend="mujoco", commit="abc1234", progress=False)
+
+
+def test_two_ppo_chunks_train_resume_and_save_a_loadable_policy(tiny_policy):
+    out, meta = tiny_policy
+    assert meta["total_steps"] >= TINY_PPO.ppo.num_timesteps and meta["commit"] == "abc1234"
+    totals = [json.loads(p.read_text())["total_steps"] for p in sorted(out.glob("chunks/*/done.json"))]
+    assert len(totals) == 2 and 0 < totals[0] < totals[1] == meta["total_steps"]
+    assert all(np.isfinite(point["eval/episode_reward"]) for point in meta["curve"])
+    act, loaded = load_policy(out)
+    assert loaded["observation_size"] == LocomotionEnv(PLANE, backend="mujoco").observation_size
+    action = act(jnp.zeros((3, loaded["observation_size"])))
+    assert action.shape == (3, 12) and bool(jnp.all(jnp.abs(action) <= 1.0))
+
+
+def test_a_finished_run_resumes_without_training_and_refuses_other_settings(tiny_policy):
+    out, meta = tiny_policy
+    before = (out / "progress.jsonl").read_text()
+    assert train_policy(TINY_PPO, out, backend="mujoco", commit="abc1234", progress=False)["total_steps"] == \
+        meta["total_steps"]
+    assert (out / "progress.jsonl").read_text() == before
+    other = PolicyTrainConfig(env=PLANE, ppo=TINY_PPO.ppo.__class__(**{**TINY_PPO.ppo.__dict__, "seed": 1}))
+    with pytest.raises(ValueError, match="another training config"):
+        train_policy(other, out, backend="mujoco", progress=False)
+
+
+def test_configs_name_what_is_wrong(tmp_path):
+    with pytest.raises(ValueError, match="multiple of num_envs"):
+        PPOConfig(num_envs=512, batch_size=100, num_minibatches=3)
+    with pytest.raises(ValueError, match="quadruped_quiet"):
+        platform_config("wheeled")
+    assert not platform_config("quadruped_quiet").env.perceptive
+    with pytest.raises(FileNotFoundError, match="train-policy"):
+        load_policy(tmp_path)
