@@ -27,10 +27,12 @@ META_FILE = "policy.json"
 @dataclasses.dataclass(frozen=True)
 class PolicyNetwork:
     """brax PPO networks (swish MLPs, tanh-normal actions). init_noise_std: the initial action noise; a
-    residual policy starts near the scripted gait, so it starts quieter than brax's 1.0."""
+    residual policy starts near the scripted gait, so it starts quieter than brax's 1.0. On a CPU PPO's
+    updates, not the env, bound the training rate, so the value network is two layers (legged_gym: three of
+    512-256-128 on a GPU)."""
 
     policy_hidden: tuple[int, ...] = (128, 128, 128)
-    value_hidden: tuple[int, ...] = (256, 256, 256)
+    value_hidden: tuple[int, ...] = (256, 256)
     init_noise_std: float = 0.5
 
     def factory(self):

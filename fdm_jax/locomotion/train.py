@@ -44,7 +44,7 @@ class PPOConfig:
     gae_lambda: float = 0.95
     max_grad_norm: float = 1.0
     evals_per_chunk: int = 2
-    num_eval_envs: int = 64
+    num_eval_envs: int = 32
     seed: int = 0
 
     def __post_init__(self):
