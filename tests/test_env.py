@@ -5,7 +5,7 @@ import pytest
 
 from fdm_jax.robots import get_platform
 from fdm_jax.sim.rollout import Simulator
-from fdm_jax.sim.sensors import proprio_dim
+from fdm_jax.robots.sensors import proprio_dim
 from fdm_jax.terrain.grid import World
 
 RES = 0.05

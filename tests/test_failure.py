@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fdm_jax.sim import failure
-from fdm_jax.sim.sensors import base_kinematics
+from fdm_jax.robots.sensors import base_kinematics
 from fdm_jax.terrain.grid import World
 
 RES = 0.05

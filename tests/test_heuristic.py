@@ -18,7 +18,7 @@ from fdm_jax.plan.heuristic import (
     untraversable_cells,
 )
 from fdm_jax.geometry import pose_in_frame
-from fdm_jax.sim.sensors import scan_points_base
+from fdm_jax.robots.sensors import scan_points_base
 
 
 def integrate_velocities(vel_base, dt=PREDICTION_DT_S):

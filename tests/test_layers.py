@@ -100,7 +100,7 @@ def test_the_check_catches_back_arrows_and_circles():
     train -> eval across the top rank) and a circle."""
     graph = {
         "fdm_jax.plan.navigate": {"fdm_jax.train.checkpoint"},
-        "fdm_jax.robots.trot": {"fdm_jax.sim.sensors"},
+        "fdm_jax.robots.trot": {"fdm_jax.sim.env"},
         "fdm_jax.sim.rollout": {"fdm_jax.data.commands"},
         "fdm_jax.data.collect": {"fdm_jax.plan.api"},
         "fdm_jax.plan.bench": {"fdm_jax.train.bench"},

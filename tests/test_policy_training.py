@@ -11,7 +11,7 @@ from brax.envs.wrappers.training import wrap
 
 from fdm_jax.locomotion import brax_compat
 from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv
-from fdm_jax.locomotion.policy import load_policy
+from fdm_jax.robots.policy import load_policy
 from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, platform_config, train_policy
 from fdm_jax.sim.backends import HostTick, MujocoBackend
 
@@ -123,6 +123,45 @@ def test_configs_name_what_is_wrong(tmp_path):
         PPOConfig(num_envs=512, batch_size=100, num_minibatches=3)
     with pytest.raises(ValueError, match="quadruped_quiet"):
         platform_config("wheeled")
-    assert not platform_config("quadruped_quiet").env.perceptive
+    assert not platform_config("quadruped_quiet").env.residual.perceptive
     with pytest.raises(FileNotFoundError, match="train-policy"):
         load_policy(tmp_path)
+
+
+def _zeroed_policy(source, out):
+    """The policy of `source` with its output layer zeroed: it always acts 0 (tanh of a zero mean)."""
+    from flax import serialization
+
+    from fdm_jax.robots.policy import POLICY_FILE, META_FILE
+
+    state = serialization.msgpack_restore((source / POLICY_FILE).read_bytes())
+    layers = state["policy"]["params"]
+    last = sorted(layers, key=lambda name: int(name.split("_")[-1]))[-1]
+    layers[last] = {k: np.zeros_like(v) for k, v in layers[last].items()}
+    out.mkdir()
+    (out / POLICY_FILE).write_bytes(serialization.msgpack_serialize(state))
+    (out / META_FILE).write_text((source / META_FILE).read_text())
+    return out
+
+
+def test_a_learned_platform_drives_the_simulator_and_acting_zero_is_the_scripted_trot(tiny_policy, tmp_path):
+    from fdm_jax.robots.platforms import learned_platform
+    from fdm_jax.sim.rollout import Simulator
+    from fdm_jax.terrain.worlds import build_world
+
+    world = build_world("plane", 3)
+    zero = learned_platform("quadruped", _zeroed_policy(tiny_policy[0], tmp_path / "zero"))
+    runs = {}
+    for name, platform in (("scripted", "quadruped"), ("zero", zero),
+                           ("trained", learned_platform("quadruped", tiny_policy[0]))):
+        sim = Simulator(platform, world, backend="mujoco")
+        qpos, qvel = sim.standing(np.array([[0.0, 0.0], [2.0, 1.0]]), np.zeros(2))
+        runs[name] = sim.run(qpos, qvel, lambda t: np.array([[0.6, 0.0, 0.2], [0.3, 0.1, 0.0]], np.float32), 50)
+    for key in ("pos_world", "proprio", "failed"):
+        np.testing.assert_array_equal(runs["zero"][key], runs["scripted"][key])
+    assert np.all(np.isfinite(runs["trained"]["pos_world"]))
+    assert not np.array_equal(runs["trained"]["proprio"], runs["scripted"]["proprio"])
+    with pytest.raises(ValueError, match="quadrupeds"):
+        learned_platform("wheeled", tiny_policy[0])
+    with pytest.raises(FileNotFoundError, match="train-policy"):
+        learned_platform("quadruped", tmp_path)

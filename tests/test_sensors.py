@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fdm_jax import geometry
-from fdm_jax.sim import sensors
+from fdm_jax.robots import sensors
 from fdm_jax.terrain.grid import World
 
 RES = 0.05

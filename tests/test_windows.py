@@ -5,7 +5,7 @@ import pytest
 
 from fdm_jax.data import windows as W
 from fdm_jax.geometry import pose_in_frame
-from fdm_jax.sim import sensors
+from fdm_jax.robots import sensors
 from fdm_jax.terrain.grid import World
 
 CFG = W.WindowConfig()

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fdm_jax.geometry import pose_in_frame
-from fdm_jax.sim import sensors
+from fdm_jax.robots import sensors
 from fdm_jax.terrain.grid import HeightGrid
 
 
@@ -288,7 +288,7 @@ def sense_windows(grid: HeightGrid, pos_world: np.ndarray, yaw: np.ndarray,
                   cfg: SensingConfig = SensingConfig()) -> dict[str, np.ndarray]:
     """Exteroception at window starts: pos_world [M, 3] m, yaw [M] rad (world frame).
 
-    Returns height_scan [M, 60, 46] and lidar [M, 360] float32 (see `fdm_jax.sim.sensors`).
+    Returns height_scan [M, 60, 46] and lidar [M, 360] float32 (see `fdm_jax.robots.sensors`).
     """
     fn = _batched_sensors(cfg.height_scan, cfg.lidar)
     n = len(yaw)

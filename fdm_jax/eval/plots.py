@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from fdm_jax.eval.metrics import FAILURE_THRESHOLD, FINAL_QUANTILE
-from fdm_jax.sim.sensors import HeightScanConfig
+from fdm_jax.robots.sensors import HeightScanConfig
 from fdm_jax.stats import failure_scores
 
 METHOD_LABELS = {

@@ -1,9 +1,10 @@
 """The policy-training env: our quadruped on one of our worlds, in brax's `Env` interface.
 
 A policy acts at 50 Hz (`fdm_jax.sim.env.CONTROL_DT`) with a residual over the scripted trot's joint
-targets: ctrl = trot(command) + action_scale * action, action in [-1, 1]^12 (brax's tanh policy). A zero
-action walks exactly the scripted gait, so PPO starts from a robot that walks and learns what the trot
-gets wrong (issue: "a residual policy over the trot's joint targets ... cuts the sample count").
+targets, as the learned platform runs it (`fdm_jax.robots.learned`): ctrl = trot(command) + action_scale *
+action, action in [-1, 1]^12 (brax's tanh policy). A zero action walks exactly the scripted gait, so PPO
+starts from a robot that walks and learns what the trot gets wrong, with far fewer samples than a policy
+that must first learn to stand.
 Commands come from the collection's own time-correlated sampler (`fdm_jax.data.commands`, a new one every
 0.5 s), the distribution the policy will be driven by. Episodes end at the env's failure labels
 (`fdm_jax.sim.failure`) or after `episode_s`.
@@ -12,10 +13,7 @@ Everything but the physics is pure JAX on one env (brax's `VmapWrapper` vmaps it
 (`MjxBackend.advance_one`) or MuJoCo C (`HostTick`, one callback per batch), chosen by `backend`.
 
 Rewards are legged_gym's rough-terrain set (``RewardScales``), each scaled by the control period.
-Observations [obs_size]: command 3, projected gravity 3, base linear and angular velocity 6 (base frame),
-joint positions minus the standing pose 12, joint velocities 12, last action 12, gait phase (sin, cos) 2,
-and for a perceptive policy the height scan of `scan` (legged_gym's 17 x 11 points at 0.1 m), terrain z
-minus base z.
+Observations are `learned.policy_observation`'s.
 """
 
 from __future__ import annotations
@@ -27,11 +25,10 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 
 from fdm_jax.data import commands as commands_lib
-from fdm_jax.robots import Platform, get_platform
+from fdm_jax.robots import get_platform, learned, sensors
 from fdm_jax.robots.kinematics import feet_world, knees_world
 from fdm_jax.sim import env as env_lib
 from fdm_jax.sim import failure as failure_lib
-from fdm_jax.sim import sensors
 from fdm_jax.sim.backends import HostTick, MjxBackend, resolve_backend
 from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS
 from fdm_jax.sim.scene import build_model
@@ -64,24 +61,21 @@ class RewardScales:
 
 @dataclasses.dataclass(frozen=True)
 class LocomotionConfig:
-    """platform: the body and its trot (`quadruped`: perceptive; `quadruped_quiet`: blind). perceptive:
-    whether the policy observes the height scan. world/world_seed: the terrain (`build_world`).
-    action_scale: rad per unit action. push_*: a random base velocity change (m/s, horizontal) every
+    """platform: the body and its trot (`quadruped`: perceptive; `quadruped_quiet`: blind). residual: the
+    action scale and whether the policy observes the height scan. world/world_seed: the terrain
+    (`build_world`). push_*: a random base velocity change (m/s, horizontal) every
     push_interval_s, legged_gym's disturbance."""
 
     platform: str = "quadruped"
-    perceptive: bool = True
     world: str = "train"
     world_seed: int = 0
     spawn_points: int = 4096
     episode_s: float = 20.0
-    action_scale: float = 0.1
+    residual: learned.ResidualConfig = learned.ResidualConfig()
     push_interval_s: float = 8.0
     push_max_mps: float = 0.5
     commands: commands_lib.CommandConfig = commands_lib.CommandConfig()
     rewards: RewardScales = RewardScales()
-    scan: sensors.HeightScanConfig = sensors.HeightScanConfig(x_range=(-0.8, 0.8), y_range=(-0.5, 0.5),
-                                                              offset=0.0)
 
     @property
     def episode_ticks(self) -> int:
@@ -90,10 +84,6 @@ class LocomotionConfig:
 
 def default_config() -> LocomotionConfig:
     return LocomotionConfig()
-
-
-def _standing_joints(platform: Platform) -> jnp.ndarray:
-    return platform.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(()))[7:]
 
 
 class LocomotionEnv(Env):
@@ -116,14 +106,12 @@ class LocomotionEnv(Env):
         self.physics = MjxBackend(self.model) if resolve_backend(backend) == "mjx" else HostTick(self.model)
         xy, yaw = sample_spawns(self.world, cfg.world_seed, cfg.spawn_points)
         self._spawns = (jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32))
-        self._standing = _standing_joints(self.platform)
-        self._scan_size = int(jnp.prod(jnp.array(cfg.scan.shape))) if cfg.perceptive else 0
 
     # brax's Env interface -----------------------------------------------------------------------------
 
     @property
     def observation_size(self) -> int:
-        return 3 + 3 + 6 + 4 * 12 - 12 + 2 + self._scan_size
+        return learned.observation_size(self.cfg.residual, self.platform.n_joints)
 
     @property
     def action_size(self) -> int:
@@ -160,7 +148,7 @@ class LocomotionEnv(Env):
         qpos0, qvel0 = self._qpos_qvel(state.pipeline_state)
         command = info["command"]
         controller, trot_ctrl = self.platform.controller_step(info["controller"], qpos0, qvel0, command, self.grid)
-        ctrl = trot_ctrl + cfg.action_scale * action
+        ctrl = trot_ctrl + cfg.residual.action_scale * action
         rng, k_push, k_cmd = jax.random.split(jax.random.wrap_key_data(info["rng"]), 3)
         physics = self._advance(state.pipeline_state, ctrl)
         qpos, qvel = self._qpos_qvel(physics)
@@ -230,13 +218,8 @@ class LocomotionEnv(Env):
     # observation and rewards ----------------------------------------------------------------------------
 
     def _observe(self, qpos, qvel, command, action, controller) -> jnp.ndarray:
-        base = sensors.base_kinematics(qpos, qvel)
-        parts = [command, base.projected_gravity, base.lin_vel_base, base.ang_vel_base,
-                 self.platform.joint_positions(qpos) - self._standing, self.platform.joint_velocities(qvel),
-                 action, jnp.sin(2 * jnp.pi * controller.phase)[None], jnp.cos(2 * jnp.pi * controller.phase)[None]]
-        if self.cfg.perceptive:
-            parts.append(sensors.height_scan(self.grid, base.pos_world, base.yaw, self.cfg.scan).ravel())
-        return jnp.concatenate(parts)
+        return learned.policy_observation(self.platform.robot, self.cfg.residual, qpos, qvel, command, action,
+                                          controller.phase, self.grid)
 
     def _feet_contact(self, qpos) -> jnp.ndarray:
         feet = feet_world(self.platform.robot.geometry, qpos)

@@ -6,7 +6,7 @@ at its last finished chunk (Adam's moments start afresh each chunk: brax restore
 Progress goes to `out/progress.jsonl` (one line per eval: total steps, eval reward, episode length, the
 reward terms) and to TensorBoard under `out/tb`. The finished policy is `out/policy.msgpack` (flax's
 msgpack of the normaliser and policy parameters: data only, never a pickle) beside `out/policy.json` (its
-configs, steps trained and commit); `fdm_jax.locomotion.policy` loads it.
+configs, steps trained and commit); `fdm_jax.robots.policy.load_policy` loads it.
 """
 
 from __future__ import annotations
@@ -22,8 +22,9 @@ import jax
 from fdm_jax.io import OutDir, write_bytes_atomic, write_json_atomic
 from fdm_jax.locomotion import brax_compat
 from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv, RewardScales
-from fdm_jax.locomotion.policy import PolicyNetwork, save_policy
 from fdm_jax.provenance import checkout_commit
+from fdm_jax.robots.learned import ResidualConfig
+from fdm_jax.robots.policy import PolicyNetwork, save_policy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +191,8 @@ def platform_config(platform: str) -> PolicyTrainConfig:
         return PolicyTrainConfig()
     if platform == "quadruped_quiet":
         rewards = dataclasses.replace(RewardScales(), torques=10 * RewardScales().torques)
-        return PolicyTrainConfig(env=LocomotionConfig(platform=platform, perceptive=False, rewards=rewards))
+        return PolicyTrainConfig(env=LocomotionConfig(platform=platform, rewards=rewards,
+                                                      residual=ResidualConfig(perceptive=False)))
     raise ValueError(f"unknown policy platform {platform!r}: choose one of {', '.join(POLICY_PLATFORMS)}")
 
 

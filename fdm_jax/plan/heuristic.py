@@ -20,7 +20,7 @@ from fdm_jax.geometry import integrate_velocities
 from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.plan.model import PlanningModel
 from fdm_jax.plan.mppi import MPPIConfig
-from fdm_jax.sim.sensors import HeightScanConfig
+from fdm_jax.robots.sensors import HeightScanConfig
 
 # Paper appendix (planning baselines): the heuristic keeps our reward but 4 neighbours instead of 3, a wider
 # safety margin for the less accurate constant-velocity rollouts.

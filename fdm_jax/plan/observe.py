@@ -21,7 +21,7 @@ import numpy as np
 
 from fdm_jax.data import windows
 from fdm_jax.geometry import pose_in_frame
-from fdm_jax.sim import sensors
+from fdm_jax.robots import sensors
 from fdm_jax.sim.env import TickRecord
 from fdm_jax.sim.rollout import Simulator
 from fdm_jax.terrain.grid import HeightGrid

@@ -11,7 +11,7 @@ import pathlib
 
 import jax.numpy as jnp
 
-from fdm_jax.robots import skid_steer, trot
+from fdm_jax.robots import learned, skid_steer, trot
 from fdm_jax.geometry import yaw_quat
 from fdm_jax.robots.kinematics import QuadrupedGeometry, legs_inverse
 from fdm_jax.terrain.grid import HeightGrid
@@ -68,6 +68,23 @@ class Quadruped:
 
 
 @dataclasses.dataclass(frozen=True)
+class LearnedQuadruped(Quadruped):
+    """The quadruped driven by a trained policy's residual over its trot (`fdm_jax.robots.learned`).
+
+    policy_dir: the directory `train-policy` wrote (policy.msgpack + policy.json), kept as a string so the
+    platform stays hashable; its parameters are loaded once per process. The controller state is a
+    `learned.LearnedState`."""
+
+    policy_dir: str = ""
+
+    def controller_init(self, qpos):
+        return learned.learned_init(self, qpos)
+
+    def controller_step(self, ctrl_state, qpos, qvel, command, grid: HeightGrid):
+        return learned.learned_step(self, self.policy_dir, ctrl_state, qpos, qvel, command, grid)
+
+
+@dataclasses.dataclass(frozen=True)
 class Wheeled:
     """The skid-steer robot; qpos [11], qvel [10], ctrl [4] wheel speed targets (rad/s)."""
 
@@ -112,7 +129,7 @@ class Platform:
     """
 
     name: str
-    robot: Quadruped | Wheeled
+    robot: Quadruped | LearnedQuadruped | Wheeled
 
     @property
     def mjcf_path(self) -> pathlib.Path:
@@ -173,3 +190,13 @@ def get_platform(name: str) -> Platform:
     if name == "wheeled":
         return Platform(name, Wheeled())
     raise ValueError(f"unknown platform {name!r}: choose one of {', '.join(PLATFORM_NAMES)}")
+
+
+def learned_platform(name: str, policy_dir: str | pathlib.Path) -> Platform:
+    """The body and trot of platform ``name`` (a quadruped) driven by the policy in ``policy_dir``."""
+    body = get_platform(name).robot
+    if not isinstance(body, Quadruped):
+        raise ValueError(f"platform {name!r} has no trot for a policy to correct: learned platforms are "
+                         "quadrupeds (quadruped, quadruped_quiet)")
+    learned.check_policy_dir(pathlib.Path(policy_dir))
+    return Platform(name, LearnedQuadruped(gait=body.gait, policy_dir=str(pathlib.Path(policy_dir).resolve())))

@@ -21,7 +21,7 @@ from flax import struct
 
 from fdm_jax.robots import Platform
 from fdm_jax.sim import failure as failure_lib
-from fdm_jax.sim import sensors
+from fdm_jax.robots import sensors
 from fdm_jax.terrain.grid import HeightGrid, height_at
 
 CONTROL_DT = 0.02

@@ -19,7 +19,7 @@ import numpy as np
 from flax import struct
 
 from fdm_jax.geometry import rotate_2d
-from fdm_jax.sim.sensors import BaseState
+from fdm_jax.robots.sensors import BaseState
 from fdm_jax.terrain.grid import HeightGrid, height_at
 
 

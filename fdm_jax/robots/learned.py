@@ -1,0 +1,100 @@
+"""The learned quadruped: a policy's residual over the trot's joint targets, as a platform controller.
+
+ctrl = trot(command) + action_scale * policy(observation), action in [-1, 1]^12. The observation is
+`policy_observation`, the one function the training env (`fdm_jax.locomotion.env`) and this controller
+both call, so what a policy was trained on is what it sees when it drives collection or navigation.
+Observation [observation_size(cfg)]: command 3, projected gravity 3, base linear and angular velocity 6
+(base frame), joint positions minus the standing pose 12, joint velocities 12, last action 12, gait phase
+(sin, cos) 2, and for a perceptive policy its height scan (legged_gym's 17 x 11 points at 0.1 m around
+the base), terrain z minus base z.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import pathlib
+
+import jax.numpy as jnp
+from flax import struct
+
+from fdm_jax.robots import sensors, trot
+from fdm_jax.robots.policy import META_FILE, load_policy
+from fdm_jax.terrain.grid import HeightGrid
+
+POLICY_SCAN = sensors.HeightScanConfig(x_range=(-0.8, 0.8), y_range=(-0.5, 0.5), offset=0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class ResidualConfig:
+    """What a policy and its controller share. action_scale: rad of joint target per unit action."""
+
+    action_scale: float = 0.1
+    perceptive: bool = True
+    scan: sensors.HeightScanConfig = POLICY_SCAN
+
+
+def observation_size(cfg: ResidualConfig, n_joints: int = 12) -> int:
+    rows, cols = cfg.scan.shape
+    return 12 + 3 * n_joints + 2 + (rows * cols if cfg.perceptive else 0)
+
+
+def standing_joints(robot) -> jnp.ndarray:
+    """[12] the joint angles of the standing pose, the zero of the observed joint positions."""
+    return robot.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(()))[7:]
+
+
+def policy_observation(robot, cfg: ResidualConfig, qpos, qvel, command, last_action, phase,
+                       grid: HeightGrid) -> jnp.ndarray:
+    """One env: qpos [19], qvel [18], command [3], last_action [12], phase [] (the trot's, in [0, 1)) ->
+    [observation_size(cfg)] (module docstring)."""
+    base = sensors.base_kinematics(qpos, qvel)
+    parts = [command, base.projected_gravity, base.lin_vel_base, base.ang_vel_base,
+             robot.joint_positions(qpos) - standing_joints(robot), robot.joint_velocities(qvel), last_action,
+             jnp.sin(2 * jnp.pi * phase)[None], jnp.cos(2 * jnp.pi * phase)[None]]
+    if cfg.perceptive:
+        parts.append(sensors.height_scan(grid, base.pos_world, base.yaw, cfg.scan).ravel())
+    return jnp.concatenate(parts)
+
+
+@struct.dataclass
+class LearnedState:
+    """trot: the gait's state; action: [12] the policy's last action."""
+
+    trot: trot.TrotState
+    action: jnp.ndarray
+
+
+def residual_config_of(meta: dict) -> ResidualConfig:
+    """The ResidualConfig a policy.json records (its training env's)."""
+    saved = meta["train_config"]["env"]["residual"]
+    scan = sensors.HeightScanConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["scan"].items()})
+    return ResidualConfig(action_scale=saved["action_scale"], perceptive=saved["perceptive"], scan=scan)
+
+
+@functools.lru_cache(maxsize=None)
+def _policy(policy_dir: str):
+    """(act, ResidualConfig) of a policy directory, loaded once per process."""
+    act, meta = load_policy(pathlib.Path(policy_dir))
+    return act, residual_config_of(meta)
+
+
+def check_policy_dir(policy_dir: pathlib.Path) -> None:
+    if not (policy_dir / META_FILE).exists():
+        raise FileNotFoundError(f"{policy_dir / META_FILE} does not exist: a learned platform needs a policy "
+                                "trained by `python -m fdm_jax train-policy --out DIR`")
+    json.loads((policy_dir / META_FILE).read_text())
+
+
+def learned_init(robot, qpos) -> LearnedState:
+    return LearnedState(trot.trot_init(robot.gait, robot.geometry, qpos), jnp.zeros(robot.n_joints))
+
+
+def learned_step(robot, policy_dir: str, state: LearnedState, qpos, qvel, command, grid: HeightGrid):
+    """The controller tick of a learned quadruped (module docstring): (state, ctrl [12])."""
+    act, cfg = _policy(policy_dir)
+    obs = policy_observation(robot, cfg, qpos, qvel, command, state.action, state.trot.phase, grid)
+    trot_state, trot_ctrl = trot.trot_step(robot.gait, robot.geometry, state.trot, qpos, qvel, command, grid)
+    action = act(obs)
+    return LearnedState(trot_state, action), trot_ctrl + cfg.action_scale * action
