@@ -14,11 +14,12 @@ MATMUL_SIZE = 2048
 
 
 def timed(fn, *args):
-    """(fn(*args), wall seconds), waiting for the result's arrays."""
-    start = time.perf_counter()
+    """(fn(*args), wall seconds, this process's CPU seconds), waiting for the result's arrays. The CPU time
+    is what other jobs on a shared machine move less."""
+    start, cpu = time.perf_counter(), time.process_time()
     out = fn(*args)
     jax.block_until_ready(out)
-    return out, time.perf_counter() - start
+    return out, time.perf_counter() - start, time.process_time() - cpu
 
 
 def median_seconds(call, repeats: int) -> float:

@@ -205,6 +205,21 @@ def test_sense_windows_batches_match_single_calls():
     assert empty["height_scan"].shape == (0, 60, 46) and empty["lidar"].shape == (0, 360)
 
 
+def test_sense_windows_do_not_depend_on_how_the_calls_are_cut():
+    """Nine windows in calls of 4, 4 and 1 (the last padded to the least power of two) are bit for bit the
+    nine in one call padded to 16."""
+    heights = np.zeros((61, 61), np.float32)
+    heights[:, 40:] = 1.0
+    grid = World.from_heights(heights, 0.1).grid()
+    rng = np.random.default_rng(1)
+    pos = np.concatenate([rng.uniform(-2, 0, (9, 2)), np.full((9, 1), 0.5)], axis=-1).astype(np.float32)
+    yaw = rng.uniform(-np.pi, np.pi, 9).astype(np.float32)
+    cut = W.sense_windows(grid, pos, yaw, W.SensingConfig(batch=4))
+    whole = W.sense_windows(grid, pos, yaw, W.SensingConfig(batch=16))
+    for name in whole:
+        np.testing.assert_array_equal(cut[name], whole[name], err_msg=name)
+
+
 def test_no_window_spans_a_respawn_and_labels_freeze_at_the_episode_failure():
     """Env 0 fails at tick 300 and restarts 50 m away at 301 (a second episode in the same slot)."""
     traj = respawned(straight_line(n_envs=1, n_ticks=1001, fail_tick=[300], frozen=False), fail_tick=300)

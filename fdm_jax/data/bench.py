@@ -3,14 +3,23 @@
 Everything is measured in one run on one model (the quadruped on the training world), so the ratios
 compare like with like: `ceiling` is the engine stepping open-loop with nothing else (mujoco.rollout;
 a jitted scan of mjx.step), `steps_per_s` the full closed loop (controller, sensors, labels, freezing),
-`windows_per_s` the whole collection (simulation, windowing, sensors at window starts, writing zarr).
+`windows_per_s` the whole collection (simulation, windowing, sensors at window starts, writing zarr), once
+compiled.
+
+`closed_loop_ratio` is closed-loop steps/s over the ceiling's; the target is 0.8 or more on MuJoCo C.
+Ceiling and closed loop are measured in `repeats` interleaved pairs and the ratio is the median of the
+pairs' ratios, with their spread: on a shared machine the speed drifts by far more than the difference
+between two consecutive measurements. `closed_loop_cpu_ratio` is the same ratio per second of this
+process's CPU time, which other jobs on the machine move less. `windows_per_cpu_s` is windows/s over
+the cores this process may run on, the figure to scale a collection by (`hours_per_million_windows`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import os
 import tempfile
-import time
 
 import jax
 import jax.numpy as jnp
@@ -29,19 +38,39 @@ from fdm_jax.terrain import build_world
 @dataclasses.dataclass(frozen=True)
 class CollectBenchConfig:
     """envs: batch size of every measurement; *_seconds: simulated time per measurement (MJX is ~100x
-    slower than MuJoCo C on a CPU, so it gets less); collect_seconds: per env, for windows/s."""
+    slower than MuJoCo C on a CPU, so it gets less); *_repeats: interleaved ceiling / closed-loop pairs;
+    collect_seconds: per env, for windows/s."""
 
     platform: str = "quadruped"
     world: str = "train"
     seed: int = 0
     envs: int = 256
     mujoco_seconds: float = 4.0
+    mujoco_repeats: int = 3
     mjx_seconds: float = 0.2
+    mjx_repeats: int = 1
     collect_seconds: float = 12.0
 
 
-def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_steps: int) -> float:
-    """Physics steps/s of mujoco.rollout, open-loop, from standing poses qpos [N, nq] with ctrl [N, nu]."""
+@dataclasses.dataclass(frozen=True)
+class Rate:
+    """Physics steps of one measurement, with the wall and process-CPU seconds they took."""
+
+    steps: float
+    wall_s: float
+    cpu_s: float
+
+    @property
+    def per_s(self) -> float:
+        return self.steps / self.wall_s
+
+    @property
+    def per_cpu_s(self) -> float:
+        return self.steps / self.cpu_s
+
+
+def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_steps: int) -> Rate:
+    """mujoco.rollout open-loop for n_steps from standing poses qpos [N, nq] with ctrl [N, nu]."""
     data = mujoco.MjData(model)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     states = np.empty((len(qpos), mujoco.mj_stateSize(model, spec)))
@@ -54,49 +83,82 @@ def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_
     control = np.repeat(ctrl[:, None, :], n_steps, axis=1)
     with mujoco.rollout.Rollout(nthread=nthread) as runner:
         runner.rollout(model, datas, states, control[:, :1], nstep=1)  # thread pool warm-up
-        _, seconds = timed(lambda: runner.rollout(model, datas, states, control, nstep=n_steps))
-    return len(qpos) * n_steps / seconds
+        _, wall, cpu = timed(lambda: runner.rollout(model, datas, states, control, nstep=n_steps))
+    return Rate(len(qpos) * n_steps, wall, cpu)
 
 
-def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, ctrl: np.ndarray, n_steps: int) -> tuple[float, float]:
-    """(physics steps/s, compile s) of the backend's own vmapped mjx.step loop, open-loop (no controller,
-    sensors or labels): the same compiled physics the env's scan runs, and nothing else."""
+def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, ctrl: np.ndarray, n_steps: int):
+    """A function () -> Rate of the backend's own vmapped mjx.step loop, open-loop (no controller, sensors or
+    labels): the same compiled physics the env's scan runs, and nothing else. Compiled before it returns."""
     data = backend.init(qpos, np.zeros((len(qpos), backend.mj_model.nv)))
     n_ticks = max(1, n_steps // PHYSICS_STEPS_PER_TICK)
     run = jax.jit(lambda d, u: jax.lax.scan(lambda x, _: (backend.advance(x, u), None), d, None, length=n_ticks)[0])
     ctrl = jnp.asarray(ctrl, jnp.float32)
-    _, compile_s = timed(run, data, ctrl)
-    _, seconds = timed(run, data, ctrl)
-    return len(qpos) * n_ticks * PHYSICS_STEPS_PER_TICK / seconds, compile_s
+    jax.block_until_ready(run(data, ctrl))
+
+    def rate() -> Rate:
+        _, wall, cpu = timed(run, data, ctrl)
+        return Rate(len(qpos) * n_ticks * PHYSICS_STEPS_PER_TICK, wall, cpu)
+
+    return rate
 
 
-def closed_loop_steps_per_s(sim: Simulator, qpos, qvel, seconds: float) -> float:
-    """Physics steps/s of the env's full closed loop under a constant walking command, after a warm-up.
+def closed_loop(sim: Simulator, qpos, qvel, seconds: float):
+    """A function () -> Rate of the env's full closed loop under a constant walking command. Compiled (one
+    run, of the same length: MJX scans compile per length) before it returns.
 
     Counts the env-steps the engine actually ran (`steps_frozen_envs`): MJX steps every env of the batch
     each tick, MuJoCo C only the envs still live at that tick.
     """
     n_ticks = max(1, int(round(seconds / CONTROL_DT)))
     command = np.tile(np.array([[0.6, 0.0, 0.2]], np.float32), (len(qpos), 1))
-    sim.run(qpos, qvel, lambda t: command, n_ticks)  # compile (same length: MJX scans compile per length)
-    records, wall = timed(lambda: sim.run(qpos, qvel, lambda t: command, n_ticks))
-    if sim.backend.steps_frozen_envs:
-        env_ticks = len(qpos) * n_ticks
-    else:
-        env_ticks = int((~frozen(records["failed"], records["valid"])[:, :-1]).sum())
-    return env_ticks * PHYSICS_STEPS_PER_TICK / wall
+    sim.run(qpos, qvel, lambda t: command, n_ticks)
+
+    def rate() -> Rate:
+        records, wall, cpu = timed(lambda: sim.run(qpos, qvel, lambda t: command, n_ticks))
+        if sim.backend.steps_frozen_envs:
+            env_ticks = len(qpos) * n_ticks
+        else:
+            env_ticks = int((~frozen(records["failed"], records["valid"])[:, :-1]).sum())
+        return Rate(env_ticks * PHYSICS_STEPS_PER_TICK, wall, cpu)
+
+    return rate
 
 
-def collect_windows_per_s(cfg: CollectBenchConfig, backend: str) -> tuple[float, int, float]:
-    """(windows/s, windows, wall s) of a real `collect` run into a temporary directory."""
+def ratio_summary(ceilings: list[Rate], loops: list[Rate]) -> dict:
+    """Medians of interleaved (ceiling, closed loop) pairs, the wall ratio's spread, and the CPU ratio."""
+    ratios = [loop.per_s / ceiling.per_s for ceiling, loop in zip(ceilings, loops)]
+    return {
+        "ceiling_steps_per_s": float(np.median([c.per_s for c in ceilings])),
+        "steps_per_s": float(np.median([loop.per_s for loop in loops])),
+        "closed_loop_ratio": float(np.median(ratios)),
+        "closed_loop_ratio_range": [float(min(ratios)), float(max(ratios))],
+        "closed_loop_cpu_ratio": float(np.median([loop.per_cpu_s / c.per_cpu_s for c, loop in zip(ceilings, loops)])),
+        "repeats": len(ratios),
+    }
+
+
+def cores() -> int:
+    """The cores this process may run on: what a collection on this machine has to work with."""
+    return len(os.sched_getaffinity(0))
+
+
+def collect_rates(cfg: CollectBenchConfig, backend: str) -> dict:
+    """windows_per_s, windows_per_cpu_s, hours_per_million_windows, collect_windows, collect_wall_s and
+    collect_cpu_s (this process's CPU seconds) of the second of two identical `collect` runs into a temporary
+    directory. The first traces and compiles (collect_first_wall_s), which a long collection does once."""
     with tempfile.TemporaryDirectory() as tmp:
-        args = CollectArgs(platform=cfg.platform, world=cfg.world, envs=cfg.envs, seconds=cfg.collect_seconds,
-                           backend=backend, seed=cfg.seed, out=f"{tmp}/data", batch_envs=cfg.envs,
-                           progress=False)
-        start = time.perf_counter()
-        summary = collect_main(args)
-        wall = time.perf_counter() - start
-    return summary["windows"] / wall, summary["windows"], wall
+        first, second = [
+            timed(collect_main, CollectArgs(platform=cfg.platform, world=cfg.world, envs=cfg.envs,
+                                            seconds=cfg.collect_seconds, backend=backend, seed=cfg.seed,
+                                            out=f"{tmp}/data{k}", batch_envs=cfg.envs, progress=False))
+            for k in range(2)]
+    (_, first_wall, _), (summary, wall, cpu) = first, second
+    windows_per_s = summary["windows"] / wall
+    return {"windows_per_s": windows_per_s, "windows_per_cpu_s": windows_per_s / cores(),
+            "hours_per_million_windows": 1e6 / windows_per_s / 3600, "cores": cores(),
+            "collect_windows": summary["windows"], "collect_wall_s": wall, "collect_cpu_s": cpu,
+            "collect_first_wall_s": first_wall}
 
 
 def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig()) -> dict:
@@ -104,26 +166,28 @@ def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig()) -> dict:
     world = build_world(cfg.world, cfg.seed)
     results = {}
     # MJX first: a live mujoco.rollout thread pool was seen to starve XLA's CPU threads afterwards.
-    for backend, seconds in (("mjx", cfg.mjx_seconds), ("mujoco", cfg.mujoco_seconds)):
+    for backend, seconds, repeats in (("mjx", cfg.mjx_seconds, cfg.mjx_repeats),
+                                      ("mujoco", cfg.mujoco_seconds, cfg.mujoco_repeats)):
         sim = Simulator(cfg.platform, world, backend)
         qpos, qvel = sim.spawn(cfg.seed, cfg.envs)
         standing = np.asarray(jax.vmap(sim.platform.joint_positions)(jnp.asarray(qpos)))
         n_steps = int(round(seconds / sim.model.opt.timestep))
         entry = {"envs": cfg.envs}
         if backend == "mujoco":
-            entry["ceiling_steps_per_s"] = mujoco_ceiling(sim.model, qpos, standing, n_steps)
+            ceiling = functools.partial(mujoco_ceiling, sim.model, qpos, standing, n_steps)
         else:
-            entry["ceiling_steps_per_s"], entry["ceiling_compile_s"] = mjx_ceiling(sim.backend, qpos, standing, n_steps)
-        entry["steps_per_s"] = closed_loop_steps_per_s(sim, qpos, qvel, seconds)
-        entry["ratio_to_ceiling"] = entry["steps_per_s"] / entry["ceiling_steps_per_s"]
+            ceiling, entry["ceiling_compile_s"], _ = timed(mjx_ceiling, sim.backend, qpos, standing, n_steps)
+        loop = closed_loop(sim, qpos, qvel, seconds)
+        pairs = [(ceiling(), loop()) for _ in range(repeats)]
+        entry.update(ratio_summary(*zip(*pairs)))
         results[backend] = entry
         if backend == "mujoco":
             sim.backend.close()
     # Windows/s is measured end to end on MuJoCo C; MJX on a CPU would take an hour for the same data, so
     # its figure is its closed-loop step rate times the windows-per-physics-step yield of that run.
-    wps, windows, wall = collect_windows_per_s(cfg, "mujoco")
+    results["mujoco"].update(collect_rates(cfg, "mujoco"))
     physics_steps = cfg.envs * cfg.collect_seconds / CONTROL_DT * PHYSICS_STEPS_PER_TICK
-    results["mujoco"].update(windows_per_s=wps, collect_windows=windows, collect_wall_s=wall)
-    results["mjx"]["windows_per_s"] = results["mjx"]["steps_per_s"] * windows / physics_steps
+    results["mjx"]["windows_per_s"] = (results["mjx"]["steps_per_s"] * results["mujoco"]["collect_windows"]
+                                       / physics_steps)
     results["mjx"]["windows_per_s_note"] = "estimated from the mujoco run's windows per physics step"
     return {"collect": results}

@@ -292,11 +292,13 @@ def sense_windows(grid: HeightGrid, pos_world: np.ndarray, yaw: np.ndarray,
     """
     fn = _batched_sensors(cfg.height_scan, cfg.lidar)
     n = len(yaw)
-    # Calls are padded to a power of two (at most cfg.batch): few compilations, little wasted work.
-    size = min(cfg.batch, 1 << max(0, n - 1).bit_length())
     scans = [np.zeros((0,) + cfg.height_scan.shape, np.float32)]
     rays = [np.zeros((0, cfg.lidar.n_rays), np.float32)]
-    for start in range(0, n, size):
+    start = 0
+    while start < n:
+        # Each call is padded to a power of two (at most cfg.batch), the last one to the smallest that
+        # holds what is left: few compilations, and at most half a call of wasted work.
+        size = min(cfg.batch, 1 << max(0, n - start - 1).bit_length())
         stop = min(start + size, n)
         pad = size - (stop - start)
         p = np.pad(np.asarray(pos_world[start:stop], np.float32), ((0, pad), (0, 0)), mode="edge")
@@ -304,4 +306,5 @@ def sense_windows(grid: HeightGrid, pos_world: np.ndarray, yaw: np.ndarray,
         scan, ray = fn(grid, jnp.asarray(p), jnp.asarray(y))
         scans.append(np.asarray(scan[:stop - start]))
         rays.append(np.asarray(ray[:stop - start]))
+        start = stop
     return {"height_scan": np.concatenate(scans, axis=0), "lidar": np.concatenate(rays, axis=0)}

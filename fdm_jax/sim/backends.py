@@ -119,19 +119,18 @@ class MujocoBackend:
         # FULLPHYSICS is laid out as [time, qpos, qvel, act, ...].
         self._qpos = slice(1, 1 + model.nq)
         self._qvel = slice(1 + model.nq, 1 + model.nq + model.nv)
+        data = mujoco.MjData(model)
+        self._reset_state = np.empty(self._nstate)
+        mujoco.mj_getState(model, data, self._reset_state, self._SPEC)
 
     def close(self):
         self._runner.close()
 
     def init(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        """qpos [N, nq], qvel [N, nv] -> state [N, nstate] float64."""
-        data = mujoco.MjData(self.mj_model)
-        states = np.empty((len(qpos), self._nstate))
-        for i, (q, v) in enumerate(zip(np.asarray(qpos), np.asarray(qvel))):
-            mujoco.mj_resetData(self.mj_model, data)
-            data.qpos[:], data.qvel[:] = q, v
-            mujoco.mj_forward(self.mj_model, data)
-            mujoco.mj_getState(self.mj_model, data, states[i], self._SPEC)
+        """qpos [N, nq], qvel [N, nv] -> state [N, nstate] float64: the model's reset state at those. Nothing
+        else in a FULLPHYSICS state follows from qpos and qvel, so there is nothing to compute."""
+        states = np.tile(self._reset_state, (len(qpos), 1))
+        states[:, self._qpos], states[:, self._qvel] = qpos, qvel
         return states
 
     def advance(self, state: np.ndarray, ctrl: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:

@@ -73,6 +73,7 @@ class Simulator:
         self._control_jit = jax.jit(self._control)
         self._observe_jit = jax.jit(self._observe)
         self._restarted_jit = jax.jit(self._restarted)
+        self._between_ticks_jit = jax.jit(self._between_ticks)
 
     def spawn(self, seed: int, n_envs: int) -> tuple[np.ndarray, np.ndarray]:
         """Standing poses at n_envs spawn points sampled on traversable cells: qpos [N, nq], qvel [N, nv]."""
@@ -99,14 +100,48 @@ class Simulator:
         new_state = self._observe(terrain, state, after, new_phys.qpos, new_phys.qvel, ctrl, command)
         return self.backend.select(state.frozen, phys, new_phys), new_state
 
+    def _host_qpos_qvel(self, phys) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos [N, nq], qvel [N, nv]) float32 of the host physics, as the JAX halves of a tick read them."""
+        return tuple(np.asarray(a, np.float32) for a in self.backend.qpos_qvel(phys))
+
     def host_tick(self, phys, state: env_lib.EnvState, command) -> tuple:
         """The same tick with the physics on the host (MuJoCo C backend): (phys, state)."""
-        backend, command = self.backend, jnp.asarray(command, jnp.float32)
-        q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(phys))
-        after, ctrl = self._control_jit(self.terrain, state, q, v, command)
-        new_phys = backend.advance(phys, np.asarray(ctrl), active=~np.asarray(state.frozen))
-        q, v = (jnp.asarray(a, jnp.float32) for a in backend.qpos_qvel(new_phys))
-        return new_phys, self._observe_jit(self.terrain, state, after, q, v, ctrl, command)
+        command = np.asarray(command, np.float32)
+        after, ctrl = self._control_jit(self.terrain, state, *self._host_qpos_qvel(phys), command)
+        new_phys = self.backend.advance(phys, np.asarray(ctrl), active=~np.asarray(state.frozen))
+        return new_phys, self._observe_jit(self.terrain, state, after, *self._host_qpos_qvel(new_phys), ctrl, command)
+
+    def _between_ticks(self, terrain: env_lib.Terrain, before: env_lib.EnvState, after: env_lib.EnvState, qpos,
+                       qvel, ctrl, command, episode, pool, next_command):
+        """Everything between two physics calls of the host loop, as one pure function (one compiled call
+        a tick instead of three): the sensor half of tick t, the respawn of the envs that ended, and the
+        controller half of tick t + 1 from where each env then stands.
+
+        before, after: as in `env.observe`; qpos [N, nq], qvel [N, nv]: the physics after tick t; ctrl [N, nu],
+        command [N, 3]: what tick t applied; episode [N] int32; pool [N, K, nq] or None (no respawn);
+        next_command [N, 3]: the command of tick t + 1.
+
+        Returns (state, record, restart, restart_qpos, restart_qvel, episode, after, ctrl, active): state,
+        episode and active [N] bool (~frozen) at the start of tick t + 1; record: tick t's report (before any
+        respawn); restart [N] bool: the envs whose physics the host must reset to (restart_qpos [N, nq],
+        restart_qvel [N, nv]); after, ctrl: `env.control`'s outputs for tick t + 1.
+        """
+        state = self._observe(terrain, before, after, qpos, qvel, ctrl, command)
+        record = state.record
+        restart = jnp.zeros(len(episode), bool)
+        restart_qpos, restart_qvel = qpos, qvel
+        if pool is not None:
+            # Resetting every env costs as much as observing them all; most ticks nobody ends.
+            restart, restart_qpos, restart_qvel, state = jax.lax.cond(
+                jnp.any(state.frozen), self._restarted, lambda t, s, e, p: (restart, qpos, qvel, s),
+                terrain, state, episode, pool)
+            episode = episode + restart.astype(episode.dtype)
+            # The host resets these envs' physics to exactly these poses (float32 values held in float64), so
+            # the controller reads them here without waiting for the host.
+            qpos = jnp.where(restart[:, None], restart_qpos, qpos)
+            qvel = jnp.where(restart[:, None], restart_qvel, qvel)
+        after, next_ctrl = self._control(terrain, state, qpos, qvel, next_command)
+        return state, record, restart, restart_qpos, restart_qvel, episode, after, next_ctrl, ~state.frozen
 
     def spawn_pool(self, seed: int, n_envs: int, per_env: int) -> np.ndarray:
         """Standing poses [N, per_env, nq] at spawn points sampled on traversable cells: where each env
@@ -143,24 +178,44 @@ class Simulator:
         phys, state = self.initial(qpos, qvel)
         episode = jnp.zeros(len(qpos), jnp.int32)
         pool = None if respawn is None else jnp.asarray(respawn, jnp.float32)
-        records, episodes = [jax.tree.map(np.asarray, state.record)], [np.asarray(episode)]
-        chunk = self.MJX_CHUNK_TICKS if isinstance(self.backend, MjxBackend) else 1
-        for done in range(0, n_ticks, chunk):
-            if chunk == 1:
-                phys, state = self.host_tick(phys, state, commands[done])
-                records.append(state.record)
-                episodes.append(np.asarray(episode))
-                if pool is not None and np.asarray(state.frozen).any():
-                    phys, state, episode = self.respawn(self.terrain, phys, state, episode, pool)
-            else:
-                (phys, state, episode), (recs, eps) = self._scan_mjx(
-                    self.terrain, phys, state, episode, pool, commands[done:done + chunk])
-                recs = jax.tree.map(np.asarray, recs)
-                records.extend(jax.tree.map(lambda x, i=i: x[i], recs) for i in range(len(recs.yaw)))
-                episodes.extend(np.asarray(eps))
+        run = self._run_mjx if isinstance(self.backend, MjxBackend) else self._run_host
+        records, episodes = run(phys, state, episode, pool, commands, progress)
+        return stack_records([jax.tree.map(np.asarray, state.record)] + records, commands,
+                             [np.asarray(episode)] + episodes)
+
+    def _run_host(self, phys, state, episode, pool, commands, progress) -> tuple[list, list]:
+        """The MuJoCo C loop of `run`: physics on the host, the JAX work between two physics calls in one
+        compiled call (`_between_ticks`). Returns the [T] records and [T] episode counters after each tick."""
+        records, episodes = [], []
+        after, ctrl = self._control_jit(self.terrain, state, *self._host_qpos_qvel(phys), commands[0])
+        active = ~np.asarray(state.frozen)
+        for t in range(len(commands)):
+            phys = self.backend.advance(phys, np.asarray(ctrl), active=active)
+            next_command = commands[min(t + 1, len(commands) - 1)]  # the last tick's is never applied
+            state, record, restart, restart_qpos, restart_qvel, next_episode, after, ctrl, active = \
+                self._between_ticks_jit(self.terrain, state, after, *self._host_qpos_qvel(phys), ctrl,
+                                        commands[t], episode, pool, next_command)
+            records.append(record)
+            episodes.append(np.asarray(episode))
+            restart, active, episode = np.asarray(restart), np.asarray(active), next_episode
+            if restart.any():
+                phys = self.backend.respawn(phys, restart, restart_qpos, restart_qvel)
             if progress:
-                progress(min(done + chunk, n_ticks))
-        return stack_records(records, commands, episodes)
+                progress(t + 1)
+        return records, episodes
+
+    def _run_mjx(self, phys, state, episode, pool, commands, progress) -> tuple[list, list]:
+        """The MJX loop of `run`: compiled scans of MJX_CHUNK_TICKS ticks."""
+        records, episodes = [], []
+        for done in range(0, len(commands), self.MJX_CHUNK_TICKS):
+            (phys, state, episode), (recs, eps) = self._scan_mjx(
+                self.terrain, phys, state, episode, pool, commands[done:done + self.MJX_CHUNK_TICKS])
+            recs = jax.tree.map(np.asarray, recs)
+            records.extend(jax.tree.map(lambda x, i=i: x[i], recs) for i in range(len(recs.yaw)))
+            episodes.extend(np.asarray(eps))
+            if progress:
+                progress(min(done + self.MJX_CHUNK_TICKS, len(commands)))
+        return records, episodes
 
     # Ticks per compiled MJX scan: long enough to amortise dispatch, short enough for a progress bar.
     MJX_CHUNK_TICKS = 250
