@@ -26,6 +26,7 @@ import tyro
 from fdm_jax import configure_runtime
 from fdm_jax.data import windows as W
 from fdm_jax.data.commands import random_command_rollout
+from fdm_jax.eval.locomotion import final_errors, plane_windows
 from fdm_jax.geometry import integrate_velocities
 from fdm_jax.io import emit_json
 from fdm_jax.models.integrate import PREDICTION_DT_S
@@ -65,22 +66,18 @@ def tracking_report(args: TrackingArgs) -> dict:
     traj = random_command_rollout(platform, world, "mujoco", jax.random.key(args.seed), args.envs, args.seconds,
                                   simulator=sim)
     cfg = W.WindowConfig(dt=0.02, future_stride=COMMAND_HOLD_TICKS)
-    eligible = W.eligible_starts(traj["failed"], traj["valid"], W.episodes_of(traj), cfg)
-    env, t0 = np.nonzero(eligible)
-    windows = W.cut_windows(traj, env, t0, cfg)
-    ok = ~windows["future_failure"][:, -1]
-    env, t0 = env[ok], t0[ok]
-    truth = windows["future_pose"][ok]
+    windows, env, t0 = plane_windows(traj)
+    truth = windows["future_pose"]
     predictions = {
-        "commanded": windows["commands"][ok],
+        "commanded": windows["commands"],
         "gait_command": step_means(gait_commands(platform.robot.gait, traj["command"]), env, t0, cfg),
         "achieved_velocity": step_means(traj["base_vel"][..., [0, 1, 5]], env, t0, cfg),
     }
-    result = {"windows": int(ok.sum()), "failed_episodes": W.episode_counts(traj)["failed_episodes"],
+    result = {"windows": int(len(truth)), "failed_episodes": W.episode_counts(traj)["failed_episodes"],
               "seed": args.seed, "envs": args.envs, "seconds": args.seconds}
     for name, twists in predictions.items():
+        final = final_errors(twists, truth)
         pose = np.asarray(integrate_velocities(jnp.asarray(twists), PREDICTION_DT_S))
-        final = np.linalg.norm(pose[:, -1, :2] - truth[:, -1, :2], axis=-1)
         yaw = np.abs(np.angle(np.exp(1j * (np.arctan2(pose[:, -1, 2], pose[:, -1, 3])
                                           - np.arctan2(truth[:, -1, 2], truth[:, -1, 3])))))
         result[name] = {"final_error_mean_m": round(float(final.mean()), 3),

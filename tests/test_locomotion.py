@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from fdm_jax.data.commands import random_command_rollout
+from fdm_jax.eval.locomotion import crossings, episode_ends_failed, ramp_course, stairs_course, step_course
 from fdm_jax.robots import PLATFORM_NAMES, get_platform
 from fdm_jax.robots.kinematics import legs_forward
 from fdm_jax.sim.rollout import Simulator
@@ -23,50 +24,14 @@ from fdm_jax.terrain import build_world
 from fdm_jax.terrain.grid import World
 
 TICK = 0.02
-# Test worlds: 13 m x 8 m at 2.5 cm (stair edges stay sharp), obstacles across the whole width; the env
-# ends 1.5 m before the world's edge, so the robots walk along the middle.
-RES = 0.025
-X0, NX, NY = -3.0, 521, 321
 
 
 # ---------------------------------------------------------------- worlds
 
 
-def _world(profile: np.ndarray) -> World:
-    return World.from_heights(np.tile(profile, (NY, 1)), RES, origin=(X0, -(NY - 1) * RES / 2))
-
-
-def _x() -> np.ndarray:
-    return X0 + RES * np.arange(NX)
-
-
 def plane_world() -> World:
     """100 m x 100 m of flat ground: a minute of commands (about 30 m) stays well on it."""
     return World.from_heights(np.zeros((201, 201)), 0.5, origin=(-50.0, -50.0))
-
-
-def stairs_world(rise=0.15, tread=0.3, steps=5, start=1.0, landing=1.2) -> tuple[World, float]:
-    """A flight of ``steps`` risers up, a landing, the same flight down; returns (world, far end x)."""
-    x, h = _x(), np.zeros(NX)
-    down = start + steps * tread + landing
-    for i in range(steps):
-        h[x >= start + i * tread] = rise * (i + 1)
-    for i in range(steps):
-        h[x >= down + i * tread] = rise * (steps - 1 - i)
-    return _world(h), down + steps * tread
-
-
-def ramp_world(degrees=20.0, start=1.0, length=1.5, landing=1.2) -> tuple[World, float]:
-    x, slope = _x(), np.tan(np.radians(degrees))
-    top = slope * length
-    down = start + length + landing
-    h = np.minimum(np.clip((x - start) * slope, 0, top), np.clip(top - (x - down) * slope, 0, top))
-    return _world(h), down + length
-
-
-def step_world(height=0.4, start=1.0, length=1.5) -> tuple[World, float]:
-    x = _x()
-    return _world(np.where((x >= start) & (x < start + length), height, 0.0)), start + length
 
 
 # ---------------------------------------------------------------- simulation
@@ -84,16 +49,6 @@ def simulate(name: str, world: World, starts, commands, seconds: float) -> dict[
 def achieved_velocity(records: dict[str, np.ndarray]) -> np.ndarray:
     """[envs, T+1, 3] (vx, vy, yaw rate) in the base frame, as the command is given."""
     return records["base_vel"][..., [0, 1, 5]]
-
-
-def traverse(name: str, world: World, far_end: float, tries: int = 10, seed: int = 0, vx: float = 0.5):
-    """Successes out of ``tries`` walks over the obstacle: past ``far_end`` without a failure label."""
-    rng = np.random.default_rng(seed)
-    starts = [(rng.uniform(-0.4, -0.2), rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1)) for _ in range(tries)]
-    seconds = (far_end + 1.0) / vx + 5.0
-    records = simulate(name, world, starts, lambda k: np.tile([vx, 0.0, 0.0], (tries, 1)), seconds)
-    passed = records["pos_world"][:, -1, 0] > far_end + 0.3
-    return int((passed & ~records["failed"][:, -1] & records["valid"][:, -1]).sum())
 
 
 # ---------------------------------------------------------------- specs
@@ -208,29 +163,27 @@ def test_quadruped_stands_up_to_a_minute_of_training_commands():
     seed = 1000
     world = build_world("plane", seed)
     records = random_command_rollout("quadruped", world, "mujoco", jax.random.key(seed), 64, 60.0)
-    last = np.ones(records["failed"].shape, bool)
-    last[:, :-1] = records["episode"][:, 1:] != records["episode"][:, :-1]
-    assert (last & records["failed"]).sum() <= 1
+    assert episode_ends_failed(records) <= 1
 
 
 def test_perceptive_quadruped_climbs_stairs_at_three_seeds():
     """0.15 m stairs up and down, 10 tries at each of three seeds (26 of 30 at this commit: 10, 9, 7; the
     misses veer off the flight, as the gait holds the commanded yaw rate, not a heading)."""
-    world, far_end = stairs_world()
-    assert sum(traverse("quadruped", world, far_end, seed=seed) for seed in range(3)) >= 25
+    world, far_end = stairs_course()
+    assert sum(crossings("quadruped", world, far_end, seed=seed) for seed in range(3)) >= 25
 
 
 @pytest.mark.parametrize("obstacle", ["stairs", "ramp"])
 def test_perceptive_quadruped_climbs_where_blind_one_fails(obstacle):
-    world, far_end = {"stairs": stairs_world, "ramp": ramp_world}[obstacle]()
-    assert traverse("quadruped", world, far_end) >= 8
-    assert traverse("quadruped_quiet", world, far_end) <= 2
+    world, far_end = {"stairs": stairs_course, "ramp": ramp_course}[obstacle]()
+    assert crossings("quadruped", world, far_end) >= 8
+    assert crossings("quadruped_quiet", world, far_end) <= 2
 
 
 def test_both_quadrupeds_fail_on_a_step_beyond_reach():
-    world, far_end = step_world(0.4)
+    world, far_end = step_course(0.4)
     for name in ("quadruped", "quadruped_quiet"):
-        assert traverse(name, world, far_end, tries=5) == 0
+        assert crossings(name, world, far_end, tries=5) == 0
 
 
 def test_wheeled_does_not_move_sideways():
@@ -239,3 +192,18 @@ def test_wheeled_does_not_move_sideways():
     moved = records["pos_world"][:, -1, 0:2] - records["pos_world"][:, 0, 0:2]
     assert np.abs(moved[0]).max() < 0.05, "asked to move sideways, it must stay put"
     assert moved[1, 0] > 2.0 and abs(moved[1, 1]) < 0.1, "asked to drive forward, it must"
+
+
+def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
+    import json
+
+    from fdm_jax.eval.locomotion import LocomotionEvalConfig, evaluate_platform, render_page
+
+    cfg = LocomotionEvalConfig(seeds=(5,), flat_envs=4, flat_seconds=12.0, rises=(0.15,), stair_tries=2)
+    figures = evaluate_platform("quadruped", cfg)
+    assert figures["falls"] >= 0 and figures["flat_ground"]["5"]["windows"] > 0
+    assert 0.0 < figures["const_vel_final_error_m"] < 3.0
+    assert 0 <= figures["stairs"]["0.15"]["5"] <= 2
+    results = json.loads(json.dumps({"config": cfg.__dict__, "platforms": {"quadruped_scripted": figures}}))
+    page = render_page(results)
+    assert f"{figures['const_vel_final_error_m']:.2f}" in page and "5 of 6" in page

@@ -1,0 +1,178 @@
+"""How well a platform walks, measured through the collection path: the locomotion page's figures.
+
+Every figure runs `Simulator` (MuJoCo C) with the platform's own controller, so the scripted trot and a
+learned policy (`fdm_jax.robots.platforms.learned_platform`) are measured the same way, at the same seeds:
+- flat ground: robots x seconds of the collection's command sampler on a plane, respawning after a
+  failure; the falls (episodes ending in a failure label) and constant velocity's final (5 s) error on
+  the non-failing windows cut from the same rollouts, as collection cuts them;
+- stairs: straight walks at 0.5 m/s over a flight up, a landing and the flight down, for each riser
+  height; a crossing ends past the far end without a failure label.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fdm_jax.data import windows as W
+from fdm_jax.data.commands import random_command_rollout
+from fdm_jax.geometry import integrate_velocities
+from fdm_jax.models.integrate import PREDICTION_DT_S
+from fdm_jax.sim.env import CONTROL_DT
+from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS, Simulator
+from fdm_jax.terrain import build_world
+from fdm_jax.terrain.grid import World
+
+# Courses: 13 m x 8 m at 2.5 cm (stair edges stay sharp), the obstacle across the whole width; the env ends
+# 1.5 m before the world's edge, so the robots walk along the middle.
+COURSE_RES = 0.025
+COURSE_X0, COURSE_NX, COURSE_NY = -3.0, 521, 321
+
+
+def _course(profile: np.ndarray) -> World:
+    return World.from_heights(np.tile(profile, (COURSE_NY, 1)), COURSE_RES,
+                              origin=(COURSE_X0, -(COURSE_NY - 1) * COURSE_RES / 2))
+
+
+def course_x() -> np.ndarray:
+    """[COURSE_NX] the x of every course column, m."""
+    return COURSE_X0 + COURSE_RES * np.arange(COURSE_NX)
+
+
+def stairs_course(rise=0.15, tread=0.3, steps=5, start=1.0, landing=1.2) -> tuple[World, float]:
+    """A flight of ``steps`` risers up, a landing, the same flight down; returns (world, far end x)."""
+    x, h = course_x(), np.zeros(COURSE_NX)
+    down = start + steps * tread + landing
+    for i in range(steps):
+        h[x >= start + i * tread] = rise * (i + 1)
+    for i in range(steps):
+        h[x >= down + i * tread] = rise * (steps - 1 - i)
+    return _course(h), down + steps * tread
+
+
+def ramp_course(degrees=20.0, start=1.0, length=1.5, landing=1.2) -> tuple[World, float]:
+    x, slope = course_x(), np.tan(np.radians(degrees))
+    top = slope * length
+    down = start + length + landing
+    h = np.minimum(np.clip((x - start) * slope, 0, top), np.clip(top - (x - down) * slope, 0, top))
+    return _course(h), down + length
+
+
+def step_course(height=0.4, start=1.0, length=1.5) -> tuple[World, float]:
+    x = course_x()
+    return _course(np.where((x >= start) & (x < start + length), height, 0.0)), start + length
+
+
+def crossings(platform, world: World, far_end: float, tries: int = 10, seed: int = 0, vx: float = 0.5) -> int:
+    """Walks straight over the course past ``far_end`` without a failure label, out of ``tries`` from
+    starts jittered by ``seed`` (x -0.4..-0.2 m, y +-0.2 m, yaw +-0.1 rad)."""
+    rng = np.random.default_rng(seed)
+    starts = np.array([(rng.uniform(-0.4, -0.2), rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1))
+                       for _ in range(tries)])
+    sim = Simulator(platform, world, backend="mujoco")
+    qpos, qvel = sim.standing(starts[:, :2], starts[:, 2])
+    command = np.tile(np.array([vx, 0.0, 0.0], np.float32), (tries, 1))
+    seconds = (far_end + 1.0) / vx + 5.0
+    records = sim.run(qpos, qvel, lambda _: command, int(round(seconds / CONTROL_DT)))
+    passed = records["pos_world"][:, -1, 0] > far_end + 0.3
+    return int((passed & ~records["failed"][:, -1] & records["valid"][:, -1]).sum())
+
+
+def episode_ends_failed(traj: dict[str, np.ndarray]) -> int:
+    """Episodes of a respawning rollout that ended in a failure label."""
+    last = np.ones(traj["failed"].shape, bool)
+    last[:, :-1] = traj["episode"][:, 1:] != traj["episode"][:, :-1]
+    return int((last & traj["failed"]).sum())
+
+
+def plane_windows(traj: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """The non-failing windows of a rollout, cut as collection cuts them: (windows, env [M], t0 [M])."""
+    cfg = W.WindowConfig(dt=CONTROL_DT, future_stride=COMMAND_HOLD_TICKS)
+    env, t0 = np.nonzero(W.eligible_starts(traj["failed"], traj["valid"], W.episodes_of(traj), cfg))
+    windows = W.cut_windows(traj, env, t0, cfg)
+    ok = ~windows["future_failure"][:, -1]
+    return {k: v[ok] for k, v in windows.items()}, env[ok], t0[ok]
+
+
+def final_errors(twists: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """[M, F, 3] per-step twists (vx, vy, yaw rate) integrated -> [M] final position error (m) against
+    truth [M, F, 4] (x, y, sin, cos)."""
+    pose = np.asarray(integrate_velocities(jnp.asarray(twists), PREDICTION_DT_S))
+    return np.linalg.norm(pose[:, -1, :2] - truth[:, -1, :2], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class LocomotionEvalConfig:
+    """seeds: one plane world, spawn, command and stair-jitter draw per seed (none is a seed of training
+    or of the results' protocol). rises: riser heights of the stairs courses (m)."""
+
+    seeds: tuple[int, ...] = (7000, 7001, 7002)
+    flat_envs: int = 64
+    flat_seconds: float = 60.0
+    rises: tuple[float, ...] = (0.15, 0.20, 0.25)
+    stair_tries: int = 10
+
+
+def flat_ground(platform, seed: int, cfg: LocomotionEvalConfig) -> dict:
+    """Falls and constant velocity's 5 s error on the non-failing windows of one plane rollout."""
+    world = build_world("plane", seed)
+    sim = Simulator(platform, world, "mujoco")
+    traj = random_command_rollout(sim.platform, world, "mujoco", jax.random.key(seed), cfg.flat_envs,
+                                  cfg.flat_seconds, simulator=sim)
+    windows, _, _ = plane_windows(traj)
+    error = final_errors(windows["commands"], windows["future_pose"])
+    return {"falls": episode_ends_failed(traj), "windows": int(len(error)),
+            "const_vel_final_error_m": float(error.mean())}
+
+
+def evaluate_platform(platform, cfg: LocomotionEvalConfig = LocomotionEvalConfig()) -> dict:
+    """Every figure of the module docstring, per seed and summed or averaged over seeds."""
+    flat = {str(seed): flat_ground(platform, seed, cfg) for seed in cfg.seeds}
+    stairs = {}
+    for rise in cfg.rises:
+        world, far_end = stairs_course(rise)
+        stairs[f"{rise:.2f}"] = {str(seed): crossings(platform, world, far_end, cfg.stair_tries, seed)
+                                 for seed in cfg.seeds}
+    windows = sum(f["windows"] for f in flat.values())
+    return {
+        "flat_ground": flat,
+        "falls": sum(f["falls"] for f in flat.values()),
+        "const_vel_final_error_m": sum(f["const_vel_final_error_m"] * f["windows"] for f in flat.values()) / windows,
+        "stairs": stairs,
+        "stairs_tries_per_seed": cfg.stair_tries,
+    }
+
+
+def render_page(results: dict) -> str:
+    """The locomotion page (markdown) from `experiments/locomotion.py`'s results.json alone."""
+    cfg, platforms = results["config"], results["platforms"]
+    names = list(platforms)
+    seeds = ", ".join(str(s) for s in cfg["seeds"])
+    lines = ["# Locomotion: the scripted trot and learned policies, measured through the collection path", "",
+             f"Seeds {seeds}; every figure from `Simulator` on MuJoCo C with the platform's own controller "
+             "(`fdm_jax/eval/locomotion.py`).", ""]
+    for name, meta in results.get("policies", {}).items():
+        lines.append(f"- `{name}`: brax PPO, {meta['total_steps']:,} env steps, trained at commit "
+                     f"{meta['commit']} (`{meta['path']}`).")
+    lines += ["", "| figure | " + " | ".join(f"`{n}`" for n in names) + " | goal |",
+              "|---|" + "---|" * len(names) + "---|"]
+    envs, seconds = cfg["flat_envs"], cfg["flat_seconds"]
+    per_seed = lambda n, key: " / ".join(str(platforms[n]["flat_ground"][str(s)][key]) for s in cfg["seeds"])
+    lines.append(f"| falls on flat ground, {envs} robots x {seconds:g} s of the collection's commands, per seed | "
+                 + " | ".join(per_seed(n, "falls") for n in names) + " | 0 at each seed |")
+    lines.append("| constant velocity's final (5 s) error on the plane's non-failing windows (m) | "
+                 + " | ".join(f"{platforms[n]['const_vel_final_error_m']:.2f}" for n in names) + " | <= 0.35 |")
+    tries = cfg["stair_tries"]
+    for rise in cfg["rises"]:
+        key = f"{rise:.2f}"
+        cells = [" / ".join(str(platforms[n]["stairs"][key][str(s)]) for s in cfg["seeds"]) for n in names]
+        goal = f"{3 * tries - 1} of {3 * tries}" if abs(rise - 0.15) < 1e-9 else "stated"
+        lines.append(f"| {rise:.2f} m stairs crossed at 0.5 m/s, of {tries} per seed | " + " | ".join(cells)
+                     + f" | {goal} |")
+    lines += ["", "Regenerate: `python experiments/locomotion.py --out experiments/results/locomotion "
+              + " ".join(f"--policy {meta['path']}" for meta in results.get("policies", {}).values())
+              + "`.", ""]
+    return "\n".join(lines)
