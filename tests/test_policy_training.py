@@ -165,3 +165,24 @@ def test_a_learned_platform_drives_the_simulator_and_acting_zero_is_the_scripted
         learned_platform("wheeled", tiny_policy[0])
     with pytest.raises(FileNotFoundError, match="train-policy"):
         learned_platform("quadruped", tmp_path)
+
+
+def test_randomised_variants_differ_in_friction_and_mass_and_step_per_row():
+    from fdm_jax.locomotion.env import Randomisation, randomised_models
+    from fdm_jax.robots.learned import standing_joints
+
+    env = LocomotionEnv(PLANE, backend="mujoco")
+    variants = randomised_models(env.model, Randomisation(variants=3, seed=1))
+    base = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_BODY, "base")
+    frictions = {round(float(v.geom_friction[0, 0]), 6) for v in variants}
+    assert len(frictions) == 3 and all(0.5 <= f / env.model.geom_friction[0, 0] <= 1.25 for f in frictions)
+    assert all(abs(v.body_mass[base] - env.model.body_mass[base]) <= 1.0 for v in variants)
+    assert np.array_equal(env.model.geom_friction, LocomotionEnv(PLANE, backend="mujoco").model.geom_friction)
+    # Rows on different variants part ways from the same state; rows on the same variant do not.
+    tick = HostTick(env.model, nthread=1, variants=variants[:2])
+    qpos = np.asarray(env.platform.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(())))
+    state = np.tile(np.asarray(tick.init(jnp.asarray(qpos), jnp.zeros(env.model.nv))), (3, 1))
+    ctrl = np.tile(np.asarray(standing_joints(env.platform.robot)) + 0.3, (3, 1)).astype(np.float32)
+    for _ in range(10):
+        state = tick._host(state, ctrl)
+    assert np.array_equal(state[0], state[2]) and not np.array_equal(state[0], state[1])

@@ -18,10 +18,13 @@ Observations are `learned.policy_observation`'s.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import jax
 import jax.numpy as jnp
+import mujoco
+import numpy as np
 from brax.envs.base import Env, State
 
 from fdm_jax.data import commands as commands_lib
@@ -60,11 +63,36 @@ class RewardScales:
 
 
 @dataclasses.dataclass(frozen=True)
+class Randomisation:
+    """legged_gym's domain randomisation on the MuJoCo C path: `variants` models, each with every geom's
+    sliding friction scaled by a draw from `friction_scale` and `added_base_mass_kg` added to the base, env
+    i of a batch on variant i % variants (variants = 0: none). The MJX path is not randomised."""
+
+    variants: int = 16
+    friction_scale: tuple[float, float] = (0.5, 1.25)
+    added_base_mass_kg: tuple[float, float] = (-1.0, 1.0)
+    seed: int = 0
+
+
+def randomised_models(model: mujoco.MjModel, cfg: Randomisation) -> tuple[mujoco.MjModel, ...]:
+    """`cfg.variants` copies of `model` with drawn friction and base mass (`Randomisation`)."""
+    rng = np.random.default_rng(cfg.seed)
+    base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "base")
+    variants = []
+    for _ in range(cfg.variants):
+        variant = copy.deepcopy(model)
+        variant.geom_friction[:, 0] *= rng.uniform(*cfg.friction_scale)
+        variant.body_mass[base] += rng.uniform(*cfg.added_base_mass_kg)
+        variants.append(variant)
+    return tuple(variants)
+
+
+@dataclasses.dataclass(frozen=True)
 class LocomotionConfig:
     """platform: the body and its trot (`quadruped`: perceptive; `quadruped_quiet`: blind). residual: the
     action scale and whether the policy observes the height scan. world/world_seed: the terrain
     (`build_world`). push_*: a random base velocity change (m/s, horizontal) every
-    push_interval_s, legged_gym's disturbance."""
+    push_interval_s, legged_gym's disturbance. randomisation: friction and base mass."""
 
     platform: str = "quadruped"
     world: str = "train"
@@ -74,6 +102,7 @@ class LocomotionConfig:
     residual: learned.ResidualConfig = learned.ResidualConfig()
     push_interval_s: float = 8.0
     push_max_mps: float = 0.5
+    randomisation: Randomisation = Randomisation()
     commands: commands_lib.CommandConfig = commands_lib.CommandConfig()
     rewards: RewardScales = RewardScales()
 
@@ -103,7 +132,10 @@ class LocomotionEnv(Env):
         self.model = build_model(self.platform.mjcf_path, self.world)
         self.env_cfg = env_lib.default_config(self.model)
         self.colliders = failure_lib.BoxColliders.from_model(self.model, "base")
-        self.physics = MjxBackend(self.model) if resolve_backend(backend) == "mjx" else HostTick(self.model)
+        if resolve_backend(backend) == "mjx":
+            self.physics = MjxBackend(self.model)
+        else:
+            self.physics = HostTick(self.model, variants=randomised_models(self.model, cfg.randomisation))
         xy, yaw = sample_spawns(self.world, cfg.world_seed, cfg.spawn_points)
         self._spawns = (jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32))
 

@@ -29,7 +29,8 @@ from fdm_jax.robots.policy import PolicyNetwork, save_policy
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
-    """brax PPO's settings (names as `ppo.train`'s). One iteration collects num_envs x unroll_length x
+    """brax PPO's settings (names as `ppo.train`'s), legged_gym's (rsl_rl) where they differ from brax's
+    defaults: the learning rate adapted to keep the policy's KL step near desired_kl. One iteration collects num_envs x unroll_length x
     (batch_size * num_minibatches / num_envs) env steps; evals run every num_timesteps / num_evals."""
 
     num_timesteps: int = 50_000_000
@@ -39,9 +40,12 @@ class PPOConfig:
     batch_size: int = 256
     num_minibatches: int = 8
     num_updates_per_batch: int = 4
-    learning_rate: float = 3e-4
+    learning_rate: float = 1e-3
+    learning_rate_schedule: str = "ADAPTIVE_KL"
+    desired_kl: float = 0.01
+    clipping_epsilon: float = 0.2
     entropy_cost: float = 1e-2
-    discounting: float = 0.97
+    discounting: float = 0.99
     gae_lambda: float = 0.95
     max_grad_norm: float = 1.0
     evals_per_chunk: int = 2
@@ -135,7 +139,9 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
                 environment=env, num_timesteps=steps, episode_length=cfg.env.episode_ticks,
                 num_envs=p.num_envs, unroll_length=p.unroll_length, batch_size=p.batch_size,
                 num_minibatches=p.num_minibatches, num_updates_per_batch=p.num_updates_per_batch,
-                learning_rate=p.learning_rate, entropy_cost=p.entropy_cost, discounting=p.discounting,
+                learning_rate=p.learning_rate, learning_rate_schedule=p.learning_rate_schedule,
+                desired_kl=p.desired_kl, clipping_epsilon=p.clipping_epsilon,
+                entropy_cost=p.entropy_cost, discounting=p.discounting,
                 gae_lambda=p.gae_lambda, max_grad_norm=p.max_grad_norm, normalize_observations=True,
                 num_evals=p.evals_per_chunk + 1, num_eval_envs=p.num_eval_envs, seed=p.seed + chunk,
                 network_factory=network_factory, progress_fn=log,

@@ -181,8 +181,12 @@ class HostTick:
 
     _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
-    def __init__(self, model: mujoco.MjModel, nthread: int | None = None):
+    def __init__(self, model: mujoco.MjModel, nthread: int | None = None,
+                 variants: tuple[mujoco.MjModel, ...] = ()):
+        """variants: models that differ from `model` in parameters only (friction, masses); row i of a batch
+        steps with variants[i % len(variants)], so env i of a fixed-size batch keeps its variant."""
         self.mj_model = model
+        self._variants = tuple(variants)
         nthread = nthread or host_threads()
         self._runner = mujoco.rollout.Rollout(nthread=nthread)
         self._datas = [mujoco.MjData(model) for _ in range(nthread)]
@@ -205,7 +209,9 @@ class HostTick:
         batch = state.shape[:-1]
         flat = np.asarray(state, np.float64).reshape(-1, self.nstate)
         control = np.asarray(ctrl, np.float64).reshape(len(flat), 1, -1)
-        out, _ = self._runner.rollout(self.mj_model, self._datas, flat, control, nstep=PHYSICS_STEPS_PER_TICK)
+        models = ([self._variants[i % len(self._variants)] for i in range(len(flat))] if self._variants
+                  else self.mj_model)
+        out, _ = self._runner.rollout(models, self._datas, flat, control, nstep=PHYSICS_STEPS_PER_TICK)
         return out[:, -1].reshape(batch + (self.nstate,)).astype(np.float32)
 
     def advance(self, state: jnp.ndarray, ctrl: jnp.ndarray) -> jnp.ndarray:
