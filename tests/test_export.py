@@ -15,7 +15,8 @@ import pytest
 import fdm_jax
 from fdm_jax.__main__ import main
 from fdm_jax.exported import SIDECAR, load_exported
-from fdm_jax.models.runs import THRESHOLD_FILE, best_checkpoint_epoch, config_from_dict, load_model
+from fdm_jax.configs import config_from_dict
+from fdm_jax.models.runs import THRESHOLD_FILE, best_checkpoint_epoch, load_model
 from fdm_jax.plan import MPPIConfig, make_planner
 from fdm_jax.plan import export as E
 from fdm_jax.plan.planners import learned_mppi_config, planning_config

@@ -529,7 +529,7 @@ def test_holdout_keeps_each_env_on_one_side():
 
 
 def test_model_and_loss_changes_are_applied_by_field_and_refused_by_unknown_name():
-    from fdm_jax.train.cli import with_assignments
+    from fdm_jax.configs import with_assignments
 
     changed = with_assignments(FDMConfig(), ("dropout=0.0", "state_head_features=[256, 128]", "ablation=no_state"),
                                "model-set")

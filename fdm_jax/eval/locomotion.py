@@ -172,7 +172,7 @@ def render_page(results: dict) -> str:
         goal = f"{3 * tries - 1} of {3 * tries}" if abs(rise - 0.15) < 1e-9 else "stated"
         lines.append(f"| {rise:.2f} m stairs crossed at 0.5 m/s, of {tries} per seed | " + " | ".join(cells)
                      + f" | {goal} |")
-    lines += ["", "Regenerate: `python experiments/locomotion.py --out experiments/results/locomotion "
-              + " ".join(f"--policy {meta['path']}" for meta in results.get("policies", {}).values())
-              + "`.", ""]
+    command = ["python experiments/locomotion.py --out experiments/results/locomotion"]
+    command += [f"--policy {meta['path']}" for meta in results.get("policies", {}).values()]
+    lines += ["", f"Regenerate: `{' '.join(command)}`.", ""]
     return "\n".join(lines)

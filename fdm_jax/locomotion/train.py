@@ -19,6 +19,7 @@ from typing import Literal
 
 import jax
 
+from fdm_jax.configs import with_assignments
 from fdm_jax.io import OutDir, write_bytes_atomic, write_json_atomic
 from fdm_jax.locomotion import brax_compat
 from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv, RewardScales
@@ -212,8 +213,8 @@ class TrainPolicyArgs:
     """Run directory: checkpoints, progress.jsonl, TensorBoard (tb/), and policy.msgpack + policy.json."""
     steps: int | None = None
     """Env steps in all (default: the platform config's)."""
-    num_envs: int | None = None
-    """Parallel envs (default: the platform config's)."""
+    ppo_set: tuple[str, ...] = ()
+    """PPOConfig changes, FIELD=VALUE each (e.g. num_envs=8192 batch_size=512 num_minibatches=16)."""
     seed: int = 0
     """PPO's seed (each chunk adds its index)."""
     backend: Literal["auto", "mjx", "mujoco"] = "auto"
@@ -224,12 +225,10 @@ class TrainPolicyArgs:
 
 def train_policy_main(args: TrainPolicyArgs) -> dict:
     cfg = platform_config(args.platform)
-    ppo_changes = {"seed": args.seed}
+    ppo = with_assignments(dataclasses.replace(cfg.ppo, seed=args.seed), args.ppo_set, "ppo-set")
     if args.steps is not None:
-        ppo_changes["num_timesteps"] = args.steps
-    if args.num_envs is not None:
-        ppo_changes["num_envs"] = args.num_envs
-    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, **ppo_changes))
+        ppo = dataclasses.replace(ppo, num_timesteps=args.steps)
+    cfg = dataclasses.replace(cfg, ppo=ppo)
     meta = train_policy(cfg, args.out, backend=args.backend, commit=checkout_commit(), progress=args.progress)
     print(f"trained {args.platform} for {meta['total_steps']:,} env steps -> {args.out / 'policy.msgpack'}")
     return meta

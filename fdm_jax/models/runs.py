@@ -35,6 +35,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging as absl_logging
 
+from fdm_jax.configs import ConfigError, config_from_dict, config_to_dict
 from fdm_jax.data import storage
 from fdm_jax.geometry import mean_pose
 from fdm_jax.io import OutDir, Paths
@@ -51,29 +52,6 @@ PREDICT_CHUNK = 2048
 
 class CheckpointError(ValueError):
     """A run directory or checkpoint that cannot be used: missing, corrupt, or made for other inputs."""
-
-
-def config_to_dict(config) -> dict:
-    return dataclasses.asdict(config)
-
-
-def config_from_dict(cls: type, values: dict):
-    """Rebuilds a (nested) frozen config dataclass from `config_to_dict` output read back from JSON
-    (lists become tuples again; nested dataclass fields are rebuilt by their declared type)."""
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(values) - names
-    if unknown:
-        raise CheckpointError(f"{cls.__name__} has no fields {sorted(unknown)}; the run was written by another version")
-
-    def convert(hint, value):
-        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
-            return config_from_dict(hint, value)
-        if isinstance(value, list):
-            return tuple(convert(None, v) for v in value)
-        return value
-
-    return cls(**{name: convert(hints.get(name), value) for name, value in values.items()})
 
 
 # The run.json fields that loading, resuming and describing a run read, by family.
@@ -350,7 +328,10 @@ def load_model(run_dir, which: str = "best", platform: str | None = None) -> Tra
                                   f"not {which!r}")
         return _load_ensemble(run_dir, [run_dir / member for member in meta["members"]])
     family = get_family(meta["family"])
-    config = config_from_dict(family.config_type, meta["model_config"])
+    try:
+        config = config_from_dict(family.config_type, meta["model_config"])
+    except ConfigError as err:
+        raise CheckpointError(f"{run_dir / RUN_FILE}: {err}") from err
     input_shapes = {name: tuple(shape) for name, shape in meta["input_shapes"].items()}
     module = family.build(config, input_shapes)
     template = {

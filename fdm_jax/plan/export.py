@@ -25,7 +25,8 @@ import numpy as np
 from fdm_jax import exported
 from fdm_jax.exported import PlannerState
 from fdm_jax.io import OutFile, write_bytes_atomic
-from fdm_jax.models.runs import THRESHOLD_FILE, config_from_dict, config_to_dict, load_model, read_failure_threshold
+from fdm_jax.configs import config_from_dict, config_to_dict
+from fdm_jax.models.runs import THRESHOLD_FILE, load_model, read_failure_threshold
 from fdm_jax.plan import mppi
 from fdm_jax.plan.api import batched_step, make_planner
 from fdm_jax.plan.model import planning_model

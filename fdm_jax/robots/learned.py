@@ -19,6 +19,7 @@ import pathlib
 import jax.numpy as jnp
 from flax import struct
 
+from fdm_jax.configs import config_from_dict
 from fdm_jax.robots import sensors, trot
 from fdm_jax.robots.policy import META_FILE, load_policy
 from fdm_jax.terrain.grid import HeightGrid
@@ -68,9 +69,7 @@ class LearnedState:
 
 def residual_config_of(meta: dict) -> ResidualConfig:
     """The ResidualConfig a policy.json records (its training env's)."""
-    saved = meta["train_config"]["env"]["residual"]
-    scan = sensors.HeightScanConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["scan"].items()})
-    return ResidualConfig(action_scale=saved["action_scale"], perceptive=saved["perceptive"], scan=scan)
+    return config_from_dict(ResidualConfig, meta["train_config"]["env"]["residual"])
 
 
 @functools.lru_cache(maxsize=None)

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import serialization
 
+from fdm_jax.configs import config_from_dict
 from fdm_jax.io import write_bytes_atomic, write_json_atomic
 
 POLICY_FILE = "policy.msgpack"
@@ -71,8 +72,7 @@ def load_policy(run: pathlib.Path) -> tuple[Callable[[jnp.ndarray], jnp.ndarray]
             raise FileNotFoundError(f"{path} does not exist: pass a directory written by "
                                     "`python -m fdm_jax train-policy --out DIR`")
     meta = json.loads(meta_path.read_text())
-    network = PolicyNetwork(**{k: tuple(v) if isinstance(v, list) else v
-                               for k, v in meta["train_config"]["network"].items()})
+    network = config_from_dict(PolicyNetwork, meta["train_config"]["network"])
     _, make_policy, normalizer, policy = _templates(network, meta["observation_size"], meta["action_size"])
     state = serialization.msgpack_restore(params_path.read_bytes())
     normalizer = serialization.from_state_dict(normalizer, state["normalizer"])

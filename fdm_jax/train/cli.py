@@ -19,7 +19,8 @@ import numpy as np
 
 from fdm_jax.io import OutDir, Paths, write_json_atomic
 from fdm_jax.models.fdm import ABLATIONS
-from fdm_jax.models.runs import ENSEMBLE_FAMILY, SUMMARY_FILE, config_from_dict, read_run_meta
+from fdm_jax.configs import config_from_dict, with_assignments
+from fdm_jax.models.runs import ENSEMBLE_FAMILY, SUMMARY_FILE, read_run_meta
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.terrain import WORLD_NAMES
 from fdm_jax.train.augment import AugmentConfig
@@ -139,22 +140,6 @@ def _model_config(family, ablation: str, init: pathlib.Path | None):
     if "ablation" not in {f.name for f in dataclasses.fields(family.model.config_type)}:
         raise ValueError(f"--ablation {ablation} applies to the fdm model only, not to {family.name!r}")
     return family.model.config_type(ablation=ablation)
-
-
-def with_assignments(config, assignments: tuple[str, ...] | None, flag: str):
-    """`config` (a frozen dataclass) with FIELD=VALUE assignments, VALUE read as JSON where it parses (0.1,
-    256, [128, 64]) and as a string where not; a field the config lacks is refused, naming the flag."""
-    fields = {f.name for f in dataclasses.fields(config)}
-    values = dataclasses.asdict(config)
-    for item in assignments or ():
-        name, sep, text = item.partition("=")
-        if not sep or name not in fields:
-            raise ValueError(f"--{flag} {item!r}: give FIELD=VALUE with FIELD one of {sorted(fields)}")
-        try:
-            values[name] = json.loads(text)
-        except json.JSONDecodeError:
-            values[name] = text
-    return config_from_dict(type(config), values)
 
 
 def _init_config(family, ablation: str, init: pathlib.Path):

@@ -23,6 +23,7 @@ import optax
 import tqdm
 from flax import struct
 
+from fdm_jax.configs import config_to_dict
 from fdm_jax.geometry import integrate_velocities
 from fdm_jax.io import write_bytes_atomic
 from fdm_jax.models import runs
@@ -165,9 +166,9 @@ def _run_meta(family: TrainingFamily, model_config, loss_config, cfg: TrainConfi
         "family": family.name,
         "platform": platform,
         "input_shapes": {name: list(shape) for name, shape in shapes.items()},
-        "model_config": runs.config_to_dict(model_config),
-        "loss_config": runs.config_to_dict(loss_config),
-        "train_config": runs.config_to_dict(cfg),
+        "model_config": config_to_dict(model_config),
+        "loss_config": config_to_dict(loss_config),
+        "train_config": config_to_dict(cfg),
     }
 
 
