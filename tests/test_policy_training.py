@@ -97,7 +97,7 @@ def tiny_policy(tmp_path_factory):
 
 def test_two_ppo_chunks_train_resume_and_save_a_loadable_policy(tiny_policy):
     out, meta = tiny_policy
-    assert meta["total_steps"] >= TINY_PPO.ppo.num_timesteps and meta["commit"] == "abc1234"
+    assert meta["total_steps"] >= TINY_PPO.ppo.num_timesteps and meta["commit"] == "abc1234" and meta["complete"]
     totals = [json.loads(p.read_text())["total_steps"] for p in sorted(out.glob("chunks/*/done.json"))]
     assert len(totals) == 2 and 0 < totals[0] < totals[1] == meta["total_steps"]
     assert all(np.isfinite(point["eval/episode_reward"]) for point in meta["curve"])

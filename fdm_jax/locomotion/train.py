@@ -25,7 +25,7 @@ from fdm_jax.locomotion import brax_compat
 from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv, RewardScales
 from fdm_jax.provenance import checkout_commit
 from fdm_jax.robots.learned import ResidualConfig
-from fdm_jax.robots.policy import PolicyNetwork, save_policy
+from fdm_jax.robots.policy import META_FILE, PolicyNetwork, save_policy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,8 +96,9 @@ def _last_checkpoint(chunk_dir: pathlib.Path) -> pathlib.Path | None:
 
 def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto", commit: str | None = None,
                  progress: bool = True) -> dict:
-    """Train (or resume) into `out`; returns policy.json's content. A chunk is done when its checkpoint
-    directory `out/chunks/NNN/done` exists."""
+    """Train (or resume) into `out`; returns policy.json's content. A chunk is done when
+    `out/chunks/NNN/done.json` exists; the policy so far is published after each (policy.json's "complete"
+    says whether every chunk ran)."""
     from brax.training.agents.ppo import train as ppo
 
     brax_compat.install()
@@ -149,19 +150,27 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
                 save_checkpoint_path=str(chunk_dir.resolve()),
                 restore_checkpoint_path=None if previous is None else str(previous.resolve()))
             done_steps += _trained_steps(out, chunk, offset)
+            # The policy so far, after every chunk: a long run can be evaluated while it trains.
+            _publish(out, cfg, env, params, done_steps, commit, complete=chunk == n_chunks - 1)
             write_json_atomic(marker, {"total_steps": done_steps})
     finally:
         if writer is not None:
             writer.close()
     if params is None:  # every chunk was already done: the policy is the last chunk's checkpoint
         params = _restore(_last_checkpoint(out / "chunks" / f"{n_chunks - 1:03d}"))
-    meta = {"train_config": _config_json(cfg), "total_steps": done_steps, "commit": commit,
+        _publish(out, cfg, env, params, done_steps, commit, complete=True)
+    return json.loads((out / META_FILE).read_text())
+
+
+def _publish(out: pathlib.Path, cfg: PolicyTrainConfig, env: LocomotionEnv, params, total_steps: int,
+             commit: str | None, complete: bool) -> None:
+    """policy.msgpack and policy.json of `params` (normaliser, policy, value) after `total_steps`."""
+    meta = {"train_config": _config_json(cfg), "total_steps": total_steps, "complete": complete, "commit": commit,
             "observation_size": env.observation_size, "action_size": env.action_size,
             "curve": [{k: v for k, v in line.items() if k in ("total_steps", "eval/episode_reward",
                                                              "eval/avg_episode_length")}
                       for line in _progress(out) if "eval/episode_reward" in line]}
     save_policy(out, params[0], params[1], meta)
-    return meta
 
 
 def _drop_progress_of(out: pathlib.Path, chunk: int) -> None:
