@@ -28,7 +28,9 @@ from fdm_jax.io import OutDir, write_json_atomic
 from fdm_jax.robots import PLATFORM_NAMES
 from fdm_jax.sim import env as env_lib
 from fdm_jax.sim import rollout
+from fdm_jax.sim import reality as reality_lib
 from fdm_jax.sim.backends import BACKEND_NAMES, resolve_backend
+from fdm_jax.sim.reality import REALITY_NAMES
 from fdm_jax.terrain import WORLD_NAMES, build_world
 from fdm_jax.terrain.grid import World
 
@@ -105,6 +107,10 @@ class CollectArgs:
     respawn: bool = True
     """Restart an env that failed or left the world at a new spawn point (a new episode in its slot);
     --no-respawn keeps it frozen to the end of its batch."""
+    reality: tuple[Literal[REALITY_NAMES], ...] = ()
+    """Reality families the training simulator lacks, composable (`fdm_jax.sim.reality`): a "real" dataset."""
+    safe_only: bool = False
+    """Keep only windows without a failure, as logged robot data holds (for a "real" dataset)."""
     progress: bool = True
     """Show a progress bar (sim-seconds and windows)."""
 
@@ -166,7 +172,8 @@ def run_identity(args: CollectArgs) -> dict:
     """The arguments that determine the data (a resumed run must match them)."""
     identity = {k: v for k, v in dataclasses.asdict(args).items()
                 if k not in ("out", "overwrite", "resume", "progress")}
-    return {**identity, "planner_run": None if args.planner_run is None else str(args.planner_run)}
+    return {**identity, "planner_run": None if args.planner_run is None else str(args.planner_run),
+            "reality": list(args.reality)}  # as JSON reads it back
 
 
 def check_out_dir(args: CollectArgs) -> dict | None:
@@ -215,15 +222,22 @@ def random_rollout_for(args: CollectArgs, world: World) -> SimulateFn:
     if args.planner_share > 0:
         raise ValueError("--planner-share > 0 needs a planner-driven rollout: run `python -m fdm_jax collect` "
                          "or pass rollout_for=fdm_jax.plan.driven.collection_rollout")
-    return random_rollout(rollout.Simulator(args.platform, world, args.backend), args.respawn)
+    return random_rollout(rollout.Simulator(args.platform, world, args.backend, reality=args.reality), args.respawn)
 
 
 def batch_windows(traj: dict[str, np.ndarray], world: World, env_start: int, rng: np.random.Generator,
-                  cfg: windows_lib.WindowConfig, sensing: windows_lib.SensingConfig) -> dict[str, np.ndarray]:
-    """All stored windows of one batch, env_id counted over the whole collection."""
+                  cfg: windows_lib.WindowConfig, sensing: windows_lib.SensingConfig, reality: tuple[str, ...] = (),
+                  safe_only: bool = False) -> dict[str, np.ndarray]:
+    """All stored windows of one batch, env_id counted over the whole collection; with the sensing reality
+    families applied and, if safe_only, without the windows that fail."""
     env, t0 = windows_lib.select_windows(traj, cfg, rng)
     cut = windows_lib.cut_windows(traj, env, t0, cfg)
-    sensed = windows_lib.sense_windows(world.grid(), traj["pos_world"][env, t0], traj["yaw"][env, t0], sensing)
+    if safe_only:
+        keep = ~cut["future_failure"].any(axis=-1)
+        cut, env, t0 = {k: v[keep] for k, v in cut.items()}, env[keep], t0[keep]
+    cut = reality_lib.perturb_windows(cut, reality, rng)
+    sensed = windows_lib.sense_windows(reality_lib.sensed_world(world, reality).grid(), traj["pos_world"][env, t0],
+                                       traj["yaw"][env, t0], sensing)
     return {**cut, **sensed, "env_id": (cut["env_id"] + env_start).astype(np.int32)}
 
 
@@ -283,7 +297,8 @@ def collect_main(args: CollectArgs,
             key = jax.random.fold_in(jax.random.key(args.seed), b)
             traj = simulate(args.platform, world, args.backend, key, n_envs, args.seconds,
                             progress=_advance_by_ticks(bar, n_envs, cfg.dt))
-            windows = batch_windows(traj, world, env_start, np.random.default_rng([args.seed, b]), cfg, sensing)
+            windows = batch_windows(traj, world, env_start, np.random.default_rng([args.seed, b]), cfg, sensing,
+                                    args.reality, args.safe_only)
             storage.write_trajectories(root, traj, env_start, args.envs, math.gcd(args.batch_envs, MAX_CHUNK_ENVS))
             progress = {
                 **progress,

@@ -18,6 +18,7 @@ from fdm_jax.robots import Platform, get_platform
 from fdm_jax.sim import env as env_lib
 from fdm_jax.sim.backends import MjxBackend, make_backend
 from fdm_jax.sim.failure import BoxColliders
+from fdm_jax.sim.reality import apply_physics
 from fdm_jax.sim.scene import build_model
 from fdm_jax.terrain import sample_spawns
 from fdm_jax.terrain.grid import World
@@ -55,11 +56,12 @@ class Simulator:
     """
 
     def __init__(self, platform: Platform | str, world: World, backend: str = "auto",
-                 cfg: env_lib.EnvConfig | None = None):
+                 cfg: env_lib.EnvConfig | None = None, reality: tuple[str, ...] = ()):
+        """reality: physics reality families (`fdm_jax.sim.reality`) applied to the model."""
         self.platform = get_platform(platform) if isinstance(platform, str) else platform
         self.world = world
         self.grid = world.grid()
-        self.model = build_model(self.platform.mjcf_path, world)
+        self.model = apply_physics(build_model(self.platform.mjcf_path, world), reality)
         self.cfg = cfg or env_lib.default_config(self.model)
         self.backend = make_backend(backend, self.model)
         # The terrain is an argument of every compiled function, not a constant baked into it.
