@@ -31,7 +31,9 @@ from fdm_jax.robots.policy import META_FILE, PolicyNetwork, save_policy
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
     """brax PPO's settings (names as `ppo.train`'s), legged_gym's (rsl_rl) where they differ from brax's
-    defaults: the learning rate adapted to keep the policy's KL step near desired_kl. One iteration collects num_envs x unroll_length x
+    defaults: the learning rate adapted to keep the policy's KL step near desired_kl. The entropy bonus is a
+    tenth of legged_gym's: a residual over a gait that already walks needs little exploration, and at 1e-2
+    the action noise grew to a std of 3.5 (pre-tanh) in some joints within 2.5M steps. One iteration collects num_envs x unroll_length x
     (batch_size * num_minibatches / num_envs) env steps; evals run every num_timesteps / num_evals."""
 
     num_timesteps: int = 50_000_000
@@ -45,7 +47,7 @@ class PPOConfig:
     learning_rate_schedule: str = "ADAPTIVE_KL"
     desired_kl: float = 0.01
     clipping_epsilon: float = 0.2
-    entropy_cost: float = 1e-2
+    entropy_cost: float = 1e-3
     discounting: float = 0.99
     gae_lambda: float = 0.95
     max_grad_norm: float = 1.0

@@ -34,7 +34,7 @@ class PolicyNetwork:
 
     policy_hidden: tuple[int, ...] = (128, 128, 128)
     value_hidden: tuple[int, ...] = (256, 256)
-    init_noise_std: float = 0.5
+    init_noise_std: float = 0.3
 
     def factory(self):
         from brax.training.agents.ppo import networks as ppo_networks
