@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import pathlib
 import shutil
 
 import jax
@@ -539,3 +540,42 @@ def test_model_and_loss_changes_are_applied_by_field_and_refused_by_unknown_name
         with_assignments(FDMLossConfig(), ("failure=1",), "loss-set")
     with pytest.raises(ValueError, match="FIELD=VALUE"):
         with_assignments(FDMConfig(), ("dropout",), "model-set")
+
+
+class _EnvWindows:
+    """A stand-in collection: `n` windows of `envs` envs (consecutive windows share an env)."""
+
+    def __init__(self, n, envs, platform="quadruped"):
+        self.metadata = {"platform": platform}
+        self.env_id = np.repeat(np.arange(envs), n // envs)
+
+    def __len__(self):
+        return len(self.env_id)
+
+    def column(self, name):
+        return {"env_id": self.env_id}[name]
+
+
+def test_mixing_adds_the_ratio_of_whole_mixed_in_envs_and_keeps_validation_on_data(monkeypatch, tmp_path):
+    from fdm_jax.train import cli
+    from fdm_jax.train.loader import ConcatDataset
+
+    real, sim = ConcatDataset([_EnvWindows(100, 10)]), ConcatDataset([_EnvWindows(1000, 100)])
+    monkeypatch.setattr(cli, "_open", lambda paths: {("sim",): sim, ("other",): ConcatDataset(
+        [_EnvWindows(100, 10, "wheeled")])}[tuple(map(str, paths))])
+    args = cli.TrainArgs(data=(tmp_path,), out=tmp_path / "run", mix_data=(pathlib.Path("sim"),), mix_ratio=2.0)
+    train_idx = np.arange(80)
+    combined, idx, val_data = cli._mixed(args, real, train_idx, real)
+    mixed = idx[idx >= len(real)] - len(real)
+    assert len(combined) == 1100 and val_data is combined and np.array_equal(idx[:80], train_idx)
+    assert 120 <= len(mixed) <= 200 and len(np.unique(mixed)) == len(mixed)
+    envs = np.unique(sim.column("env_id")[mixed])
+    assert len(mixed) == 10 * len(envs), "whole envs"
+    other_val = ConcatDataset([_EnvWindows(50, 5)])
+    assert cli._mixed(args, real, train_idx, other_val)[2] is other_val
+    with pytest.raises(ValueError, match="--mix-ratio must be positive"):
+        cli._mixed(dataclasses.replace(args, mix_ratio=0.0), real, train_idx, real)
+    with pytest.raises(ValueError, match="different platforms"):
+        cli._mixed(dataclasses.replace(args, mix_data=(pathlib.Path("other"),)), real, train_idx, real)
+    with pytest.raises(ValueError, match="--mix-data mixes"):
+        cli.train_main(cli.TrainArgs(rounds=2, out=tmp_path / "r", mix_data=(pathlib.Path("sim"),)))

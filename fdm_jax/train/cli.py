@@ -92,6 +92,11 @@ class TrainArgs:
     max_windows: int | None = None
     """Train on a random subset of whole envs holding about this many windows, at least 1 (data-scaling
     curves)."""
+    mix_data: Paths = ()
+    """Collections mixed into --data's training windows (fine-tuning on real data with simulated data
+    beside it, as the paper does); validation stays on --data (or --val)."""
+    mix_ratio: float = 1.0
+    """Mixed-in windows per --data training window, > 0, drawn as whole envs (with --mix-data)."""
     rounds: int | None = None
     """Collect-then-train rounds (needs --platform, --world); 0 or unset: train on --data."""
     platform: Literal[PLATFORM_NAMES] = "quadruped"
@@ -206,7 +211,8 @@ def _data_id(args: TrainArgs) -> dict:
     if args.rounds:
         return {"val": _resolved(args.val)}
     return {"data": _resolved(args.data), "val": _resolved(args.val), "val_fraction": args.val_fraction,
-            "max_windows": args.max_windows}
+            "max_windows": args.max_windows, "mix_data": _resolved(args.mix_data),
+            "mix_ratio": args.mix_ratio if args.mix_data else None}
 
 
 def _open(paths) -> ConcatDataset:
@@ -240,6 +246,17 @@ def _subset(train_data, train_idx: np.ndarray, max_windows: int, seed: int) -> n
     return train_idx[picked]
 
 
+def _mixed(args: TrainArgs, data: ConcatDataset, train_idx: np.ndarray, val_data):
+    """(data followed by --mix-data, train_idx with --mix-ratio times as many mixed-in windows, the
+    validation data, which is `data` itself where validation was held out of it: its indices still fit)."""
+    if not args.mix_ratio > 0:
+        raise ValueError(f"--mix-ratio must be positive, got {args.mix_ratio}")
+    mix = _open(args.mix_data)
+    combined = ConcatDataset(data.datasets + mix.datasets)  # refuses another platform's collections
+    picked = _subset(mix, np.arange(len(mix)), max(1, round(args.mix_ratio * len(train_idx))), args.seed)
+    return combined, np.concatenate([train_idx, len(data) + picked]), combined if val_data is data else val_data
+
+
 def _train_on_data(args: TrainArgs, family, model_config, on_epoch) -> dict:
     epochs = _given(args.epochs, PRESETS[args.preset].epochs)
     cfg = _train_config(args, family, epochs)
@@ -247,6 +264,8 @@ def _train_on_data(args: TrainArgs, family, model_config, on_epoch) -> dict:
     train_idx, val_data, val_idx = _splits(train_data, args.val, args.val_fraction, args.seed)
     if args.max_windows is not None:
         train_idx = _subset(train_data, train_idx, args.max_windows, args.seed)
+    if args.mix_data:
+        train_data, train_idx, val_data = _mixed(args, train_data, train_idx, val_data)
     return fit(family.name, model_config, _loss_config(args, family), cfg, train_data, train_idx, val_data, val_idx,
                args.out, resume=args.resume, overwrite=args.overwrite,
                data_id=_data_id(args),
@@ -304,6 +323,8 @@ def train_main(args: TrainArgs) -> dict:
         raise ValueError("give either --data DIR (train on collected windows) or --rounds R (collect and train)")
     if rounds and args.init is not None:
         raise ValueError("--init fine-tunes on collected windows: give it with --data, not --rounds")
+    if rounds and args.mix_data:
+        raise ValueError("--mix-data mixes collections into --data's windows: give it with --data, not --rounds")
     if rounds and args.schedule != "plateau":
         raise ValueError(f"--schedule {args.schedule} decays over a run's epochs, which rounds extend round by "
                          "round: train rounds with --schedule plateau, or give --data")
