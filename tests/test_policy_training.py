@@ -1,6 +1,7 @@
 """The policy-training env (brax `Env` over our worlds) on both physics paths, the brax shim, and PPO."""
 
 import json
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -186,3 +187,19 @@ def test_randomised_variants_differ_in_friction_and_mass_and_step_per_row():
     for _ in range(10):
         state = tick._host(state, ctrl)
     assert np.array_equal(state[0], state[2]) and not np.array_equal(state[0], state[1])
+
+
+COMMITTED_POLICY = pathlib.Path(__file__).resolve().parents[1] / "experiments/results/locomotion/policy_quadruped"
+
+
+def test_the_committed_policy_loads_and_walks_10_s_on_a_plane():
+    from fdm_jax.robots.platforms import learned_platform
+    from fdm_jax.sim.rollout import Simulator
+    from fdm_jax.terrain.worlds import build_world
+
+    sim = Simulator(learned_platform("quadruped", COMMITTED_POLICY), build_world("plane", 4), backend="mujoco")
+    qpos, qvel = sim.standing(np.array([[0.0, 0.0], [1.0, 1.0], [-1.0, 2.0], [2.0, -1.0]]), np.zeros(4))
+    records = sim.run(qpos, qvel, lambda t: np.tile(np.array([[0.6, 0.0, 0.2]], np.float32), (4, 1)), 500)
+    assert not records["failed"].any() and records["valid"][:, -1].all()
+    travelled = np.linalg.norm(records["pos_world"][:, -1, :2] - records["pos_world"][:, 0, :2], axis=-1)
+    assert np.all(travelled > 2.0)

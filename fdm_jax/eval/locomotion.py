@@ -149,7 +149,7 @@ def evaluate_platform(platform, cfg: LocomotionEvalConfig = LocomotionEvalConfig
 def render_page(results: dict) -> str:
     """The locomotion page (markdown) from `experiments/locomotion.py`'s results.json alone."""
     cfg, platforms = results["config"], results["platforms"]
-    names = list(platforms)
+    names = sorted(platforms, key=lambda name: (name != "quadruped_scripted", name))  # JSON sorts its keys
     seeds = ", ".join(str(s) for s in cfg["seeds"])
     lines = ["# Locomotion: the scripted trot and learned policies, measured through the collection path", "",
              f"Seeds {seeds}; every figure from `Simulator` on MuJoCo C with the platform's own controller "
