@@ -34,6 +34,7 @@ def tiny_args(out, **overrides):
     ("batch_envs", 0, "--batch-envs must be positive"),
     ("windows_per_env_s", -0.1, "--windows-per-env-s must be >= 0"),
     ("seconds", 5.0, "--seconds 5.0 is too short for one window: it needs at least 5.50 s"),
+    ("planner_population", 3, "--planner-population must be at least 4"),
     ("resume", True, None),  # with overwrite below
 ])
 def test_bad_arguments_are_refused_before_any_work(tmp_path, field, value, message):

@@ -137,8 +137,9 @@ def resolve_args(args: CollectArgs) -> CollectArgs:
     for name, value in (("envs", envs), ("seconds", seconds), ("batch_envs", batch_envs)):
         if not 0 < value < float("inf"):
             raise ValueError(f"--{name.replace('_', '-')} must be positive and finite, got {value}")
-    if args.planner_population < 2:
-        raise ValueError(f"--planner-population must be at least 2, got {args.planner_population}")
+    if args.planner_population < 4:  # the planner's reward ranks each candidate against 3 risk neighbours
+        raise ValueError(f"--planner-population must be at least 4 (more than the reward's 3 risk neighbours), "
+                         f"got {args.planner_population}")
     if not 0.0 <= args.planner_share <= 1.0:
         raise ValueError(f"--planner-share must be in [0, 1], got {args.planner_share}")
     if not 0.0 <= args.planner_explore <= 1.0:
