@@ -8,10 +8,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from brax.envs.wrappers.training import wrap
 
 from fdm_jax.locomotion import brax_compat
-from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv
+from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv, wrap_for_training
 from fdm_jax.robots.policy import load_policy
 from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, platform_config, train_policy
 from fdm_jax.sim.backends import HostTick, MujocoBackend
@@ -20,7 +19,7 @@ PLANE = LocomotionConfig(world="plane", spawn_points=16, episode_s=0.2)
 
 
 def _rollout(env, n_envs, n_steps, action=0.0):
-    wrapped = wrap(env, episode_length=env.cfg.episode_ticks)
+    wrapped = wrap_for_training(env, episode_length=env.cfg.episode_ticks)
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), n_envs))
     step = jax.jit(wrapped.step)
     states = [state]
@@ -41,15 +40,20 @@ def test_env_jits_with_shapes_and_no_nan(backend):
     assert float(states[-1].done.sum()) == 0.0
 
 
-def test_episode_restarts_from_its_start_after_the_time_limit():
+def test_an_ended_episode_restarts_at_a_fresh_spawn_with_its_counters_at_zero():
     env = LocomotionEnv(PLANE, backend="mujoco")
-    states = _rollout(env, n_envs=2, n_steps=env.cfg.episode_ticks)
-    last = states[-1]
-    assert bool(jnp.all(last.done == 1.0))
-    assert bool(jnp.all(last.info["tick"] == 0))
-    start = states[0].info["start"]["controller"]
-    assert bool(jnp.allclose(last.info["controller"].phase, start.phase))
-    np.testing.assert_allclose(last.obs, states[0].obs, atol=1e-6)  # brax restores the first observation
+    states = _rollout(env, n_envs=2, n_steps=2 * env.cfg.episode_ticks)
+    ends = [k for k, s in enumerate(states) if bool(jnp.all(s.done == 1.0))]
+    assert ends == [env.cfg.episode_ticks, 2 * env.cfg.episode_ticks]  # brax's step count restarted too
+    for k in ends:
+        restarted = states[k]
+        assert bool(jnp.all(restarted.info["tick"] == 0))
+        assert bool(jnp.all(restarted.info["action"] == 0)) and bool(jnp.all(restarted.info["controller"].phase == 0))
+        qpos, qvel = env._qpos_qvel(restarted.pipeline_state)
+        spawn = jnp.linalg.norm(qpos[:, None, :2] - env._spawns[0][None], axis=-1).min(axis=1)
+        assert bool(jnp.all(spawn < 1e-5)) and bool(jnp.all(qvel == 0.0))  # standing at a spawn point
+    first, second = (env._qpos_qvel(states[k].pipeline_state)[0][:, :2] for k in ends)
+    assert not bool(jnp.allclose(first, second))  # not the first spawn again, as brax's AutoReset would
 
 
 def test_host_tick_is_the_mujoco_backend_to_float32():
@@ -108,7 +112,7 @@ def test_two_ppo_chunks_train_resume_and_save_a_loadable_policy(tiny_policy):
     assert action.shape == (3, 12) and bool(jnp.all(jnp.abs(action) <= 1.0))
 
 
-def test_a_finished_run_resumes_without_training_and_refuses_other_settings(tiny_policy):
+def test_a_finished_run_resumes_without_training_and_refuses_other_settings(tiny_policy, tmp_path):
     out, meta = tiny_policy
     before = (out / "progress.jsonl").read_text()
     assert train_policy(TINY_PPO, out, backend="mujoco", commit="abc1234", progress=False)["total_steps"] == \
@@ -117,6 +121,13 @@ def test_a_finished_run_resumes_without_training_and_refuses_other_settings(tiny
     other = PolicyTrainConfig(env=PLANE, ppo=TINY_PPO.ppo.__class__(**{**TINY_PPO.ppo.__dict__, "seed": 1}))
     with pytest.raises(ValueError, match="another training config"):
         train_policy(other, out, backend="mujoco", progress=False)
+    older = tmp_path / "older"
+    older.mkdir()
+    saved = json.loads((out / "train_config.json").read_text())
+    del saved["env_revision"]  # a run made under the env's earlier semantics
+    (older / "train_config.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match="another training config"):
+        train_policy(TINY_PPO, older, backend="mujoco", progress=False)
 
 
 def test_configs_name_what_is_wrong(tmp_path):

@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import Env, State, Wrapper
+from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 
 from fdm_jax.data import commands as commands_lib
 from fdm_jax.robots import get_platform, learned, sensors
@@ -38,6 +39,11 @@ from fdm_jax.sim.scene import build_model
 from fdm_jax.terrain import sample_spawns
 from fdm_jax.terrain.grid import height_at
 from fdm_jax.terrain.worlds import build_world
+
+
+# What the env does beyond its config's fields; a change of its semantics changes this name, so that
+# train-policy refuses to resume a run made under others.
+ENV_REVISION = "fresh-spawn restarts"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,9 +125,10 @@ class LocomotionEnv(Env):
     """brax `Env`: reset(key [2]) -> State; step(State, action [12]) -> State, one env (vmap for a batch).
 
     State.pipeline_state is the physics state (HostTick's [nstate] vector or mjx.Data); State.info holds
-    the controller, command sampler, failure state, actions, feet air time, tick, key and the episode's
-    start, to which an env returns after `done` (brax's `AutoResetWrapper` restores the start's physics and
-    observation, this env the rest). The episode length passed to brax must be `cfg.episode_ticks`.
+    the controller, command sampler, failure state, actions, feet air time, tick and key. A step that ends
+    an episode (`done`) returns its reward and `done` with the state of a new episode at a fresh spawn
+    point, drawn from the key: brax's `AutoResetWrapper`, which returns an env to its first spawn every
+    time, is replaced by `wrap_for_training`. The episode length passed to brax must be `cfg.episode_ticks`.
     """
 
     def __init__(self, cfg: LocomotionConfig = LocomotionConfig(), backend: str = "auto"):
@@ -162,15 +169,11 @@ class LocomotionEnv(Env):
         physics = self._init_physics(qpos, qvel)
         qpos, qvel = self._qpos_qvel(physics)
         sampler = commands_lib.command_init(k_cmd, self.cfg.commands)
-        start = {
-            "controller": self.platform.controller_init(qpos),
-            "failure": failure_lib.FailureState.initial(),
-            "action": jnp.zeros(self.action_size),
-            "air_time": jnp.zeros(4),
-        }
-        info = {**start, "start": start, "sampler": sampler, "command": sampler.command,
-                "tick": jnp.zeros((), jnp.int32), "rng": jax.random.key_data(k_next)}
-        obs = self._observe(qpos, qvel, sampler.command, start["action"], start["controller"])
+        controller = self.platform.controller_init(qpos)
+        info = {"controller": controller, "failure": failure_lib.FailureState.initial(),
+                "action": jnp.zeros(self.action_size), "air_time": jnp.zeros(4), "sampler": sampler,
+                "command": sampler.command, "tick": jnp.zeros((), jnp.int32), "rng": jax.random.key_data(k_next)}
+        obs = self._observe(qpos, qvel, sampler.command, info["action"], controller)
         metrics = {name: jnp.zeros(()) for name in self._reward_names()}
         return State(physics, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
 
@@ -181,7 +184,7 @@ class LocomotionEnv(Env):
         command = info["command"]
         controller, trot_ctrl = self.platform.controller_step(info["controller"], qpos0, qvel0, command, self.grid)
         ctrl = trot_ctrl + cfg.residual.action_scale * action
-        rng, k_push, k_cmd = jax.random.split(jax.random.wrap_key_data(info["rng"]), 3)
+        rng, k_push, k_cmd, k_restart = jax.random.split(jax.random.wrap_key_data(info["rng"]), 4)
         physics = self._advance(state.pipeline_state, ctrl)
         qpos, qvel = self._qpos_qvel(physics)
 
@@ -211,16 +214,17 @@ class LocomotionEnv(Env):
         command = jnp.where(redraw, next_command, command)
         physics = self._maybe_push(physics, tick, k_push)
 
-        running = {"controller": controller, "failure": failure, "action": action, "air_time": air_time}
-        start = info["start"]
-        restarted = jax.tree.map(lambda s, r: jnp.where(done, s, r), start, running)
-        new_info = {**info, **restarted, "sampler": sampler, "command": command,
-                    "tick": jnp.where(done, 0, tick), "rng": jax.random.key_data(rng)}
+        mine = {"controller": controller, "failure": failure, "action": action, "air_time": air_time,
+                "sampler": sampler, "command": command, "tick": tick, "rng": jax.random.key_data(rng)}
         obs = self._observe(qpos, qvel, command, action, controller)
         obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, 0.0)
+        fresh = self.reset(jax.random.key_data(k_restart))
+        restarted = jax.tree.map(lambda new, old: jnp.where(done, new, old),
+                                 (fresh.pipeline_state, fresh.obs, {k: fresh.info[k] for k in mine}),
+                                 (physics, obs, mine))
         metrics = {**state.metrics, **terms}
-        return state.replace(pipeline_state=physics, obs=obs, reward=reward, done=done.astype(jnp.float32),
-                             metrics=metrics, info=new_info)
+        return state.replace(pipeline_state=restarted[0], obs=restarted[1], reward=reward,
+                             done=done.astype(jnp.float32), metrics=metrics, info={**info, **restarted[2]})
 
     # physics --------------------------------------------------------------------------------------------
 
@@ -284,3 +288,20 @@ class LocomotionEnv(Env):
             "collision": self._knee_penetration(qpos).astype(jnp.float32),
             "termination": failed.astype(jnp.float32),
         }
+
+
+class _StepsRestartOnDone(Wrapper):
+    """The half of brax's `AutoResetWrapper` the env does not do itself: the episode's step count (brax's
+    `EpisodeWrapper`'s) starts again after `done`."""
+
+    def step(self, state: State, action: jax.Array) -> State:
+        state.info.update(steps=jnp.where(state.done, jnp.zeros_like(state.info["steps"]), state.info["steps"]))
+        return self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
+
+
+def wrap_for_training(env: LocomotionEnv, episode_length: int, action_repeat: int = 1, randomization_fn=None):
+    """brax's training wrappers (`ppo.train(wrap_env_fn=...)`) for an env that restarts its own episodes."""
+    if randomization_fn is not None:
+        raise ValueError("LocomotionEnv randomises its physics itself (LocomotionConfig.randomisation): pass no "
+                         "randomization_fn")
+    return _StepsRestartOnDone(EpisodeWrapper(VmapWrapper(env), episode_length, action_repeat))

@@ -22,7 +22,7 @@ import jax
 from fdm_jax.configs import with_assignments
 from fdm_jax.io import OutDir, write_bytes_atomic, write_json_atomic
 from fdm_jax.locomotion import brax_compat
-from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv, RewardScales
+from fdm_jax.locomotion.env import ENV_REVISION, LocomotionConfig, LocomotionEnv, RewardScales, wrap_for_training
 from fdm_jax.provenance import checkout_commit
 from fdm_jax.robots.learned import ResidualConfig
 from fdm_jax.robots.policy import META_FILE, PolicyNetwork, save_policy
@@ -88,7 +88,9 @@ def _check_resumable(out: pathlib.Path, cfg: PolicyTrainConfig) -> None:
 
 
 def _config_json(cfg: PolicyTrainConfig) -> dict:
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+    """The config as train_config.json holds it, with the env's revision: a run trained under other env
+    semantics than the code's is refused on resume, though its config fields are the same."""
+    return {**json.loads(json.dumps(dataclasses.asdict(cfg))), "env_revision": ENV_REVISION}
 
 
 def _last_checkpoint(chunk_dir: pathlib.Path) -> pathlib.Path | None:
@@ -148,7 +150,7 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
                 entropy_cost=p.entropy_cost, discounting=p.discounting,
                 gae_lambda=p.gae_lambda, max_grad_norm=p.max_grad_norm, normalize_observations=True,
                 num_evals=p.evals_per_chunk + 1, num_eval_envs=p.num_eval_envs, seed=p.seed + chunk,
-                network_factory=network_factory, progress_fn=log,
+                network_factory=network_factory, progress_fn=log, wrap_env_fn=wrap_for_training,
                 save_checkpoint_path=str(chunk_dir.resolve()),
                 restore_checkpoint_path=None if previous is None else str(previous.resolve()))
             done_steps += _trained_steps(out, chunk, offset)
