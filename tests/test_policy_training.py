@@ -49,10 +49,10 @@ def test_an_ended_episode_restarts_at_a_fresh_spawn_with_its_counters_at_zero():
         restarted = states[k]
         assert bool(jnp.all(restarted.info["tick"] == 0))
         assert bool(jnp.all(restarted.info["action"] == 0)) and bool(jnp.all(restarted.info["controller"].phase == 0))
-        qpos, qvel = env._qpos_qvel(restarted.pipeline_state)
+        qpos, qvel = env.physics.qpos_qvel(restarted.pipeline_state)
         spawn = jnp.linalg.norm(qpos[:, None, :2] - env._spawns[0][None], axis=-1).min(axis=1)
         assert bool(jnp.all(spawn < 1e-5)) and bool(jnp.all(qvel == 0.0))  # standing at a spawn point
-    first, second = (env._qpos_qvel(states[k].pipeline_state)[0][:, :2] for k in ends)
+    first, second = (env.physics.qpos_qvel(states[k].pipeline_state)[0][:, :2] for k in ends)
     assert not bool(jnp.allclose(first, second))  # not the first spawn again, as brax's AutoReset would
 
 
@@ -62,10 +62,10 @@ def test_host_tick_is_the_mujoco_backend_to_float32():
     tick = HostTick(env.model, nthread=1)
     qpos = np.asarray(env.platform.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(())))[None]
     qvel = np.zeros((1, env.model.nv))
-    np.testing.assert_allclose(np.asarray(jax.vmap(tick.init)(jnp.asarray(qpos), jnp.asarray(qvel))),
+    np.testing.assert_allclose(np.asarray(jax.vmap(tick.init_one)(jnp.asarray(qpos), jnp.asarray(qvel))),
                                host.init(qpos, qvel), atol=1e-6)
     ctrl = np.full((1, env.model.nu), 0.1)
-    batched = jax.jit(jax.vmap(tick.advance))(jnp.asarray(host.init(qpos, qvel), jnp.float32), jnp.asarray(ctrl))
+    batched = jax.jit(jax.vmap(tick.advance_one))(jnp.asarray(host.init(qpos, qvel), jnp.float32), jnp.asarray(ctrl))
     np.testing.assert_allclose(np.asarray(batched), host.advance(host.init(qpos, qvel), ctrl), atol=1e-4)
     assert tick.nstate == mujoco.mj_stateSize(env.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
 
@@ -193,7 +193,7 @@ def test_randomised_variants_differ_in_friction_and_mass_and_step_per_row():
     # Rows on different variants part ways from the same state; rows on the same variant do not.
     tick = HostTick(env.model, nthread=1, variants=variants[:2])
     qpos = np.asarray(env.platform.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(())))
-    state = np.tile(np.asarray(tick.init(jnp.asarray(qpos), jnp.zeros(env.model.nv))), (3, 1))
+    state = np.tile(np.asarray(tick.init_one(jnp.asarray(qpos), jnp.zeros(env.model.nv))), (3, 1))
     ctrl = np.tile(np.asarray(standing_joints(env.platform.robot)) + 0.3, (3, 1)).astype(np.float32)
     for _ in range(10):
         state = tick._host(state, ctrl)

@@ -166,8 +166,8 @@ class LocomotionEnv(Env):
         i = jax.random.randint(k_spawn, (), 0, self._spawns[0].shape[0])
         qpos = env_lib.spawn_qpos(self.platform, self.grid, self._spawns[0][i], self._spawns[1][i])
         qvel = jnp.zeros(self.model.nv)
-        physics = self._init_physics(qpos, qvel)
-        qpos, qvel = self._qpos_qvel(physics)
+        physics = self.physics.init_one(qpos, qvel)
+        qpos, qvel = self.physics.qpos_qvel(physics)
         sampler = commands_lib.command_init(k_cmd, self.cfg.commands)
         controller = self.platform.controller_init(qpos)
         info = {"controller": controller, "failure": failure_lib.FailureState.initial(),
@@ -180,13 +180,13 @@ class LocomotionEnv(Env):
     def step(self, state: State, action: jax.Array) -> State:
         cfg, info = self.cfg, state.info
         action = jnp.clip(action, -1.0, 1.0)
-        qpos0, qvel0 = self._qpos_qvel(state.pipeline_state)
+        qpos0, qvel0 = self.physics.qpos_qvel(state.pipeline_state)
         command = info["command"]
         controller, trot_ctrl = self.platform.controller_step(info["controller"], qpos0, qvel0, command, self.grid)
         ctrl = trot_ctrl + cfg.residual.action_scale * action
         rng, k_push, k_cmd, k_restart = jax.random.split(jax.random.wrap_key_data(info["rng"]), 4)
-        physics = self._advance(state.pipeline_state, ctrl)
-        qpos, qvel = self._qpos_qvel(physics)
+        physics = self.physics.advance_one(state.pipeline_state, ctrl)
+        qpos, qvel = self.physics.qpos_qvel(physics)
 
         base = sensors.base_kinematics(qpos, qvel)
         failure, _ = failure_lib.failure_step(info["failure"], self.grid, base, command, self.colliders,
@@ -226,30 +226,10 @@ class LocomotionEnv(Env):
         return state.replace(pipeline_state=restarted[0], obs=restarted[1], reward=reward,
                              done=done.astype(jnp.float32), metrics=metrics, info={**info, **restarted[2]})
 
-    # physics --------------------------------------------------------------------------------------------
-
-    def _init_physics(self, qpos, qvel):
-        if isinstance(self.physics, MjxBackend):
-            return self.physics.init_one(qpos, qvel)
-        return self.physics.init(qpos, qvel)
-
-    def _advance(self, physics, ctrl):
-        if isinstance(self.physics, MjxBackend):
-            return self.physics.advance_one(physics, ctrl)
-        return self.physics.advance(physics, ctrl)
-
-    def _qpos_qvel(self, physics):
-        if isinstance(self.physics, MjxBackend):
-            return physics.qpos, physics.qvel
-        return self.physics.qpos_qvel(physics)
-
     def _maybe_push(self, physics, tick, key):
         every = int(round(self.cfg.push_interval_s / env_lib.CONTROL_DT))
         kick = jax.random.uniform(key, (2,), minval=-self.cfg.push_max_mps, maxval=self.cfg.push_max_mps)
-        kick = jnp.where(tick % every == 0, kick, 0.0)
-        if isinstance(self.physics, MjxBackend):
-            return physics.replace(qvel=physics.qvel.at[0:2].add(kick))
-        return physics.at[1 + self.model.nq:3 + self.model.nq].add(kick)
+        return self.physics.pushed_one(physics, jnp.where(tick % every == 0, kick, 0.0))
 
     # observation and rewards ----------------------------------------------------------------------------
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import pathlib
 
 import jax.numpy as jnp
@@ -80,10 +79,10 @@ def _policy(policy_dir: str):
 
 
 def check_policy_dir(policy_dir: pathlib.Path) -> None:
+    """Refuses a directory without a policy when the platform is built, not when its controller first runs."""
     if not (policy_dir / META_FILE).exists():
         raise FileNotFoundError(f"{policy_dir / META_FILE} does not exist: a learned platform needs a policy "
                                 "trained by `python -m fdm_jax train-policy --out DIR`")
-    json.loads((policy_dir / META_FILE).read_text())
 
 
 def learned_init(robot, qpos) -> LearnedState:

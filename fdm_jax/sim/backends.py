@@ -84,7 +84,13 @@ class MjxBackend:
 
     @staticmethod
     def qpos_qvel(data: mjx.Data):
+        """(qpos, qvel) of a batch, or of one env."""
         return data.qpos, data.qvel
+
+    @staticmethod
+    def pushed_one(data: mjx.Data, lin_vel_xy: jnp.ndarray) -> mjx.Data:
+        """One env's data with lin_vel_xy [2] (m/s, world) added to the base's velocity."""
+        return data.replace(qvel=data.qvel.at[0:2].add(lin_vel_xy))
 
     @staticmethod
     def select(keep: jnp.ndarray, old: mjx.Data, new: mjx.Data) -> mjx.Data:
@@ -197,13 +203,18 @@ class HostTick:
     def close(self):
         self._runner.close()
 
-    def init(self, qpos: jnp.ndarray, qvel: jnp.ndarray) -> jnp.ndarray:
+    def init_one(self, qpos: jnp.ndarray, qvel: jnp.ndarray) -> jnp.ndarray:
         """One env: qpos [nq], qvel [nv] -> state [nstate] at time 0 (pure JAX)."""
         return jnp.concatenate([jnp.zeros(1), qpos, qvel, jnp.zeros(self._tail)]).astype(jnp.float32)
 
     def qpos_qvel(self, state: jnp.ndarray):
         nq, nv = self.mj_model.nq, self.mj_model.nv
         return state[..., 1:1 + nq], state[..., 1 + nq:1 + nq + nv]
+
+    def pushed_one(self, state: jnp.ndarray, lin_vel_xy: jnp.ndarray) -> jnp.ndarray:
+        """One env's state with lin_vel_xy [2] (m/s, world) added to the base's velocity."""
+        start = 1 + self.mj_model.nq
+        return state.at[start:start + 2].add(lin_vel_xy)
 
     def _host(self, state: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
         batch = state.shape[:-1]
@@ -214,7 +225,7 @@ class HostTick:
         out, _ = self._runner.rollout(models, self._datas, flat, control, nstep=PHYSICS_STEPS_PER_TICK)
         return out[:, -1].reshape(batch + (self.nstate,)).astype(np.float32)
 
-    def advance(self, state: jnp.ndarray, ctrl: jnp.ndarray) -> jnp.ndarray:
+    def advance_one(self, state: jnp.ndarray, ctrl: jnp.ndarray) -> jnp.ndarray:
         """One env (callers vmap): state [nstate], ctrl [nu] held for PHYSICS_STEPS_PER_TICK steps."""
         shape = jax.ShapeDtypeStruct(state.shape, jnp.float32)
         return jax.pure_callback(self._host, shape, state, ctrl.astype(jnp.float32), vmap_method="broadcast_all")
