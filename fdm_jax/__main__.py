@@ -30,6 +30,9 @@ class BenchArgs:
     """collect (simulation and collection), train (the FDM's train step) or plan (one MPPI call)."""
     json: OutFile | None = None
     """Write the results to this JSON file as well."""
+    devices: int = 1
+    """collect, train: also measure with the envs (MJX) or the batch split over 1, 2, 4, ... N devices, in
+    the same run; on a CPU the host is split into N devices for it."""
 
 
 def _collect(args):
@@ -89,9 +92,17 @@ _BENCHES = {"collect": "fdm_jax.data.bench:bench_collect", "train": "fdm_jax.tra
 
 
 def _bench(args: BenchArgs):
+    from fdm_jax import parallel
     from fdm_jax.io import emit_json
 
-    result = _load(_BENCHES[args.what])()
+    if args.devices < 1 or (args.devices > 1 and args.what == "plan"):
+        raise ValueError(f"--devices {args.devices}: give at least 1, and more only for bench collect or train "
+                         "(a planner call plans for one robot)")
+    if args.devices == 1:
+        result = _load(_BENCHES[args.what])()
+    else:
+        parallel.use_cpu_devices(args.devices)  # before the bench computes anything; accelerators keep theirs
+        result = _load(_BENCHES[args.what])(devices=args.devices)
     emit_json(result, args.json)
     return result
 
@@ -182,6 +193,8 @@ def main(argv: list[str] | None = None) -> None:
     absl_logging.set_verbosity(absl_logging.ERROR)
     sys.unraisablehook = redeliver_interrupts
     try:
+        from fdm_jax.parallel import initialize_distributed
+        initialize_distributed()  # a no-op unless the environment describes a multi-process run
         run(args)
     except KeyboardInterrupt:
         if debug:

@@ -60,19 +60,20 @@ def failure_scores(predicted: np.ndarray, actual: np.ndarray) -> dict:
       predicted, actual: [N] bool.
 
     Returns:
-      dict of precision, recall, accuracy, f1 (fractions in [0, 1]; None where the denominator is 0:
-      precision without predicted failures, recall without true ones, F1 with neither) and the counts
-      tp, fp, tn, fn.
+      `scores_from_counts` of the window counts.
     """
     predicted, actual = np.asarray(predicted, bool), np.asarray(actual, bool)
-    tp = int(np.sum(predicted & actual))
-    fp = int(np.sum(predicted & ~actual))
-    fn = int(np.sum(~predicted & actual))
-    tn = int(np.sum(~predicted & ~actual))
+    return scores_from_counts(tp=int(np.sum(predicted & actual)), fp=int(np.sum(predicted & ~actual)),
+                              tn=int(np.sum(~predicted & ~actual)), fn=int(np.sum(~predicted & actual)))
+
+
+def scores_from_counts(tp: int, fp: int, tn: int, fn: int) -> dict:
+    """precision, recall, accuracy, f1 (fractions in [0, 1]; None where the denominator is 0: precision without
+    predicted failures, recall without true ones, F1 with neither) and the counts tp, fp, tn, fn."""
     return {
         "precision": _ratio(tp, tp + fp),
         "recall": _ratio(tp, tp + fn),
-        "accuracy": _ratio(tp + tn, predicted.size),
+        "accuracy": _ratio(tp + tn, tp + fp + tn + fn),
         "f1": _ratio(2 * tp, 2 * tp + fp + fn),
         "tp": tp, "fp": fp, "tn": tn, "fn": fn,
     }

@@ -35,6 +35,9 @@ def tiny_args(out, **overrides):
     ("windows_per_env_s", -0.1, "--windows-per-env-s must be >= 0"),
     ("seconds", 5.0, "--seconds 5.0 is too short for one window: it needs at least 5.50 s"),
     ("planner_population", 3, "--planner-population must be at least 4"),
+    ("parts", 3, "--parts 3 exceeds the collection's 2 batches"),
+    ("part", 2, "--part 2 of --parts 1"),
+    ("devices", 2, "--devices 2 splits envs over devices with MJX: add --backend mjx"),
     ("resume", True, None),  # with overwrite below
 ])
 def test_bad_arguments_are_refused_before_any_work(tmp_path, field, value, message):
@@ -169,6 +172,33 @@ def test_interrupted_run_is_incomplete_and_resume_reproduces_it(tmp_path, comple
     for name, values in ref[idx].items():
         np.testing.assert_array_equal(again[idx][name], values)
     assert run(tiny_args(out, resume=True), simulate) == reference  # complete: nothing to do
+
+
+def test_parts_read_back_as_the_unsplit_collection(tmp_path, complete, simulate):
+    """Two runs each collect half the batches; the parts read as the one collection, window for window."""
+    out = tmp_path / "split"
+    for part in (0, 1):
+        run(tiny_args(out, part=part, parts=2), simulate)
+        assert simulate.calls == 1
+    reference_dir, reference = complete
+    whole, parts = open_dataset(reference_dir), open_dataset(out)
+    assert len(parts) == len(whole)
+    assert {k: parts.metadata[k] for k in ("windows", "episodes", "envs")} == {
+        k: reference[k] for k in ("windows", "episodes", "envs")}
+    idx = np.arange(len(whole))
+    for name, values in whole[idx].items():
+        np.testing.assert_array_equal(parts[idx][name], values, err_msg=name)
+    np.testing.assert_array_equal(parts.column("env_id"), whole.column("env_id"))
+
+
+def test_a_missing_or_foreign_part_is_refused(tmp_path, simulate):
+    out = tmp_path / "split"
+    run(tiny_args(out, part=0, parts=2), simulate)
+    with pytest.raises(ValueError, match="part_1 is missing or unfinished"):
+        open_dataset(out)
+    run(tiny_args(out, part=1, parts=2, seed=4), simulate)
+    with pytest.raises(ValueError, match="is not a part of the collection.*seed 3 vs 4"):
+        open_dataset(out)
 
 
 def test_overwrite_clears_an_old_collection_first(tmp_path, complete):

@@ -271,7 +271,7 @@ def test_candidate_training_fine_tunes_on_the_planners_candidates_and_navigates(
     from fdm_jax.data.collect import CollectArgs, collect_main
     from fdm_jax.models.runs import THRESHOLD_FILE, best_checkpoint_epoch, read_run_meta
     from fdm_jax.plan.episodes import BenchmarkConfig
-    from fdm_jax.train.loader import ConcatDataset
+    from fdm_jax.data.dataset import ConcatDataset
     from fdm_jax.train.losses import FDMLossConfig
     from fdm_jax.train.synthetic import SMALL_FDM_CONFIG
     from fdm_jax.train.trainer import TrainConfig, fit

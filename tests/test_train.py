@@ -558,7 +558,7 @@ class _EnvWindows:
 
 def test_mixing_adds_the_ratio_of_whole_mixed_in_envs_and_keeps_validation_on_data(monkeypatch, tmp_path):
     from fdm_jax.train import cli
-    from fdm_jax.train.loader import ConcatDataset
+    from fdm_jax.data.dataset import ConcatDataset
 
     real, sim = ConcatDataset([_EnvWindows(100, 10)]), ConcatDataset([_EnvWindows(1000, 100)])
     monkeypatch.setattr(cli, "_open", lambda paths: {("sim",): sim, ("other",): ConcatDataset(

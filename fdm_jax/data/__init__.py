@@ -3,6 +3,6 @@
 May import: core, terrain, robots, sim. Planner-driven collection is composed above (fdm_jax.plan.driven).
 """
 
-from fdm_jax.data.dataset import WindowDataset, open_dataset
+from fdm_jax.data.dataset import PartedDataset, WindowDataset, open_dataset
 
-__all__ = ["WindowDataset", "open_dataset"]
+__all__ = ["PartedDataset", "WindowDataset", "open_dataset"]

@@ -27,6 +27,7 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
+from fdm_jax import parallel
 from fdm_jax.data.collect import CollectArgs, collect_main
 from fdm_jax.perf import timed
 from fdm_jax.sim.backends import MjxBackend, host_threads
@@ -161,8 +162,20 @@ def collect_rates(cfg: CollectBenchConfig, backend: str) -> dict:
             "collect_first_wall_s": first_wall}
 
 
-def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig()) -> dict:
-    """Both backends and both ceilings, with ratios. Returns {"collect": {backend: {...}}}."""
+def mjx_device_scaling(cfg: CollectBenchConfig, world, devices: int) -> list[dict]:
+    """MJX closed-loop steps/s with each batch's envs split over 1, 2, ... `devices` devices
+    (`fdm_jax.parallel`), each with its speedup over one device of the same measurement."""
+    rows = []
+    for count in parallel.device_counts(devices):
+        sim = Simulator(cfg.platform, world, "mjx", mesh=parallel.device_mesh(count))
+        qpos, qvel = sim.spawn(cfg.seed, cfg.envs)
+        rows.append({"devices": count, "steps_per_s": closed_loop(sim, qpos, qvel, cfg.mjx_seconds)().per_s})
+    return [{**row, "speedup": row["steps_per_s"] / rows[0]["steps_per_s"]} for row in rows]
+
+
+def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig(), devices: int = 1) -> dict:
+    """Both backends and both ceilings, with ratios; with devices > 1 also MJX over 1 to `devices` devices.
+    Returns {"collect": {backend: {...}, "mjx_devices": [...] where devices > 1}}."""
     world = build_world(cfg.world, cfg.seed)
     results = {}
     # MJX first: a live mujoco.rollout thread pool was seen to starve XLA's CPU threads afterwards.
@@ -190,4 +203,6 @@ def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig()) -> dict:
     results["mjx"]["windows_per_s"] = (results["mjx"]["steps_per_s"] * results["mujoco"]["collect_windows"]
                                        / physics_steps)
     results["mjx"]["windows_per_s_note"] = "estimated from the mujoco run's windows per physics step"
+    if devices > 1:
+        results["mjx_devices"] = mjx_device_scaling(cfg, world, devices)
     return {"collect": results}

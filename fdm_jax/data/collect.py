@@ -4,6 +4,11 @@ Envs run in batches; each finished batch is written (trajectories, then its wind
 progress.json, so memory stays at one batch and an interrupted run resumes with `--resume`, which
 skips the recorded batches and regenerates exactly the same data for the rest (batch b draws from
 seed-and-b streams only). metadata.json is written last and marks the collection complete.
+
+The same streams split a collection across processes or hosts: `--part K --parts N` collects batches K,
+K + N, K + 2N, ... into OUT/part_K, and `open_dataset(OUT)` reads the N parts as the one collection they
+make up, window for window. On an accelerator, `--devices N` splits each batch's envs over N devices instead
+(MJX), with the same records.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import jax
 import numpy as np
 import tqdm
 
+from fdm_jax import parallel
 from fdm_jax.data import commands as commands_lib
 from fdm_jax.data import storage
 from fdm_jax.data import windows as windows_lib
@@ -104,6 +110,14 @@ class CollectArgs:
     planner_explore: float = 0.0
     """Probability (0 to 1) that a planner-driven env executes a random candidate of its planning call
     instead of the plan (`MPPIConfig.explore`): the candidates its model rates risky get labelled too."""
+    devices: int = 1
+    """Devices each batch's envs are split over (MJX only; --envs and --batch-envs multiples of it), with the
+    same data as on one device; on a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=N makes N."""
+    parts: int = 1
+    """Parts the collection is split into, collected by separate runs (processes or hosts), at least 1."""
+    part: int = 0
+    """The part this run collects, 0 to --parts - 1, into OUT/part_K (batches K, K + parts, ...); read the
+    whole with open_dataset(OUT) once every part is done."""
     respawn: bool = True
     """Restart an env that failed or left the world at a new spawn point (a new episode in its slot);
     --no-respawn keeps it frozen to the end of its batch."""
@@ -148,14 +162,48 @@ def resolve_args(args: CollectArgs) -> CollectArgs:
         raise ValueError("--planner-share > 0 needs --planner-run RUN_DIR (the model the planner plans with)")
     if not 0 <= args.windows_per_env_s < float("inf"):
         raise ValueError(f"--windows-per-env-s must be >= 0, got {args.windows_per_env_s}")
+    if args.parts < 1 or not 0 <= args.part < args.parts:
+        raise ValueError(f"--part {args.part} of --parts {args.parts}: give --parts >= 1 and 0 <= --part < --parts")
+    n_batches = -(-int(envs) // int(min(batch_envs, envs)))
+    if args.parts > n_batches:
+        raise ValueError(f"--parts {args.parts} exceeds the collection's {n_batches} batches of --batch-envs "
+                         f"{int(min(batch_envs, envs))}: lower --parts or --batch-envs")
+    if args.devices < 1:
+        raise ValueError(f"--devices must be at least 1, got {args.devices}")
+    if args.devices > 1:
+        if resolve_backend(args.backend) != "mjx":
+            raise ValueError(f"--devices {args.devices} splits envs over devices with MJX: add --backend mjx (MuJoCo "
+                             "C steps on the host; split its collections with --part/--parts)")
+        if args.planner_share > 0:
+            raise ValueError("--devices > 1 splits random-command batches; planner-driven ones (--planner-share > 0) "
+                             "run on one device: split them with --part/--parts")
+        for name, value in (("envs", envs), ("batch_envs", min(batch_envs, envs))):
+            if int(value) % args.devices:
+                raise ValueError(f"--{name.replace('_', '-')} {int(value)} does not split over --devices "
+                                 f"{args.devices}: make it a multiple of {args.devices}")
     cfg = window_config(args)
     if n_records(seconds, cfg) < cfg.min_records:
         raise ValueError(
             f"--seconds {seconds} is too short for one window: it needs at least "
             f"{(cfg.min_records - 1) * cfg.dt:.2f} s (the first window starts at {cfg.first_start * cfg.dt:g} s, "
             f"after a full history, and looks {cfg.horizon_ticks * cfg.dt:g} s ahead)")
-    return dataclasses.replace(args, out=pathlib.Path(args.out), envs=int(envs), seconds=float(seconds),
+    out = pathlib.Path(args.out)
+    if args.parts > 1:
+        if (out / storage.METADATA_NAME).exists() or (out / storage.PROGRESS_NAME).exists():
+            raise FileExistsError(f"{out} holds a collection of its own; give the parts an --out of their own")
+        out = part_dir(out, args.part)
+    return dataclasses.replace(args, out=out, envs=int(envs), seconds=float(seconds),
                                batch_envs=int(min(batch_envs, envs)), backend=resolve_backend(args.backend))
+
+
+def part_dir(out: pathlib.Path, part: int) -> pathlib.Path:
+    """Where part `part` of a collection split into parts under `out` is written."""
+    return pathlib.Path(out) / f"{storage.PART_PREFIX}{part}"
+
+
+def part_batches(n_batches: int, part: int, parts: int) -> range:
+    """The batches part `part` of `parts` collects: part, part + parts, ..."""
+    return range(part, n_batches, parts)
 
 
 def window_config(args: CollectArgs) -> windows_lib.WindowConfig:
@@ -170,9 +218,9 @@ def n_records(seconds: float, cfg: windows_lib.WindowConfig) -> int:
 
 
 def run_identity(args: CollectArgs) -> dict:
-    """The arguments that determine the data (a resumed run must match them)."""
+    """The arguments that determine the data (a resumed run must match them); the devices do not."""
     identity = {k: v for k, v in dataclasses.asdict(args).items()
-                if k not in ("out", "overwrite", "resume", "progress")}
+                if k not in ("out", "overwrite", "resume", "progress", "devices")}
     return {**identity, "planner_run": None if args.planner_run is None else str(args.planner_run),
             "reality": list(args.reality)}  # as JSON reads it back
 
@@ -223,7 +271,13 @@ def random_rollout_for(args: CollectArgs, world: World) -> SimulateFn:
     if args.planner_share > 0:
         raise ValueError("--planner-share > 0 needs a planner-driven rollout: run `python -m fdm_jax collect` "
                          "or pass rollout_for=fdm_jax.plan.driven.collection_rollout")
-    return random_rollout(rollout.Simulator(args.platform, world, args.backend, reality=args.reality), args.respawn)
+    return random_rollout(simulator_for(args, world), args.respawn)
+
+
+def simulator_for(args: CollectArgs, world: World) -> rollout.Simulator:
+    """The Simulator every batch of a collection runs on (its envs split over --devices)."""
+    mesh = parallel.device_mesh(args.devices) if args.devices > 1 else None
+    return rollout.Simulator(args.platform, world, args.backend, reality=args.reality, mesh=mesh)
 
 
 def batch_windows(traj: dict[str, np.ndarray], world: World, env_start: int, rng: np.random.Generator,
@@ -285,16 +339,18 @@ def collect_main(args: CollectArgs,
         simulate = rollout_for(args, world)
 
     n_batches = -(-args.envs // args.batch_envs)
+    batches = part_batches(n_batches, args.part, args.parts)
+    envs_of = [min(args.batch_envs, args.envs - b * args.batch_envs) for b in batches]
     started = time.perf_counter()
-    total_s = args.envs * args.seconds
-    done_s = min(progress["batches_done"] * args.batch_envs, args.envs) * args.seconds
+    total_s = sum(envs_of) * args.seconds
+    done_s = sum(envs_of[:progress["batches_done"]]) * args.seconds
     with tqdm.tqdm(total=total_s, initial=done_s, unit="sim-s", desc=f"collect {args.platform}/{args.world}",
                    bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim-s [{elapsed}<{remaining}{postfix}]",
                    disable=None if args.progress else True) as bar:
         bar.set_postfix(windows=progress["windows"])
-        for b in range(progress["batches_done"], n_batches):
+        for k in range(progress["batches_done"], len(batches)):
+            b, n_envs = batches[k], envs_of[k]
             env_start = b * args.batch_envs
-            n_envs = min(args.batch_envs, args.envs - env_start)
             key = jax.random.fold_in(jax.random.key(args.seed), b)
             traj = simulate(args.platform, world, args.backend, key, n_envs, args.seconds,
                             progress=_advance_by_ticks(bar, n_envs, cfg.dt))
@@ -303,7 +359,7 @@ def collect_main(args: CollectArgs,
             storage.write_trajectories(root, traj, env_start, args.envs, math.gcd(args.batch_envs, MAX_CHUNK_ENVS))
             progress = {
                 **progress,
-                "batches_done": b + 1,
+                "batches_done": k + 1,  # of this part's batches
                 "windows": storage.append_windows(root, windows),
                 # .get: a progress file written before a counter existed resumes from 0 for it
                 **{name: progress.get(name, 0) + count for name, count in windows_lib.episode_counts(traj).items()},

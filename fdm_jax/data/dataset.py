@@ -1,8 +1,9 @@
-"""Random access to the training windows of a finished collection."""
+"""Random access to the training windows of a finished collection, of its parts, or of several."""
 
 from __future__ import annotations
 
 import pathlib
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -115,7 +116,119 @@ def _read(array, file: pathlib.Path) -> np.ndarray:
                          f"{storage.CORRUPT_FIX}") from err
 
 
-def open_dataset(path, max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES, verify: bool = False) -> WindowDataset:
-    """The windows collected under path (the --out of `python -m fdm_jax collect`); verify: also check
-    every array's digest against the one recorded at collection time (reads everything once)."""
+def open_dataset(path, max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES, verify: bool = False):
+    """The windows collected under path (the --out of `python -m fdm_jax collect`, or of its parts: a
+    `PartedDataset`); verify: also check every array's digest against the one recorded at collection time
+    (reads everything once)."""
+    path = pathlib.Path(path)
+    if path.is_dir() and not (path / storage.METADATA_NAME).exists() and any(path.glob(f"{storage.PART_PREFIX}*")):
+        return PartedDataset(path, max_memory_bytes, verify)
     return WindowDataset(path, max_memory_bytes, verify)
+
+
+class ConcatDataset:
+    """Several datasets of one platform seen as one; indices run through them in order."""
+
+    def __init__(self, datasets: Sequence):
+        if not datasets:
+            raise ValueError("no datasets given; pass at least one --data directory")
+        platforms = {ds.metadata.get("platform") for ds in datasets}
+        if len(platforms) != 1:
+            raise ValueError(f"datasets of different platforms {sorted(map(str, platforms))} cannot be mixed")
+        self.datasets = list(datasets)
+        self.metadata = dict(datasets[0].metadata)
+        self._starts = np.cumsum([0] + [len(ds) for ds in datasets])
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def column(self, name: str) -> np.ndarray:
+        return np.concatenate([ds.column(name) for ds in self.datasets])
+
+    def env_groups(self) -> np.ndarray | None:
+        """[len] int64 id of each window's env (dataset, env_id), or None where windows carry no env_id."""
+        try:
+            return np.concatenate([(k << 32) + ds.column("env_id").astype(np.int64)
+                                   for k, ds in enumerate(self.datasets)])
+        except KeyError:
+            return None
+
+    def __getitem__(self, idx: np.ndarray) -> dict:
+        idx = np.asarray(idx)
+        which = np.searchsorted(self._starts, idx, side="right") - 1
+        parts = [
+            self.datasets[d][idx[which == d] - self._starts[d]] for d in np.unique(which)
+        ]
+        merged = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+        # Undo the grouping by dataset so rows follow `idx`.
+        order = np.argsort(np.argsort(which, kind="stable"), kind="stable")
+        return {key: value[order] for key, value in merged.items()}
+
+
+# Per part: what differs between the parts of one collection (the rest of metadata.json must agree).
+_PART_FIELDS = ("part", "windows", "integrity", "versions", "episodes", "failed_episodes",
+                "ended_episodes", "unstable_episodes")
+_SUMMED = ("windows", "episodes", "failed_episodes", "ended_episodes", "unstable_episodes")
+
+
+class PartedDataset:
+    """The parts of one collection (`collect --part K --parts N`, each in DIR/part_K) as the collection they
+    split: the windows in the order the unsplit collection stores them, so training on the parts equals
+    training on it. Opening refuses a missing or unfinished part and parts of different collections (other
+    platform, world, seed, sizes or window configuration)."""
+
+    def __init__(self, path: pathlib.Path, max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES, verify: bool = False):
+        self.path = pathlib.Path(path)
+        found = sorted(self.path.glob(f"{storage.PART_PREFIX}*"))
+        first = WindowDataset(found[0], max_memory_bytes, verify)
+        parts = first.metadata["parts"]
+        expected = [self.path / f"{storage.PART_PREFIX}{k}" for k in range(parts)]
+        missing = [str(p) for p in expected if not (p / storage.METADATA_NAME).exists()]
+        if missing or sorted(found) != sorted(expected):
+            extra = sorted(set(map(str, found)) - set(map(str, expected)))
+            raise ValueError(f"{self.path} holds a collection split into {parts} parts, but "
+                             + (f"{', '.join(missing)} {'is' if len(missing) == 1 else 'are'} missing or unfinished"
+                                if missing else f"{', '.join(extra)} do not belong to it")
+                             + "; collect each with `collect --part K --parts N` (or --resume it)")
+        self.parts = [first] + [WindowDataset(p, max_memory_bytes, verify) for p in expected[1:]]
+        shared = {k: v for k, v in first.metadata.items() if k not in _PART_FIELDS}
+        for k, part in enumerate(self.parts):
+            if part.metadata["part"] != k:
+                raise ValueError(f"{part.path} says it is part {part.metadata['part']}, its name says {k}: "
+                                 "collect it again into the directory of its part")
+            theirs = {key: v for key, v in part.metadata.items() if key not in _PART_FIELDS}
+            differ = sorted(key for key in set(shared) | set(theirs) if shared.get(key) != theirs.get(key))
+            if differ:
+                detail = ", ".join(f"{key} {shared.get(key)!r} vs {theirs.get(key)!r}" for key in differ)
+                raise ValueError(f"{part.path} is not a part of the collection {self.parts[0].path} belongs to "
+                                 f"({detail}); every part needs the same collect arguments but --part")
+        self.metadata = {**shared, "parts": 1, "part": 0,
+                         **{key: sum(p.metadata.get(key, 0) for p in self.parts) for key in _SUMMED}}
+        self._windows = ConcatDataset(self.parts)
+        batch = np.concatenate([p.column("env_id") // shared["batch_envs"] for p in self.parts])
+        self._order = np.argsort(batch, kind="stable")  # unsplit position -> position in the parts' sequence
+
+    @property
+    def platform(self) -> str:
+        return self.metadata["platform"]
+
+    @property
+    def fields(self) -> dict[str, tuple[tuple[int, ...], str]]:
+        return self.parts[0].fields
+
+    def world(self) -> World:
+        return self.parts[0].world()
+
+    def __len__(self) -> int:
+        return len(self._windows)
+
+    def column(self, name: str) -> np.ndarray:
+        return self._windows.column(name)[self._order]
+
+    def __getitem__(self, idx) -> dict[str, np.ndarray]:
+        idx = np.asarray(idx)
+        if idx.ndim == 0:
+            return {name: value[0] for name, value in self[idx[None]].items()}
+        if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
+            raise IndexError(f"window index out of range [0, {len(self)}): min {idx.min()}, max {idx.max()}")
+        return self._windows[self._order[idx]]

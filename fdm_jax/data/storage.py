@@ -31,6 +31,7 @@ from fdm_jax.terrain.grid import World
 STORE_NAME = "collection.zarr"
 PROGRESS_NAME = "progress.json"
 METADATA_NAME = "metadata.json"
+PART_PREFIX = "part_"  # OUT/part_K: part K of a collection split with collect --part K --parts N
 WINDOW_CHUNK = 256
 
 

@@ -187,6 +187,13 @@ def _orbax_quiet():
         absl_logging.set_verbosity(level)
 
 
+def _on_one_device(template):
+    """The template's leaves as arrays of this process's first device: a checkpoint restores there whatever
+    devices saved it (a run trained on several devices is read on one; `fdm_jax.parallel` places it after)."""
+    device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.tree.map(lambda leaf: jax.ShapeDtypeStruct(np.shape(leaf), leaf.dtype, sharding=device), template)
+
+
 def restore_checkpoint(run_dir: pathlib.Path, kind: str, templates: dict) -> dict:
     """Restores the items named in `templates` ({"model": tree, "train": tree, "progress": None}) from the
     newest checkpoint of `kind`; raises CheckpointError saying what is missing, corrupt or mismatched."""
@@ -200,7 +207,7 @@ def restore_checkpoint(run_dir: pathlib.Path, kind: str, templates: dict) -> dic
         if step is None:
             raise CheckpointError(f"{directory} holds no finished checkpoint")
         args = {
-            name: ocp.args.JsonRestore() if template is None else ocp.args.StandardRestore(template)
+            name: ocp.args.JsonRestore() if template is None else ocp.args.StandardRestore(_on_one_device(template))
             for name, template in templates.items()
         }
         try:

@@ -67,7 +67,7 @@ def collection_rollout(args: collect.CollectArgs, world: World) -> collect.Simul
 
     One Simulator (compiled once) serves all batches.
     """
-    simulator = rollout.Simulator(args.platform, world, args.backend, reality=args.reality)
+    simulator = collect.simulator_for(args, world)
     random_commands = collect.random_rollout(simulator, args.respawn)
     if args.planner_share <= 0:
         return random_commands

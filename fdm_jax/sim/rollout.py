@@ -13,7 +13,9 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 
+from fdm_jax import parallel
 from fdm_jax.robots import Platform, get_platform
 from fdm_jax.sim import env as env_lib
 from fdm_jax.sim.backends import MjxBackend, make_backend
@@ -56,14 +58,21 @@ class Simulator:
     """
 
     def __init__(self, platform: Platform | str, world: World, backend: str = "auto",
-                 cfg: env_lib.EnvConfig | None = None, reality: tuple[str, ...] = ()):
-        """reality: physics reality families (`fdm_jax.sim.reality`) applied to the model."""
+                 cfg: env_lib.EnvConfig | None = None, reality: tuple[str, ...] = (), mesh: Mesh | None = None):
+        """reality: physics reality families (`fdm_jax.sim.reality`) applied to the model. mesh: MJX only,
+        the envs of a run split over its devices (`fdm_jax.parallel`; a run's env count a multiple of theirs),
+        the same records as on one device."""
         self.platform = get_platform(platform) if isinstance(platform, str) else platform
         self.world = world
         self.grid = world.grid()
         self.model = apply_physics(build_model(self.platform.mjcf_path, world), reality)
         self.cfg = cfg or env_lib.default_config(self.model)
         self.backend = make_backend(backend, self.model)
+        if mesh is not None and mesh.size > 1 and not isinstance(self.backend, MjxBackend):
+            raise ValueError(f"MuJoCo C steps every env on the host's threads, so its envs cannot be split over "
+                             f"{mesh.size} devices: use --backend mjx, or split a collection into parts "
+                             "(collect --part K --parts N)")
+        self.mesh = mesh
         # The terrain is an argument of every compiled function, not a constant baked into it.
         self.terrain = env_lib.Terrain(self.grid, BoxColliders.from_model(self.model, "base"))
         p, c = self.platform, self.cfg
@@ -207,11 +216,16 @@ class Simulator:
         return records, episodes
 
     def _run_mjx(self, phys, state, episode, pool, commands, progress) -> tuple[list, list]:
-        """The MJX loop of `run`: compiled scans of MJX_CHUNK_TICKS ticks."""
+        """The MJX loop of `run`: compiled scans of MJX_CHUNK_TICKS ticks (envs split over `self.mesh`)."""
         records, episodes = [], []
+        if self.mesh is not None:
+            parallel.check_divisible(len(episode), self.mesh, "a run's env count")
+            envs = parallel.batch_sharding(self.mesh)
+            phys, state, episode, pool = jax.device_put((phys, state, episode, pool), envs)
+            commands = jax.device_put(commands, parallel.batch_sharding(self.mesh, axis=1))
         for done in range(0, len(commands), self.MJX_CHUNK_TICKS):
             (phys, state, episode), (recs, eps) = self._scan_mjx(
-                self.terrain, phys, state, episode, pool, commands[done:done + self.MJX_CHUNK_TICKS])
+                self._terrain_on_mesh, phys, state, episode, pool, commands[done:done + self.MJX_CHUNK_TICKS])
             recs = jax.tree.map(np.asarray, recs)
             records.extend(jax.tree.map(lambda x, i=i: x[i], recs) for i in range(len(recs.yaw)))
             episodes.extend(np.asarray(eps))
@@ -221,6 +235,11 @@ class Simulator:
 
     # Ticks per compiled MJX scan: long enough to amortise dispatch, short enough for a progress bar.
     MJX_CHUNK_TICKS = 250
+
+    @functools.cached_property
+    def _terrain_on_mesh(self) -> env_lib.Terrain:
+        """The terrain on every device of the mesh (where there is one)."""
+        return self.terrain if self.mesh is None else jax.device_put(self.terrain, parallel.replicated(self.mesh))
 
     @functools.cached_property
     def _scan_mjx(self):

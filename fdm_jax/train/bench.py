@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fdm_jax import parallel
 from fdm_jax.io import write_json_atomic
 from fdm_jax.models.fdm import FDMConfig
 from fdm_jax.perf import matmul_flops, matmul_gflops, median_seconds
@@ -70,14 +71,35 @@ def _seconds_by_part(family, module, variables, normalizer, windows, augment: Au
     return parts
 
 
-def bench_train(json_path=None, steps: int = 8, augment: bool = True, batch: int = BATCH) -> dict:
-    """Measures FDM training at `batch` (2048, the paper's) on synthetic windows (median of `steps` steps).
+def _device_scaling(step, state, normalizer, windows: dict, key, steps: int, devices: int) -> list[dict]:
+    """samples/s of the train step with the batch split over 1, 2, ... `devices` devices (`fdm_jax.parallel`),
+    each with its speedup over one device of the same measurement."""
+    batch = len(windows["commands"])
+    rows = []
+    for count in parallel.device_counts(devices):
+        mesh = parallel.device_mesh(count)
+        parallel.check_divisible(batch, mesh, "the bench's batch")
+        current = {"state": parallel.replicate(state, mesh)}
+        placed, stats = parallel.global_batch(windows, mesh, batch), parallel.replicate(normalizer, mesh)
+
+        def train_step():
+            current["state"], _ = step(current["state"], stats, placed, key)
+            return current["state"]
+
+        rows.append({"devices": count, "samples_per_s": batch / median_seconds(train_step, steps)})
+    return [{**row, "speedup": row["samples_per_s"] / rows[0]["samples_per_s"]} for row in rows]
+
+
+def bench_train(json_path=None, steps: int = 8, augment: bool = True, batch: int = BATCH, devices: int = 1) -> dict:
+    """Measures FDM training at `batch` (2048, the paper's) on synthetic windows (median of `steps` steps);
+    with devices > 1 also the batch split over 1 to `devices` devices (`_device_scaling`).
 
     Returns:
       {"train": {"samples_per_s", "peak_rss_mb", "model_gflops" (achieved GFLOP/s of the model's forward and
       backward), "matmul_gflops" (this machine, same run), "ratio", "flops_per_sample", "batch",
       "augmentation", "device", "seconds": {"step", "augment", "forward", "forward_backward",
-      "cnn_forward_backward" (the height-scan CNN's share of it)}}}.
+      "cnn_forward_backward" (the height-scan CNN's share of it)}, "devices": [{"devices", "samples_per_s",
+      "speedup"}] where devices > 1}}.
     """
     family = get_training_family("fdm")
     data = half_command_windows(batch, seed=0)
@@ -103,6 +125,8 @@ def bench_train(json_path=None, steps: int = 8, augment: bool = True, batch: int
     seconds = median_seconds(train_step, steps)
     model_gflops = flops / seconds / 1e9
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # before the parts' own programs
+    scaling = (_device_scaling(step, current["state"], normalizer, windows, key, steps, devices)
+               if devices > 1 else None)
     parts = _seconds_by_part(family, module, current["state"].variables, normalizer, windows, augment_config)
     machine = matmul_gflops()
     result = {
@@ -117,6 +141,7 @@ def bench_train(json_path=None, steps: int = 8, augment: bool = True, batch: int
             "augmentation": augment,
             "device": jax.devices()[0].device_kind,
             "seconds": {"step": seconds, **parts},
+            **({"devices": scaling} if scaling else {}),
         }
     }
     if json_path is not None:

@@ -17,6 +17,7 @@ from typing import Literal
 
 import numpy as np
 
+from fdm_jax import parallel
 from fdm_jax.io import OutDir, Paths, write_json_atomic
 from fdm_jax.models.fdm import ABLATIONS
 from fdm_jax.configs import config_from_dict, with_assignments
@@ -26,7 +27,8 @@ from fdm_jax.terrain import WORLD_NAMES
 from fdm_jax.train.augment import AugmentConfig
 from fdm_jax.train.checkpoint import clear_run
 from fdm_jax.train.families import TRAINABLE, get_training_family
-from fdm_jax.train.loader import ConcatDataset, holdout_split
+from fdm_jax.data.dataset import ConcatDataset
+from fdm_jax.train.loader import holdout_split
 from fdm_jax.train.optim import OptimConfig
 from fdm_jax.train.trainer import TrainConfig, check_unchanged, fit, format_score
 
@@ -126,8 +128,18 @@ class TrainArgs:
     tensorboard: OutDir | None = None
     """Also write the per-epoch scalars (losses, validation error, F1, learning rate) as TensorBoard
     events to this directory (view them with `tensorboard --logdir DIR`, from the tensorboard extra)."""
+    devices: int = 1
+    """Devices every batch is split over (data parallelism; --batch-size a multiple of them), 0: every device
+    of every process (a multi-process run, `fdm_jax.parallel.initialize_distributed`). Not part of the run:
+    it resumes on any count. On a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=N makes N."""
     progress: bool = True
     """Show a progress bar per epoch."""
+
+
+def _mesh(args: TrainArgs):
+    if args.devices < 0:
+        raise ValueError(f"--devices must be 0 (all) or more, got {args.devices}")
+    return parallel.device_mesh(args.devices or None)
 
 
 def _given(value, default):
@@ -268,8 +280,7 @@ def _train_on_data(args: TrainArgs, family, model_config, on_epoch) -> dict:
         train_data, train_idx, val_data = _mixed(args, train_data, train_idx, val_data)
     return fit(family.name, model_config, _loss_config(args, family), cfg, train_data, train_idx, val_data, val_idx,
                args.out, resume=args.resume, overwrite=args.overwrite,
-               data_id=_data_id(args),
-               on_epoch=on_epoch, init=args.init)
+               data_id=_data_id(args), on_epoch=on_epoch, init=args.init, mesh=_mesh(args))
 
 
 def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int, on_epoch) -> dict:
@@ -308,8 +319,8 @@ def _train_in_rounds(args: TrainArgs, family, model_config, rounds: int, on_epoc
         continuing = round_index > 0 or args.resume
         summary = fit(family.name, model_config, _loss_config(args, family), cfg, train_data,
                       np.arange(len(train_data)), val_data, np.arange(len(val_data)), args.out, resume=continuing,
-                      log_extra={"round": round_index}, data_id=_data_id(args),
-                      on_epoch=on_epoch)
+                      log_extra={"round": round_index}, data_id=_data_id(args), on_epoch=on_epoch,
+                      mesh=_mesh(args))
     return {**summary, "rounds": rounds, "training_windows": len(train_data)}
 
 

@@ -1,47 +1,8 @@
 """Host-side batching over datasets with the `len(ds)`, `ds[int array] -> dict`, `ds.metadata` interface."""
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 
 import numpy as np
-
-
-class ConcatDataset:
-    """Several datasets of one platform seen as one; indices run through them in order."""
-
-    def __init__(self, datasets: Sequence):
-        if not datasets:
-            raise ValueError("no datasets given; pass at least one --data directory")
-        platforms = {ds.metadata.get("platform") for ds in datasets}
-        if len(platforms) != 1:
-            raise ValueError(f"datasets of different platforms {sorted(map(str, platforms))} cannot be mixed")
-        self.datasets = list(datasets)
-        self.metadata = dict(datasets[0].metadata)
-        self._starts = np.cumsum([0] + [len(ds) for ds in datasets])
-
-    def __len__(self) -> int:
-        return int(self._starts[-1])
-
-    def column(self, name: str) -> np.ndarray:
-        return np.concatenate([ds.column(name) for ds in self.datasets])
-
-    def env_groups(self) -> np.ndarray | None:
-        """[len] int64 id of each window's env (dataset, env_id), or None where windows carry no env_id."""
-        try:
-            return np.concatenate([(k << 32) + ds.column("env_id").astype(np.int64)
-                                   for k, ds in enumerate(self.datasets)])
-        except KeyError:
-            return None
-
-    def __getitem__(self, idx: np.ndarray) -> dict:
-        idx = np.asarray(idx)
-        which = np.searchsorted(self._starts, idx, side="right") - 1
-        parts = [
-            self.datasets[d][idx[which == d] - self._starts[d]] for d in np.unique(which)
-        ]
-        merged = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-        # Undo the grouping by dataset so rows follow `idx`.
-        order = np.argsort(np.argsort(which, kind="stable"), kind="stable")
-        return {key: value[order] for key, value in merged.items()}
 
 
 def holdout_split(n: int, fraction: float, seed: int, groups: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -23,6 +23,7 @@ import optax
 import tqdm
 from flax import struct
 
+from fdm_jax import parallel
 from fdm_jax.configs import config_to_dict
 from fdm_jax.geometry import integrate_velocities
 from fdm_jax.io import write_bytes_atomic
@@ -30,7 +31,7 @@ from fdm_jax.models import runs
 from fdm_jax.models.families import check_window_shapes, window_shapes
 from fdm_jax.models.fdm import count_params
 from fdm_jax.models.integrate import PREDICTION_DT_S
-from fdm_jax.stats import failure_scores
+from fdm_jax.stats import scores_from_counts
 from fdm_jax.train import checkpoint as ckpt
 from fdm_jax.train.augment import AugmentConfig
 from fdm_jax.train.families import TrainingFamily, get_training_family
@@ -122,8 +123,10 @@ def make_train_step(family: TrainingFamily, module, loss_config, optimizer, augm
 
 
 def make_eval_step(family: TrainingFamily, module, loss_config):
-    """Returns jitted step(variables, normalizer, windows, weight [B]) -> per-batch sums and window-level
-    predictions for the validation metrics (padded rows have weight 0)."""
+    """Returns jitted step(variables, normalizer, windows, weight [B]) -> (per-batch weighted sums of the
+    validation metrics, with the window-level failure counts tp/fp/tn/fn of "any step > 0.5", and the weight
+    total); padded rows have weight 0. Only scalars come out, so a batch split over devices or processes
+    needs no gather."""
 
     def step(variables, normalizer, windows: dict, weight: jnp.ndarray):
         outputs = family.model.apply_eval(module, variables, family.model.normalize(windows, normalizer))
@@ -136,27 +139,35 @@ def make_eval_step(family: TrainingFamily, module, loss_config):
         sums = {"loss": loss * n, **{k: v * n for k, v in terms.items()}}
         sums["final_error_m"] = jnp.sum(final_error * weight)
         sums["const_vel_final_error_m"] = jnp.sum(const_vel_error * weight)
-        return sums, n, jnp.any(prob > 0.5, axis=1)
+        predicted, actual = jnp.any(prob > 0.5, axis=1), jnp.any(windows["future_failure"], axis=1)
+        for name, cell in (("tp", predicted & actual), ("fp", predicted & ~actual), ("tn", ~predicted & ~actual),
+                           ("fn", ~predicted & actual)):
+            sums[name] = jnp.sum(jnp.where(cell, weight, 0.0))
+        return sums, n
 
     return jax.jit(step)
 
 
-def evaluate(eval_step, variables, normalizer, dataset, indices: np.ndarray, batch_size: int, family) -> dict:
+def evaluate(eval_step, variables, normalizer, dataset, indices: np.ndarray, batch_size: int, family,
+             mesh: jax.sharding.Mesh | None = None) -> dict:
     """Validation metrics over dataset[indices]: weighted means of the loss terms, mean final-step position
-    error of the model and of constant velocity (m), and window-level failure F1 ("any step > 0.5")."""
-    totals, count, predicted, actual = {}, 0.0, [], []
+    error of the model and of constant velocity (m), and window-level failure F1 ("any step > 0.5").
+
+    mesh: batches split over its devices (`batch_size` a multiple of their count); None: one device."""
+    mesh = mesh or parallel.device_mesh(1)
+    rows = parallel.local_rows(batch_size, mesh)
+    totals, count = {}, 0.0
     for start, (windows, weight) in zip(range(0, len(indices), batch_size),
                                         padded_batches(dataset, indices, batch_size)):
-        fields = _device_fields(windows, family, indices[start:start + batch_size], "validation")
-        sums, n, failing = eval_step(variables, normalizer, fields, weight)
+        fields = _device_fields({k: v[rows] for k, v in windows.items()}, family,
+                                indices[start:start + batch_size][rows], "validation")
+        sums, n = eval_step(variables, normalizer, *parallel.global_batch((fields, weight[rows]), mesh, batch_size))
         for key, value in sums.items():
             totals[key] = totals.get(key, 0.0) + float(value)
         count += float(n)
-        real = weight > 0
-        predicted.append(np.asarray(failing)[real])
-        actual.append(np.any(fields["future_failure"], axis=1)[real])
+    counts = {name: int(round(totals.pop(name))) for name in ("tp", "fp", "tn", "fn")}
     metrics = {key: value / count for key, value in totals.items()}
-    scores = failure_scores(np.concatenate(predicted), np.concatenate(actual))
+    scores = scores_from_counts(**counts)
     metrics.update({k: scores[k] for k in ("f1", "precision", "recall", "accuracy")})
     return metrics
 
@@ -255,6 +266,7 @@ def fit(
     data_id: dict | None = None,
     on_epoch: Callable[[dict], None] | None = None,
     init: pathlib.Path | None = None,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> dict:
     """Trains until `cfg.epochs` epochs are done in `run_dir` (a resumed run continues from its last epoch).
 
@@ -274,6 +286,11 @@ def fit(
         optimiser and schedule), instead of a new initialisation and a normaliser fitted on train_data.
         Its family, platform, model config and input shapes must be this run's. A resumed run continues
         from its own last checkpoint.
+      mesh: data parallelism (`fdm_jax.parallel`): every batch split over the mesh's devices, the weights
+        replicated; the batch sizes must be multiples of the device count. None: one device. The device
+        count is not part of the run: a run resumes on any count. With several processes, each runs `fit`
+        with the same arguments, and the first writes the logs and run.json (orbax writes the checkpoints
+        from all of them, into a directory they share).
 
     Returns:
       summary: run_dir, epochs, best_epoch, best_val_loss, last (the last epoch's metrics line), num_params.
@@ -283,11 +300,15 @@ def fit(
     platform = train_data.metadata["platform"]
     if val_data.metadata["platform"] != platform:
         raise ValueError(f"validation data are of platform {val_data.metadata['platform']!r}, training data of {platform!r}")
+    mesh = mesh or parallel.device_mesh(1)
     batch_size = min(cfg.batch_size, len(train_indices))
     if batch_size < 1:
         raise ValueError("the training set holds no windows")
     if len(val_indices) < 1:
         raise ValueError("the validation set holds no windows")
+    parallel.check_divisible(batch_size, mesh, "--batch-size")
+    # Padded to the device count: padding rows weigh nothing.
+    eval_batch_size = -(-min(cfg.eval_batch_size, len(val_indices)) // mesh.size) * mesh.size
     probe = train_data[train_indices[:1]]
     shapes = window_shapes(probe, family.model.input_fields)
     check_window_shapes(val_data[val_indices[:1]], shapes, "the training data")
@@ -317,19 +338,22 @@ def fit(
         meta = {**stored, "train_config": meta["train_config"]}
         template = initial_state(family, module, runs.example_windows(shapes), optimizer, plateau, init_key, abstract=True)
         state, normalizer, progress = _restore_last(run_dir, template, family.model.normalizer_template(shapes))
-        _truncate_metrics(run_dir, progress["epoch"])
+        if parallel.is_main_process():
+            _truncate_metrics(run_dir, progress["epoch"])
     else:
         if (run_dir / runs.RUN_FILE).exists() and not overwrite:
             raise runs.CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it, --overwrite "
                                        "to replace it, or use a new --out")
-        ckpt.clear_run(run_dir)  # a replaced run, or what a run stopped in its first epoch left
-        run_dir.mkdir(parents=True, exist_ok=True)
+        if parallel.is_main_process():
+            ckpt.clear_run(run_dir)  # a replaced run, or what a run stopped in its first epoch left
+            run_dir.mkdir(parents=True, exist_ok=True)
         if warm is None:
             normalizer = family.fit_normalizer(train_data, train_indices)
             state = initial_state(family, module, probe, optimizer, plateau, init_key)
         else:
             state, normalizer = warm
         progress = {"epoch": 0, "best_epoch": None, "best_val_loss": None}
+    state, normalizer = parallel.replicate((state, normalizer), mesh)
 
     train_step = make_train_step(family, module, loss_config, optimizer, cfg.augment)
     eval_step = make_eval_step(family, module, loss_config)
@@ -338,9 +362,8 @@ def fit(
         start = time.perf_counter()
         shuffle = np.random.default_rng([cfg.seed, epoch])
         state, train_metrics = _train_epoch(train_step, state, normalizer, train_data, train_indices, batch_size,
-                                            shuffle, step_key, family, epoch, cfg.progress)
-        val = evaluate(eval_step, state.variables, normalizer, val_data, val_indices,
-                       min(cfg.eval_batch_size, len(val_indices)), family)
+                                            shuffle, step_key, family, epoch, cfg.progress, mesh)
+        val = evaluate(eval_step, state.variables, normalizer, val_data, val_indices, eval_batch_size, family, mesh)
         plateau_state = step_plateau(cfg.optim, plateau, state.plateau_state, state.variables["params"],
                                      val["loss"])
         state = state.replace(plateau_state=plateau_state)
@@ -363,12 +386,14 @@ def fit(
         }
         # The line goes first: a stop before the "last" checkpoint resumes from the one before, which drops
         # it again, where a stop after the checkpoint would have lost it for good.
-        _append_metrics(run_dir, last_line)
+        if parallel.is_main_process():
+            _append_metrics(run_dir, last_line)
         model_tree, train_tree = _checkpoint_trees(state, normalizer)
         if improved:
             ckpt.save_checkpoint(run_dir, "best", epoch, model_tree, train_tree, progress)
         ckpt.save_checkpoint(run_dir, "last", epoch, model_tree, train_tree, progress)
-        if epoch == first_epoch:  # this call's settings (rounds grow the epochs), with the run's origin
+        # This call's settings (rounds grow the epochs), with the run's origin.
+        if epoch == first_epoch and parallel.is_main_process():
             ckpt.write_run_meta(run_dir, meta)
         if on_epoch is not None:
             on_epoch(last_line)
@@ -439,9 +464,12 @@ def warm_start(init: pathlib.Path, family, model_config, platform: str, shapes: 
     return state, trained.normalizer
 
 
-def _train_epoch(train_step, state, normalizer, dataset, indices, batch_size, rng, key, family, epoch, progress):
-    """One pass over shuffled full batches; returns (state, mean train metrics)."""
+def _train_epoch(train_step, state, normalizer, dataset, indices, batch_size, rng, key, family, epoch, progress,
+                 mesh):
+    """One pass over shuffled full batches, each split over `mesh` (this process reads its own rows);
+    returns (state, mean train metrics)."""
     batches = epoch_batches(indices, batch_size, rng)
+    rows = parallel.local_rows(batch_size, mesh)
     sums, pending = {}, None
     bar = tqdm.tqdm(total=len(batches), desc=f"epoch {epoch}", disable=None if progress else True, leave=False)
 
@@ -457,7 +485,9 @@ def _train_epoch(train_step, state, normalizer, dataset, indices, batch_size, rn
 
     with bar:
         for idx in batches:
-            windows = _device_fields(dataset[idx], family, idx, "training")  # read while the previous step computes
+            # Read while the previous step computes.
+            windows = parallel.global_batch(_device_fields(dataset[idx[rows]], family, idx[rows], "training"), mesh,
+                                            batch_size)
             if pending is not None:
                 finish(pending)
             state, metrics = train_step(state, normalizer, windows, key)
