@@ -13,16 +13,22 @@ import jax
 import jax.numpy as jnp
 
 
-def device_put_replicated(x, devices):
-    """Every leaf of `x` stacked len(devices) times along a new axis 0, as `jax.pmap` expects its inputs.
+BRAX_PMAP_AXIS = "i"
 
-    The stack is left uncommitted on the default device: `pmap` moves slice i to device i itself, whereas an
-    explicit sharding here would carry a mesh of its own that pmap's programs then refuse to mix with theirs.
+
+def device_put_replicated(x, devices):
+    """Every leaf of `x` stacked len(devices) times along a new axis 0, slice i on device i, as `jax.pmap`
+    expects its inputs and brax reads them back (one slice per device: `addressable_shards[0]`).
+
+    The copies are made by a `pmap` over those devices with brax's axis name ("i", `ppo.train`'s
+    `_PMAP_AXIS_NAME`), so they carry the sharding brax's own pmapped programs give: a sharding of another
+    axis name would carry a mesh that those programs refuse to mix with theirs.
     """
-    n = len(list(devices))
-    if not n:
+    devices = list(devices)
+    if not devices:
         raise ValueError("device_put_replicated needs at least one device")
-    return jax.tree.map(lambda leaf: jnp.broadcast_to(jnp.asarray(leaf)[None], (n,) + jnp.shape(leaf)), x)
+    copies = jax.pmap(lambda tree, _: tree, axis_name=BRAX_PMAP_AXIS, in_axes=(None, 0), devices=devices)
+    return copies(x, jnp.arange(len(devices)))
 
 
 def install() -> None:

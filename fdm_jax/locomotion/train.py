@@ -99,12 +99,23 @@ def _last_checkpoint(chunk_dir: pathlib.Path) -> pathlib.Path | None:
 
 
 def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto", commit: str | None = None,
-                 progress: bool = True) -> dict:
+                 progress: bool = True, devices: int = 1) -> dict:
     """Train (or resume) into `out`; returns policy.json's content. A chunk is done when
     `out/chunks/NNN/done.json` exists; the policy so far is published after each (policy.json's "complete"
-    says whether every chunk ran)."""
+    says whether every chunk ran).
+
+    devices: this process's devices brax's PPO runs on, data-parallel as brax does it (`pmap`: the envs
+    split, gradients averaged); num_envs, num_eval_envs and batch_size must be multiples of it. Not part of
+    the run: a run resumes on any count."""
     from brax.training.agents.ppo import train as ppo
 
+    if not 1 <= devices <= jax.local_device_count():
+        raise ValueError(f"--devices {devices}: this process has {jax.local_device_count()} device(s) (on a CPU, "
+                         f"XLA_FLAGS=--xla_force_host_platform_device_count={max(devices, 1)} makes more)")
+    for name in ("num_envs", "num_eval_envs", "batch_size"):
+        if getattr(cfg.ppo, name) % devices:
+            raise ValueError(f"PPOConfig.{name} = {getattr(cfg.ppo, name)} does not split over {devices} devices: "
+                             f"make it a multiple of {devices}")
     brax_compat.install()
     out.mkdir(parents=True, exist_ok=True)
     _check_resumable(out, cfg)
@@ -151,6 +162,7 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
                 gae_lambda=p.gae_lambda, max_grad_norm=p.max_grad_norm, normalize_observations=True,
                 num_evals=p.evals_per_chunk + 1, num_eval_envs=p.num_eval_envs, seed=p.seed + chunk,
                 network_factory=network_factory, progress_fn=log, wrap_env_fn=wrap_for_training,
+                max_devices_per_host=devices,
                 save_checkpoint_path=str(chunk_dir.resolve()),
                 restore_checkpoint_path=None if previous is None else str(previous.resolve()))
             done_steps += _trained_steps(out, chunk, offset)
@@ -232,6 +244,9 @@ class TrainPolicyArgs:
     """PPO's seed (each chunk adds its index)."""
     backend: Literal["auto", "mjx", "mujoco"] = "auto"
     """Physics: auto is mujoco (MuJoCo C) on a CPU, mjx on an accelerator."""
+    devices: int = 1
+    """Devices of this process PPO runs on, data-parallel as brax does it (num_envs, num_eval_envs and
+    batch_size multiples of it)."""
     progress: bool = True
     """Print a line per eval."""
 
@@ -242,6 +257,7 @@ def train_policy_main(args: TrainPolicyArgs) -> dict:
     if args.steps is not None:
         ppo = dataclasses.replace(ppo, num_timesteps=args.steps)
     cfg = dataclasses.replace(cfg, ppo=ppo)
-    meta = train_policy(cfg, args.out, backend=args.backend, commit=checkout_commit(), progress=args.progress)
+    meta = train_policy(cfg, args.out, backend=args.backend, commit=checkout_commit(), progress=args.progress,
+                        devices=args.devices)
     print(f"trained {args.platform} for {meta['total_steps']:,} env steps -> {args.out / 'policy.msgpack'}")
     return meta

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -196,6 +197,8 @@ class HostTick:
         nthread = nthread or host_threads()
         self._runner = mujoco.rollout.Rollout(nthread=nthread)
         self._datas = [mujoco.MjData(model) for _ in range(nthread)]
+        # Under pmap each device calls back on its own thread, and the thread pool and its MjData are shared.
+        self._lock = threading.Lock()
         self.nstate = mujoco.mj_stateSize(model, self._SPEC)
         # FULLPHYSICS is laid out as [time, qpos, qvel, act, ...]; a fresh state's other entries are zero.
         self._tail = self.nstate - 1 - model.nq - model.nv
@@ -222,7 +225,8 @@ class HostTick:
         control = np.asarray(ctrl, np.float64).reshape(len(flat), 1, -1)
         models = ([self._variants[i % len(self._variants)] for i in range(len(flat))] if self._variants
                   else self.mj_model)
-        out, _ = self._runner.rollout(models, self._datas, flat, control, nstep=PHYSICS_STEPS_PER_TICK)
+        with self._lock:
+            out, _ = self._runner.rollout(models, self._datas, flat, control, nstep=PHYSICS_STEPS_PER_TICK)
         return out[:, -1].reshape(batch + (self.nstate,)).astype(np.float32)
 
     def advance_one(self, state: jnp.ndarray, ctrl: jnp.ndarray) -> jnp.ndarray:

@@ -10,10 +10,15 @@ from fdm_jax import parallel
 parallel.use_cpu_devices(2)  # before anything computes
 
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv  # noqa: E402
+from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, train_policy  # noqa: E402
 from fdm_jax.models.runs import load_model  # noqa: E402
+from fdm_jax.robots.policy import load_policy  # noqa: E402
+from fdm_jax.sim.backends import HostTick  # noqa: E402
 from fdm_jax.sim.rollout import Simulator  # noqa: E402
 from fdm_jax.terrain import build_world  # noqa: E402
 from fdm_jax.train.losses import FDMLossConfig  # noqa: E402
@@ -66,3 +71,30 @@ def test_mjx_envs_split_over_two_devices_give_the_same_records():
             np.testing.assert_array_equal(two[name], one[name], err_msg=name)
         else:  # the sum order of XLA's partitioned program differs
             np.testing.assert_allclose(two[name], one[name], rtol=1e-4, atol=1e-4, err_msg=name)
+
+
+PLANE = LocomotionConfig(world="plane", spawn_points=16, episode_s=0.2)
+
+
+def test_mujoco_c_called_back_from_two_devices_steps_as_on_one():
+    """Under pmap each device calls MuJoCo C on its own thread; the shared thread pool must not mix them."""
+    env = LocomotionEnv(PLANE, backend="mujoco")
+    tick = HostTick(env.model, nthread=2)
+    spawn = jax.vmap(lambda xy: env.platform.initial_qpos(xy, jnp.zeros(()), jnp.zeros(())))(
+        jnp.asarray(env._spawns[0][:8]))
+    state = jax.vmap(tick.init_one)(spawn, jnp.zeros((8, env.model.nv)))
+    ctrl = jnp.asarray(np.random.default_rng(0).uniform(-0.3, 0.3, (8, env.model.nu)), jnp.float32)
+    one = jax.jit(jax.vmap(tick.advance_one))(state, ctrl)
+    two = jax.pmap(jax.vmap(tick.advance_one))(state.reshape(2, 4, -1), ctrl.reshape(2, 4, -1))
+    np.testing.assert_array_equal(np.asarray(two).reshape(8, -1), np.asarray(one))
+
+
+def test_ppo_trains_on_two_devices_as_brax_runs_it():
+    cfg = PolicyTrainConfig(env=PLANE, ppo=PPOConfig(num_timesteps=320, chunk_steps=320, num_envs=16, unroll_length=5,
+                                                     batch_size=16, num_minibatches=4, num_updates_per_batch=1,
+                                                     evals_per_chunk=1, num_eval_envs=4))
+    meta = train_policy(cfg, OUT / "policy", backend="mujoco", commit="abc1234", progress=False, devices=2)
+    assert meta["complete"] and meta["total_steps"] >= 320
+    act, loaded = load_policy(OUT / "policy")
+    action = act(jnp.zeros(loaded["observation_size"]))
+    assert action.shape == (loaded["action_size"],) and bool(jnp.all(jnp.isfinite(action)))
