@@ -1,4 +1,4 @@
-"""Command line: python -m fdm_jax {collect,train,ensemble,eval,threshold,train-policy,navigate,reproduce,view,export,bench} ... (each command's --help lists its fields).
+"""Command line: python -m fdm_jax {collect,recut,train,ensemble,eval,threshold,train-policy,navigate,reproduce,view,export,bench} ... (each command's --help lists its fields).
 
 Each command imports only the layers it needs (`docs/architecture.md`): `navigate`, `eval` and `collect`
 run without the training package.
@@ -39,6 +39,11 @@ def _collect(args):
     from fdm_jax.data.collect import collect_main
     from fdm_jax.plan.driven import collection_rollout
     return collect_main(args, rollout_for=collection_rollout)
+
+
+def _recut(args):
+    from fdm_jax.data.recut import recut_main
+    return recut_main(args)
 
 
 def _train(args):
@@ -110,6 +115,8 @@ def _bench(args: BenchArgs):
 # name: (its arguments' dataclass as "module:attribute", runner, one line of help)
 COMMANDS = {
     "collect": ("fdm_jax.data.collect:CollectArgs", _collect, "simulate robots on a world and store training windows"),
+    "recut": ("fdm_jax.data.recut:RecutArgs", _recut,
+              "new windows (another density or seed) from a collection's trajectories, without simulating"),
     "train": ("fdm_jax.train.cli:TrainArgs", _train, "train a forward dynamics model (fdm, kim, ablations)"),
     "ensemble": ("fdm_jax.models.runs:EnsembleArgs", _ensemble,
                  "combine trained runs (e.g. training seeds) into one run predicting their mean"),

@@ -201,6 +201,28 @@ def test_a_missing_or_foreign_part_is_refused(tmp_path, simulate):
         open_dataset(out)
 
 
+def test_recut_at_the_collections_density_gives_its_windows_back(tmp_path, complete):
+    from fdm_jax.data.recut import RecutArgs, recut_main
+
+    source, reference = complete
+    again = recut_main(RecutArgs(data=source, out=tmp_path / "same", windows_per_env_s=reference["windows_per_env_s"]))
+    assert again["windows"] == reference["windows"] and again["integrity"] == reference["integrity"]
+    assert not (tmp_path / "same.recut-partial").exists()
+    denser = recut_main(RecutArgs(data=source, out=tmp_path / "denser", windows_per_env_s=2.0))
+    assert denser["windows"] > 2 * reference["windows"]
+    assert (denser["seed"], denser["selection_seed"], denser["recut_from"]) == (3, 3, str(source.resolve()))
+    ds = open_dataset(tmp_path / "denser")
+    batch = ds[np.arange(len(ds))]
+    traj = storage.open_store(source)["trajectories"]
+    np.testing.assert_allclose(batch["history_proprio"][:, -1], traj["proprio"][...][batch["env_id"], batch["t0"]])
+    with pytest.raises(ValueError, match="no trajectories .*recut from the original collection"):
+        recut_main(RecutArgs(data=tmp_path / "denser", out=tmp_path / "again"))
+    with pytest.raises(FileExistsError, match="--overwrite"):
+        recut_main(RecutArgs(data=source, out=tmp_path / "denser"))
+    with pytest.raises(ValueError, match="lies in --data"):
+        recut_main(RecutArgs(data=source, out=source / "inside"))
+
+
 def test_overwrite_clears_an_old_collection_first(tmp_path, complete):
     out = tmp_path / "old"
     shutil.copytree(complete[0], out)
