@@ -1,5 +1,6 @@
 """The policy-training env (brax `Env` over our worlds) on both physics paths, the brax shim, and PPO."""
 
+import dataclasses
 import json
 import pathlib
 
@@ -10,12 +11,14 @@ import numpy as np
 import pytest
 
 from fdm_jax.locomotion import brax_compat
-from fdm_jax.locomotion.env import LocomotionConfig, LocomotionEnv, wrap_for_training
+from fdm_jax.locomotion.env import (Curriculum, LocomotionConfig, LocomotionEnv, next_level, spawn_roughness,
+                                    wrap_for_training)
 from fdm_jax.robots.policy import load_policy
 from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, platform_config, train_policy
 from fdm_jax.sim.backends import HostTick, MujocoBackend
 
-PLANE = LocomotionConfig(world="plane", spawn_points=16, episode_s=0.2)
+# One curriculum level: every spawn point at every restart.
+PLANE = LocomotionConfig(world="plane", spawn_points=16, episode_s=0.2, curriculum=Curriculum(levels=1, initial_levels=1))
 
 
 def _rollout(env, n_envs, n_steps, action=0.0):
@@ -54,6 +57,44 @@ def test_an_ended_episode_restarts_at_a_fresh_spawn_with_its_counters_at_zero():
         assert bool(jnp.all(spawn < 1e-5)) and bool(jnp.all(qvel == 0.0))  # standing at a spawn point
     first, second = (env.physics.qpos_qvel(states[k].pipeline_state)[0][:, :2] for k in ends)
     assert not bool(jnp.allclose(first, second))  # not the first spawn again, as brax's AutoReset would
+
+
+def test_curriculum_levels_rank_the_spawn_points_by_roughness():
+    env = LocomotionEnv(LocomotionConfig(spawn_points=400, curriculum=Curriculum(levels=4, initial_levels=1)),
+                        backend="mujoco")
+    roughness = spawn_roughness(env.grid, np.asarray(env._spawns[0]), env.cfg.curriculum.roughness_radius_m)
+    by_level = roughness[np.asarray(env.spawn_levels)]  # [levels, per level]
+    assert env.spawn_levels.shape == (4, 100)
+    assert (by_level[:-1].max(axis=1) <= by_level[1:].min(axis=1)).all()  # each level rougher than the last
+    assert by_level[0].max() < 0.05 < by_level[-1].max()
+    state = jax.jit(env.reset)(jax.random.key_data(jax.random.key(0)))
+    assert int(state.info["level"]) == 0  # initial_levels = 1
+    level_0 = np.asarray(env._spawns[0])[np.asarray(env.spawn_levels[0])]
+    assert np.linalg.norm(level_0 - np.asarray(state.info["spawn_xy"]), axis=1).min() < 1e-5
+
+
+def test_every_restart_spawns_on_its_level():
+    env = LocomotionEnv(dataclasses.replace(PLANE, curriculum=Curriculum(levels=4, initial_levels=4)),
+                        backend="mujoco")
+    spawns = np.asarray(env._spawns[0])
+    for state in _rollout(env, n_envs=4, n_steps=2 * env.cfg.episode_ticks):
+        for xy, level in zip(np.asarray(state.info["spawn_xy"]), np.asarray(state.info["level"])):
+            assert np.linalg.norm(spawns[np.asarray(env.spawn_levels[level])] - xy, axis=1).min() < 1e-5
+
+
+def test_an_episode_moves_its_env_up_down_or_round_the_curriculum():
+    cfg = Curriculum(levels=5, promote_m=4.0, demote_fraction=0.5)
+    key = jax.random.key(0)
+    level = jnp.asarray(2, jnp.int32)
+    assert int(next_level(cfg, level, jnp.asarray(4.5), jnp.asarray(10.0), key)) == 3  # walked far: up
+    assert int(next_level(cfg, level, jnp.asarray(2.0), jnp.asarray(10.0), key)) == 1  # under half: down
+    assert int(next_level(cfg, level, jnp.asarray(3.0), jnp.asarray(5.0), key)) == 2  # neither
+    assert int(next_level(cfg, jnp.asarray(0, jnp.int32), jnp.asarray(0.0), jnp.asarray(5.0), key)) == 0
+    past_top = [int(next_level(cfg, jnp.asarray(4, jnp.int32), jnp.asarray(5.0), jnp.asarray(5.0), jax.random.key(k)))
+                for k in range(20)]
+    assert set(past_top) <= set(range(5)) and len(set(past_top)) > 1  # a random level, as legged_gym's
+    with pytest.raises(ValueError, match="1 <= initial_levels <= levels"):
+        Curriculum(levels=3, initial_levels=4)
 
 
 def test_host_tick_is_the_mujoco_backend_to_float32():

@@ -13,7 +13,8 @@ Everything but the physics is pure JAX on one env (brax's `VmapWrapper` vmaps it
 (`MjxBackend.advance_one`) or MuJoCo C (`HostTick`, one callback per batch), chosen by `backend`.
 
 Rewards are legged_gym's rough-terrain set (``RewardScales``), each scaled by the control period.
-Observations are `learned.policy_observation`'s.
+Observations are `learned.policy_observation`'s. Spawns follow legged_gym's terrain curriculum
+(``Curriculum``): each env climbs or drops a level of terrain roughness at each episode's end.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from fdm_jax.terrain.worlds import build_world
 
 # What the env does beyond its config's fields; a change of its semantics changes this name, so that
 # train-policy refuses to resume a run made under others.
-ENV_REVISION = "fresh-spawn restarts"
+ENV_REVISION = "fresh-spawn restarts, terrain curriculum"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,6 +67,49 @@ class RewardScales:
     termination: float = -1.0 / env_lib.CONTROL_DT  # -1 per failure, whatever the tick
     tracking_sigma: float = 0.25
     knee_clearance: float = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class Curriculum:
+    """legged_gym's terrain curriculum on our world. The spawn points are ranked by the terrain's roughness
+    around them (the largest height difference from the spawn's own within `roughness_radius_m`) into
+    `levels` bins of equal size, level 0 the smoothest. An env starts at a level below `initial_levels`;
+    at each episode's end it moves up a level if it walked at least `promote_m` from its spawn, down one if
+    it walked less than `demote_fraction` of the distance its commands asked for; an env that passes the
+    top level restarts at a random one, as legged_gym's do. levels = 1: every spawn point at every
+    restart, no curriculum."""
+
+    levels: int = 10
+    initial_levels: int = 3
+    roughness_radius_m: float = 1.0
+    promote_m: float = 4.0
+    demote_fraction: float = 0.5
+
+    def __post_init__(self):
+        if self.levels < 1 or not 1 <= self.initial_levels <= self.levels:
+            raise ValueError(f"Curriculum: levels = {self.levels} and initial_levels = {self.initial_levels} must "
+                             "satisfy 1 <= initial_levels <= levels")
+
+
+def spawn_roughness(grid, xy: np.ndarray, radius_m: float, samples: int = 9) -> np.ndarray:
+    """[N] m: the largest |terrain height - height at the spawn| over a square grid of samples x samples
+    points within `radius_m` of each spawn point xy [N, 2] (world m)."""
+    offsets = np.linspace(-radius_m, radius_m, samples)
+    square = np.stack(np.meshgrid(offsets, offsets), axis=-1).reshape(-1, 2)
+    disk = square[np.linalg.norm(square, axis=1) <= radius_m]
+    around = np.asarray(height_at(grid, jnp.asarray(xy[:, None, :] + disk[None], jnp.float32)))
+    here = np.asarray(height_at(grid, jnp.asarray(xy, jnp.float32)))
+    return np.abs(around - here[:, None]).max(axis=1)
+
+
+def next_level(cfg: Curriculum, level: jnp.ndarray, walked_m: jnp.ndarray, commanded_m: jnp.ndarray,
+               key: jax.Array) -> jnp.ndarray:
+    """The level [] int32 an env restarts at after an episode at `level` in which it walked `walked_m` from
+    its spawn while its commands asked for `commanded_m` (`Curriculum`)."""
+    up = walked_m >= cfg.promote_m
+    down = (walked_m < cfg.demote_fraction * commanded_m) & ~up
+    level = jnp.maximum(level + up.astype(jnp.int32) - down.astype(jnp.int32), 0)
+    return jnp.where(level >= cfg.levels, jax.random.randint(key, (), 0, cfg.levels), level)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,6 +153,7 @@ class LocomotionConfig:
     push_interval_s: float = 8.0
     push_max_mps: float = 0.5
     randomisation: Randomisation = Randomisation()
+    curriculum: Curriculum = Curriculum()
     commands: commands_lib.CommandConfig = commands_lib.CommandConfig()
     rewards: RewardScales = RewardScales()
 
@@ -145,6 +190,13 @@ class LocomotionEnv(Env):
             self.physics = HostTick(self.model, variants=randomised_models(self.model, cfg.randomisation))
         xy, yaw = sample_spawns(self.world, cfg.world_seed, cfg.spawn_points)
         self._spawns = (jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32))
+        # Row l: the spawn indices of curriculum level l, smoothest first (`Curriculum`).
+        order = np.argsort(spawn_roughness(self.grid, xy, cfg.curriculum.roughness_radius_m), kind="stable")
+        per_level = len(order) // cfg.curriculum.levels
+        if per_level < 1:
+            raise ValueError(f"LocomotionConfig: {cfg.spawn_points} spawn points cannot fill "
+                             f"{cfg.curriculum.levels} curriculum levels: raise spawn_points or lower levels")
+        self.spawn_levels = jnp.asarray(order[:per_level * cfg.curriculum.levels].reshape(cfg.curriculum.levels, -1))
 
     # brax's Env interface -----------------------------------------------------------------------------
 
@@ -161,9 +213,16 @@ class LocomotionEnv(Env):
         return self.physics.__class__.__name__
 
     def reset(self, rng: jax.Array) -> State:
-        """rng: brax's raw key data [2] uint32 (State.info keeps raw data too, as brax's wrappers do)."""
+        """rng: brax's raw key data [2] uint32 (State.info keeps raw data too, as brax's wrappers do). The env
+        starts at a random curriculum level below `Curriculum.initial_levels`."""
+        k_level, k_start = jax.random.split(jax.random.wrap_key_data(rng))
+        level = jax.random.randint(k_level, (), 0, self.cfg.curriculum.initial_levels)
+        return self._start(jax.random.key_data(k_start), level)
+
+    def _start(self, rng: jax.Array, level: jnp.ndarray) -> State:
+        """A new episode at a random spawn point of curriculum `level` []."""
         k_spawn, k_cmd, k_next = jax.random.split(jax.random.wrap_key_data(rng), 3)
-        i = jax.random.randint(k_spawn, (), 0, self._spawns[0].shape[0])
+        i = self.spawn_levels[level, jax.random.randint(k_spawn, (), 0, self.spawn_levels.shape[1])]
         qpos = env_lib.spawn_qpos(self.platform, self.grid, self._spawns[0][i], self._spawns[1][i])
         qvel = jnp.zeros(self.model.nv)
         physics = self.physics.init_one(qpos, qvel)
@@ -172,7 +231,8 @@ class LocomotionEnv(Env):
         controller = self.platform.controller_init(qpos)
         info = {"controller": controller, "failure": failure_lib.FailureState.initial(),
                 "action": jnp.zeros(self.action_size), "air_time": jnp.zeros(4), "sampler": sampler,
-                "command": sampler.command, "tick": jnp.zeros((), jnp.int32), "rng": jax.random.key_data(k_next)}
+                "command": sampler.command, "tick": jnp.zeros((), jnp.int32), "rng": jax.random.key_data(k_next),
+                "level": level.astype(jnp.int32), "spawn_xy": qpos[:2], "commanded_m": jnp.zeros(())}
         obs = self._observe(qpos, qvel, sampler.command, info["action"], controller)
         metrics = {name: jnp.zeros(()) for name in self._reward_names()}
         return State(physics, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
@@ -184,7 +244,7 @@ class LocomotionEnv(Env):
         command = info["command"]
         controller, trot_ctrl = self.platform.controller_step(info["controller"], qpos0, qvel0, command, self.grid)
         ctrl = trot_ctrl + cfg.residual.action_scale * action
-        rng, k_push, k_cmd, k_restart = jax.random.split(jax.random.wrap_key_data(info["rng"]), 4)
+        rng, k_push, k_cmd, k_restart, k_level = jax.random.split(jax.random.wrap_key_data(info["rng"]), 5)
         physics = self.physics.advance_one(state.pipeline_state, ctrl)
         qpos, qvel = self.physics.qpos_qvel(physics)
 
@@ -214,11 +274,15 @@ class LocomotionEnv(Env):
         command = jnp.where(redraw, next_command, command)
         physics = self._maybe_push(physics, tick, k_push)
 
+        commanded_m = info["commanded_m"] + jnp.linalg.norm(info["command"][:2]) * env_lib.CONTROL_DT
         mine = {"controller": controller, "failure": failure, "action": action, "air_time": air_time,
-                "sampler": sampler, "command": command, "tick": tick, "rng": jax.random.key_data(rng)}
+                "sampler": sampler, "command": command, "tick": tick, "rng": jax.random.key_data(rng),
+                "level": info["level"], "spawn_xy": info["spawn_xy"], "commanded_m": commanded_m}
         obs = self._observe(qpos, qvel, command, action, controller)
         obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, 0.0)
-        fresh = self.reset(jax.random.key_data(k_restart))
+        walked_m = jnp.where(finite, jnp.linalg.norm(qpos[:2] - info["spawn_xy"]), 0.0)
+        level = next_level(cfg.curriculum, info["level"], walked_m, commanded_m, k_level)
+        fresh = self._start(jax.random.key_data(k_restart), level)
         restarted = jax.tree.map(lambda new, old: jnp.where(done, new, old),
                                  (fresh.pipeline_state, fresh.obs, {k: fresh.info[k] for k in mine}),
                                  (physics, obs, mine))
