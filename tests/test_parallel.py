@@ -2,6 +2,7 @@
 a run trained on two resumes on one, two processes on loopback take the one-process step, and collections
 split into parts read back as the unsplit one."""
 
+import importlib.util
 import os
 import pathlib
 import socket
@@ -62,18 +63,19 @@ def test_two_processes_take_the_one_process_step(tmp_path):
                                 env=_python_env(JAX_COORDINATOR_ADDRESS=address, JAX_NUM_PROCESSES="2",
                                                 JAX_PROCESS_ID=str(k)))
                for k in range(2)]
-    reference = subprocess.run([sys.executable, script, str(tmp_path / "one.npz")], capture_output=True, text=True,
-                               env=_python_env(), timeout=600)
-    assert reference.returncode == 0, reference.stdout[-3000:] + reference.stderr[-3000:]
+    spec = importlib.util.spec_from_file_location("process_step", script)
+    process_step = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(process_step)
+    one = process_step.sharded_step()  # this process: one device
     for worker in workers:
         output, _ = worker.communicate(timeout=600)
         assert worker.returncode == 0, output[-3000:]
-    one, two = np.load(tmp_path / "one.npz"), np.load(tmp_path / "two.npz")
-    assert (int(one["devices"]), int(two["devices"]), int(two["processes"])) == (1, 2, 2)
-    assert float(two["loss"]) == pytest.approx(float(one["loss"]), rel=1e-6)
-    for name in one.files:
+    two = np.load(tmp_path / "two.npz")
+    assert (one["devices"], int(two["devices"]), int(two["processes"])) == (1, 2, 2)
+    assert float(two["loss"]) == pytest.approx(one["loss"], rel=1e-6)
+    for name, value in one.items():
         if name.startswith("["):
-            np.testing.assert_allclose(two[name], one[name], rtol=1e-5, atol=1e-6, err_msg=name)
+            np.testing.assert_allclose(two[name], value, rtol=1e-5, atol=1e-6, err_msg=name)
 
 
 def test_a_partial_multi_process_environment_is_refused():
