@@ -118,7 +118,7 @@ def render(results: dict) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows[1:]:
-        p = results["paired"][f"{r['windows_per_env_s']:g}".replace(".", "p") + "_vs_" + f"{base:g}".replace(".", "p")]
+        p = results["paired"][f"{_name(r['windows_per_env_s'])}_vs_{_name(base)}"]
         nf = p["not_failing"]
         lines.append(f"| {r['windows_per_env_s']:g} | {p['error_difference_m']:+.3f} | {_ci(p['error_difference_ci95'])} | "
                      f"{nf['error_difference_m']:+.3f} | {_ci(nf['error_difference_ci95'])} | "

@@ -164,7 +164,7 @@ def resolve_args(args: CollectArgs) -> CollectArgs:
         raise ValueError(f"--windows-per-env-s must be >= 0, got {args.windows_per_env_s}")
     if args.parts < 1 or not 0 <= args.part < args.parts:
         raise ValueError(f"--part {args.part} of --parts {args.parts}: give --parts >= 1 and 0 <= --part < --parts")
-    n_batches = -(-int(envs) // int(min(batch_envs, envs)))
+    n_batches = len(part_batches(int(envs), int(min(batch_envs, envs))))
     if args.parts > n_batches:
         raise ValueError(f"--parts {args.parts} exceeds the collection's {n_batches} batches of --batch-envs "
                          f"{int(min(batch_envs, envs))}: lower --parts or --batch-envs")
@@ -201,9 +201,10 @@ def part_dir(out: pathlib.Path, part: int) -> pathlib.Path:
     return pathlib.Path(out) / f"{storage.PART_PREFIX}{part}"
 
 
-def part_batches(n_batches: int, part: int, parts: int) -> range:
-    """The batches part `part` of `parts` collects: part, part + parts, ..."""
-    return range(part, n_batches, parts)
+def part_batches(envs: int, batch_envs: int, part: int = 0, parts: int = 1) -> range:
+    """The batches (of `batch_envs` envs, the last maybe fewer) that part `part` of `parts` of a collection
+    of `envs` envs collects: part, part + parts, ..."""
+    return range(part, -(-envs // batch_envs), parts)
 
 
 def window_config(args: CollectArgs) -> windows_lib.WindowConfig:
@@ -338,8 +339,7 @@ def collect_main(args: CollectArgs,
         storage.truncate_windows(root, progress["windows"])
         simulate = rollout_for(args, world)
 
-    n_batches = -(-args.envs // args.batch_envs)
-    batches = part_batches(n_batches, args.part, args.parts)
+    batches = part_batches(args.envs, args.batch_envs, args.part, args.parts)
     envs_of = [min(args.batch_envs, args.envs - b * args.batch_envs) for b in batches]
     started = time.perf_counter()
     total_s = sum(envs_of) * args.seconds

@@ -20,7 +20,7 @@ import numpy as np
 from fdm_jax.configs import config_from_dict
 from fdm_jax.data import storage
 from fdm_jax.data import windows as windows_lib
-from fdm_jax.data.collect import batch_windows
+from fdm_jax.data.collect import batch_windows, part_batches
 from fdm_jax.io import OutDir, write_json_atomic
 
 
@@ -77,7 +77,7 @@ def recut_main(args: RecutArgs) -> dict:
     world = storage.read_world(root)
     trajectories = root["trajectories"]
     envs, batch_envs = source["envs"], source["batch_envs"]
-    batches = range(source.get("part", 0), -(-envs // batch_envs), source.get("parts", 1))
+    batches = part_batches(envs, batch_envs, source.get("part", 0), source.get("parts", 1))
     building = args.out.with_name(args.out.name + ".recut-partial")
     shutil.rmtree(building, ignore_errors=True)
     building.mkdir(parents=True)
