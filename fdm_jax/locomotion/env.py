@@ -170,10 +170,12 @@ class LocomotionEnv(Env):
     """brax `Env`: reset(key [2]) -> State; step(State, action [12]) -> State, one env (vmap for a batch).
 
     State.pipeline_state is the physics state (HostTick's [nstate] vector or mjx.Data); State.info holds
-    the controller, command sampler, failure state, actions, feet air time, tick and key. A step that ends
-    an episode (`done`) returns its reward and `done` with the state of a new episode at a fresh spawn
-    point, drawn from the key: brax's `AutoResetWrapper`, which returns an env to its first spawn every
-    time, is replaced by `wrap_for_training`. The episode length passed to brax must be `cfg.episode_ticks`.
+    the controller, command sampler, failure state, actions, feet air time, tick, key and curriculum. A step
+    that ends an episode (`done`) returns its reward and `done` with the state of a new episode at a fresh
+    spawn point of the env's next curriculum level (`advance`, then `restart`): brax's `AutoResetWrapper`,
+    which returns an env to its first spawn every time, is replaced by `wrap_for_training`, which restarts
+    a batch's ended envs only on the ticks where one ended. The episode length passed to brax must be
+    `cfg.episode_ticks`.
     """
 
     def __init__(self, cfg: LocomotionConfig = LocomotionConfig(), backend: str = "auto"):
@@ -238,13 +240,33 @@ class LocomotionEnv(Env):
         return State(physics, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
+        return self.restart(self.advance(state, action))
+
+    def restart(self, state: State) -> State:
+        """`state` where it is not `done`; else a new episode at a fresh spawn point of the curriculum level
+        the ended one earns (`next_level`)."""
+        info = state.info
+        qpos, qvel = self.physics.qpos_qvel(state.pipeline_state)
+        finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))
+        k_restart, k_level = jax.random.split(jax.random.fold_in(jax.random.wrap_key_data(info["rng"]), 1))
+        walked_m = jnp.where(finite, jnp.linalg.norm(qpos[:2] - info["spawn_xy"]), 0.0)
+        fresh = self._start(jax.random.key_data(k_restart),
+                            next_level(self.cfg.curriculum, info["level"], walked_m, info["commanded_m"], k_level))
+        mine = {k: fresh.info[k] for k in fresh.info}
+        restarted = jax.tree.map(lambda new, old: jnp.where(state.done > 0, new, old),
+                                 (fresh.pipeline_state, fresh.obs, mine),
+                                 (state.pipeline_state, state.obs, {k: info[k] for k in mine}))
+        return state.replace(pipeline_state=restarted[0], obs=restarted[1], info={**info, **restarted[2]})
+
+    def advance(self, state: State, action: jax.Array) -> State:
+        """One tick, without restarting an ended episode (`restart` does)."""
         cfg, info = self.cfg, state.info
         action = jnp.clip(action, -1.0, 1.0)
         qpos0, qvel0 = self.physics.qpos_qvel(state.pipeline_state)
         command = info["command"]
         controller, trot_ctrl = self.platform.controller_step(info["controller"], qpos0, qvel0, command, self.grid)
         ctrl = trot_ctrl + cfg.residual.action_scale * action
-        rng, k_push, k_cmd, k_restart, k_level = jax.random.split(jax.random.wrap_key_data(info["rng"]), 5)
+        rng, k_push, k_cmd = jax.random.split(jax.random.wrap_key_data(info["rng"]), 3)
         physics = self.physics.advance_one(state.pipeline_state, ctrl)
         qpos, qvel = self.physics.qpos_qvel(physics)
 
@@ -280,15 +302,8 @@ class LocomotionEnv(Env):
                 "level": info["level"], "spawn_xy": info["spawn_xy"], "commanded_m": commanded_m}
         obs = self._observe(qpos, qvel, command, action, controller)
         obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, 0.0)
-        walked_m = jnp.where(finite, jnp.linalg.norm(qpos[:2] - info["spawn_xy"]), 0.0)
-        level = next_level(cfg.curriculum, info["level"], walked_m, commanded_m, k_level)
-        fresh = self._start(jax.random.key_data(k_restart), level)
-        restarted = jax.tree.map(lambda new, old: jnp.where(done, new, old),
-                                 (fresh.pipeline_state, fresh.obs, {k: fresh.info[k] for k in mine}),
-                                 (physics, obs, mine))
-        metrics = {**state.metrics, **terms}
-        return state.replace(pipeline_state=restarted[0], obs=restarted[1], reward=reward,
-                             done=done.astype(jnp.float32), metrics=metrics, info={**info, **restarted[2]})
+        return state.replace(pipeline_state=physics, obs=obs, reward=reward, done=done.astype(jnp.float32),
+                             metrics={**state.metrics, **terms}, info={**info, **mine})
 
     def _maybe_push(self, physics, tick, key):
         every = int(round(self.cfg.push_interval_s / env_lib.CONTROL_DT))
@@ -334,13 +349,27 @@ class LocomotionEnv(Env):
         }
 
 
-class _StepsRestartOnDone(Wrapper):
-    """The half of brax's `AutoResetWrapper` the env does not do itself: the episode's step count (brax's
+class _Advancing(Wrapper):
+    """The env stepping without restarts (`LocomotionEnv.advance`): `_RestartOnDone` restarts the batch."""
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return self.env.advance(state, action)
+
+
+class _RestartOnDone(Wrapper):
+    """brax's `AutoResetWrapper`'s place for an env that restarts at fresh spawn points: the ended envs of a
+    batch restart (`LocomotionEnv.restart`, vmapped) on the ticks where one ended, which most ticks none
+    does (a restart costs as much as a step's observation), and the episode's step count (brax's
     `EpisodeWrapper`'s) starts again after `done`."""
+
+    def __init__(self, env: Wrapper, locomotion: LocomotionEnv):
+        super().__init__(env)
+        self._restart = jax.vmap(locomotion.restart)
 
     def step(self, state: State, action: jax.Array) -> State:
         state.info.update(steps=jnp.where(state.done, jnp.zeros_like(state.info["steps"]), state.info["steps"]))
-        return self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
+        state = self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
+        return jax.lax.cond(jnp.any(state.done > 0), self._restart, lambda s: s, state)
 
 
 def wrap_for_training(env: LocomotionEnv, episode_length: int, action_repeat: int = 1, randomization_fn=None):
@@ -348,4 +377,4 @@ def wrap_for_training(env: LocomotionEnv, episode_length: int, action_repeat: in
     if randomization_fn is not None:
         raise ValueError("LocomotionEnv randomises its physics itself (LocomotionConfig.randomisation): pass no "
                          "randomization_fn")
-    return _StepsRestartOnDone(EpisodeWrapper(VmapWrapper(env), episode_length, action_repeat))
+    return _RestartOnDone(EpisodeWrapper(VmapWrapper(_Advancing(env)), episode_length, action_repeat), env)
