@@ -1,4 +1,4 @@
-"""Command line: python -m fdm_jax {collect,recut,train,ensemble,eval,threshold,train-policy,navigate,reproduce,view,export,bench} ... (each command's --help lists its fields).
+"""Command line: python -m fdm_jax {collect,recut,import-bag,train,ensemble,eval,threshold,train-policy,navigate,reproduce,view,export,bench} ... (each command's --help lists its fields).
 
 Each command imports only the layers it needs (`docs/architecture.md`): `navigate`, `eval` and `collect`
 run without the training package.
@@ -44,6 +44,11 @@ def _collect(args):
 def _recut(args):
     from fdm_jax.data.recut import recut_main
     return recut_main(args)
+
+
+def _import_bag(args):
+    from fdm_jax.data.bags import import_bag_main
+    return import_bag_main(args)
 
 
 def _train(args):
@@ -117,6 +122,8 @@ COMMANDS = {
     "collect": ("fdm_jax.data.collect:CollectArgs", _collect, "simulate robots on a world and store training windows"),
     "recut": ("fdm_jax.data.recut:RecutArgs", _recut,
               "new windows (another density or seed) from a collection's trajectories, without simulating"),
+    "import-bag": ("fdm_jax.data.bags:ImportBagArgs", _import_bag,
+                   "a logged robot's ROS bag (odometry, commands, joints, elevation map) as training windows"),
     "train": ("fdm_jax.train.cli:TrainArgs", _train, "train a forward dynamics model (fdm, kim, ablations)"),
     "ensemble": ("fdm_jax.models.runs:EnsembleArgs", _ensemble,
                  "combine trained runs (e.g. training seeds) into one run predicting their mean"),

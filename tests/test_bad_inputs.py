@@ -108,6 +108,8 @@ ROWS = [
     (["export", "--run", "{d}/data", "--out", "{d}/x.fdmx"], 2, "is not a training run"),
     (COLLECT + ["--out", "{d}/x", "--planner-share", "0.5", "--planner-run", "{d}/nowhere"], 2,
      "is not a training run"),
+    (["import-bag", "{d}/nowhere.bag", "--out", "{d}/x"], 2, "no bag at {d}/nowhere.bag"),
+    (["import-bag", "{d}/data", "--out", "{d}/x"], 2, "{d}/data is not a ROS bag"),
     # damaged files
     (["train", "--data", "{d}/no_chunk", "--out", "{d}/x"], 2, "lacks 1 of its"),
     (["train", "--data", "{d}/bad_meta", "--out", "{d}/x"], 2, "metadata.json is corrupt"),
@@ -119,6 +121,7 @@ ROWS = [
     (COLLECT + ["--out", "{d}/data"], 2, "pass --overwrite to replace it or --resume"),
     (COLLECT + ["--out", "{d}/run", "--overwrite"], 2, "is not a fdm_jax collection; refusing to delete it"),
     (["train", "--data", "{d}/data", "--out", "{d}/run"], 2, "already holds a run"),
+    (["import-bag", "{d}/nowhere.bag", "--out", "{d}/data"], 2, "{d}/data exists; pass --overwrite"),
     (["train", "--data", "{d}/no_chunk", "--out", "{d}/run", "--overwrite"], 2, "lacks 1 of its"),
     (COLLECT + ["--out", "{d}/x", "--resume"], 2,
      "--resume: there is no collection at {d}/x to continue; leave out --resume to start it"),

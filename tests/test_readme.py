@@ -9,6 +9,7 @@ import re
 import shlex
 import subprocess
 import sys
+import typing
 from pathlib import Path
 
 import pytest
@@ -94,12 +95,17 @@ def test_documented_command_runs_as_written(page, kind, item, tmp_path):
     assert result.stdout.strip(), f"{page}: {item} printed nothing"
 
 
-def _flags(args_class) -> set[str]:
-    """The flags tyro makes of a command's arguments dataclass: --field-name, and --no-field-name for a bool."""
+def _flags(args_class, prefix: str = "--") -> set[str]:
+    """The flags tyro makes of a command's arguments dataclass: --field-name, --no-field-name for a bool, and
+    --field-name.sub-field for a nested dataclass."""
     flags = set()
+    hints = typing.get_type_hints(args_class, include_extras=True)
     for field in dataclasses.fields(args_class):
-        name = field.name.replace("_", "-")
-        flags |= {f"--{name}", f"--no-{name}"} if field.type in (bool, "bool") else {f"--{name}"}
+        name, hint = prefix + field.name.replace("_", "-"), hints[field.name]
+        if dataclasses.is_dataclass(hint):
+            flags |= _flags(hint, name + ".")
+        else:
+            flags |= {name, prefix + "no-" + name[len(prefix):]} if hint is bool else {name}
     return flags
 
 

@@ -181,7 +181,7 @@ def resolve_args(args: CollectArgs) -> CollectArgs:
             if int(value) % args.devices:
                 raise ValueError(f"--{name.replace('_', '-')} {int(value)} does not split over --devices "
                                  f"{args.devices}: make it a multiple of {args.devices}")
-    cfg = window_config(args)
+    cfg = window_config(args.windows_per_env_s)
     if n_records(seconds, cfg) < cfg.min_records:
         raise ValueError(
             f"--seconds {seconds} is too short for one window: it needs at least "
@@ -207,10 +207,10 @@ def part_batches(envs: int, batch_envs: int, part: int = 0, parts: int = 1) -> r
     return range(part, -(-envs // batch_envs), parts)
 
 
-def window_config(args: CollectArgs) -> windows_lib.WindowConfig:
+def window_config(windows_per_env_s: float) -> windows_lib.WindowConfig:
     """Windows cut on the simulator's tick and command hold."""
     return windows_lib.WindowConfig(dt=env_lib.CONTROL_DT, future_stride=rollout.COMMAND_HOLD_TICKS,
-                                    windows_per_env_s=args.windows_per_env_s)
+                                    windows_per_env_s=windows_per_env_s)
 
 
 def n_records(seconds: float, cfg: windows_lib.WindowConfig) -> int:
@@ -321,7 +321,7 @@ def collect_main(args: CollectArgs,
     if progress is not None and (out / storage.METADATA_NAME).exists():
         print(f"{out} is already complete; nothing to resume")
         return storage.read_json(out / storage.METADATA_NAME)
-    cfg = window_config(args)
+    cfg = window_config(args.windows_per_env_s)
     sensing = windows_lib.SensingConfig()
     if progress is None:
         world = build_world(args.world, args.seed)

@@ -49,6 +49,9 @@ def _source(path: pathlib.Path) -> tuple[dict, object]:
     metadata = storage.read_json(metadata_path)
     root = storage.open_store(path)
     if "failed" not in root["trajectories"]:
+        if "bag" in metadata:
+            raise ValueError(f"{path} was imported from the bag {metadata['bag']} and holds no trajectories: "
+                             "import the bag again with another --windows-per-env-s or --seed")
         raise ValueError(f"{path} holds windows but no trajectories (it was itself recut from "
                          f"{metadata.get('recut_from', 'another collection')}): recut from the original collection")
     return metadata, root
