@@ -7,7 +7,9 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from fdm_jax.data import bags as B
 from fdm_jax.data import collect as C
@@ -61,9 +63,16 @@ def log():
             "commands": commands[:, 0], "names": B.platform_joint_names(platform)}
 
 
+def _has_field(store, msgtype: str, name: str) -> bool:
+    return name in {f.name for f in dataclasses.fields(store.types[msgtype])}
+
+
 def _header(store, stamp: int, frame: str = "odom"):
+    """A header in the store's ROS version (ROS 1's has a sequence number first)."""
     t = store.types
-    return t["std_msgs/msg/Header"](t["builtin_interfaces/msg/Time"](stamp // 10**9, stamp % 10**9), frame)
+    time = t["builtin_interfaces/msg/Time"](stamp // 10**9, stamp % 10**9)
+    seq = (0,) if _has_field(store, "std_msgs/msg/Header", "seq") else ()
+    return t["std_msgs/msg/Header"](*seq, time, frame)
 
 
 def _vector(store, v):
@@ -84,6 +93,9 @@ def grid_map_message(store, world: World, stamp: int, start=(0, 0), frame="odom"
     centre = t["geometry_msgs/msg/Point"](world.origin[0] + (nx - 1) * res / 2, world.origin[1] + (ny - 1) * res / 2,
                                           0.0)
     pose = t["geometry_msgs/msg/Pose"](centre, t["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0))
+    if _has_field(store, "grid_map_msgs/msg/GridMapInfo", "header"):  # ROS 1: the header sits in the info
+        info = t["grid_map_msgs/msg/GridMapInfo"](_header(store, stamp, frame), res, nx * res, ny * res, pose)
+        return t["grid_map_msgs/msg/GridMap"](info, ["elevation"], [], [data], *start)
     info = t["grid_map_msgs/msg/GridMapInfo"](res, nx * res, ny * res, pose)
     return t["grid_map_msgs/msg/GridMap"](_header(store, stamp, frame), info, ["elevation"], [], [data], *start)
 
@@ -123,13 +135,26 @@ def log_messages(store, log, ticks=None) -> list[tuple[str, str, int, object]]:
     return out
 
 
-def write_bag(path, messages, store) -> None:
-    with Writer(path, version=9) as writer:
+def write_bag(path, messages, store, ros1: bool = False) -> None:
+    """A ROS 2 bag directory (ROS 1: a .bag file) of (topic, type, stamp, message) with rosbags' writer."""
+    serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
+    with (Writer1(path) if ros1 else Writer(path, version=9)) as writer:
         connections = {}
         for topic, msgtype, stamp, msg in messages:
             if topic not in connections:
                 connections[topic] = writer.add_connection(topic, msgtype, typestore=store)
-            writer.write(connections[topic], stamp, store.serialize_cdr(msg, msgtype))
+            writer.write(connections[topic], stamp, serialize(msg, msgtype))
+
+
+def ros1_typestore():
+    """ROS 1 (Noetic) types plus grid_map_msgs' ROS 1 definitions (GridMapInfo holds the header)."""
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(get_types_from_msg("std_msgs/Header header\nfloat64 resolution\nfloat64 length_x\n"
+                                      "float64 length_y\ngeometry_msgs/Pose pose\n", "grid_map_msgs/msg/GridMapInfo"))
+    store.register(get_types_from_msg("grid_map_msgs/GridMapInfo info\nstring[] layers\nstring[] basic_layers\n"
+                                      "std_msgs/Float32MultiArray[] data\nuint16 outer_start_index\n"
+                                      "uint16 inner_start_index\n", "grid_map_msgs/msg/GridMap"))
+    return store
 
 
 @pytest.fixture(scope="module")
@@ -178,6 +203,20 @@ def test_imported_windows_equal_the_collected_ones(log, store, tmp_path):
     assert not list(tmp_path.glob("*.import-partial"))
     with pytest.raises(ValueError, match="was imported from the bag .* import the bag again"):
         recut_main(RecutArgs(data=out, out=tmp_path / "recut"))
+
+
+def test_a_ros1_bag_reads_as_its_ros2_twin(log, store, tmp_path):
+    ros1 = ros1_typestore()
+    write_bag(tmp_path / "walk.bag", log_messages(ros1, log, ticks=100), ros1, ros1=True)
+    write_bag(tmp_path / "walk", log_messages(store, log, ticks=100), store)
+    (streams1, maps1), (streams2, maps2) = (B.read_bag(path, B.BagSchema(), log["names"], "position")
+                                            for path in (tmp_path / "walk.bag", tmp_path / "walk"))
+    assert streams1.keys() == streams2.keys() and len(maps1) == len(maps2) == 1
+    for kind, stream in streams1.items():
+        np.testing.assert_array_equal(stream.stamps, streams2[kind].stamps)
+        for field, value in stream.fields.items():
+            np.testing.assert_array_equal(value, streams2[kind].fields[field], err_msg=f"{kind}.{field}")
+    np.testing.assert_array_equal(maps1[0].world.heights, maps2[0].world.heights)
 
 
 def _refused(tmp_path, store, messages, match):
