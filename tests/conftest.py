@@ -9,6 +9,19 @@ import fdm_jax
 # the suite fast on a second run (`fdm_jax.configure_runtime`).
 fdm_jax.configure_runtime()
 
+# Files of a minute or more (their module fixtures run a pipeline, a PPO training, a subprocess with two
+# devices), longest first. `make test` gives each file to one worker (--dist loadfile) in collection order,
+# so these start first and the short files fill in beside them, instead of one worker ending the run alone.
+LONG_FILES = ("test_pipeline.py", "test_parallel.py", "test_policy_training.py", "test_experiments.py",
+              "test_signals.py", "test_train.py")
+
+
+def pytest_collection_modifyitems(items):
+    def rank(item):
+        name = item.path.name
+        return LONG_FILES.index(name) if name in LONG_FILES else len(LONG_FILES)
+    items.sort(key=rank)  # stable: the order within a file and among the other files is kept
+
 
 @pytest.fixture(scope="session")
 def small_fdm_run(tmp_path_factory):
