@@ -55,3 +55,8 @@ def f1(world: str, method: str, table: str = "methods_env") -> str:
 def success(world: str, planner: str) -> str:
     value = SUCCESS_PERCENT.get(world, {}).get(planner)
     return "-" if value is None else f"{value:.1f}"
+
+
+# Real-world fine-tuning (paper's fine-tuning experiment): the drop of the mean position error on held-out
+# logs of each environment after mixing real data into training at a small constant learning rate.
+FINE_TUNE_ERROR_REDUCTION = {"forest": 0.3438, "snow": 0.3055, "pavement": 0.3030}

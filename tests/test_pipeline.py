@@ -17,14 +17,17 @@ from fdm_jax.pipeline import page, reproduce as R
 from fdm_jax.pipeline.stages import DirtyCheckoutError, SealedError, Stages
 
 TINY = C.ScaleConfig(
-    name="tiny", protocol=C.protocol_at(90_000, rounds=0, tuning_sets=1, reporting_sets=1),
+    name="tiny", protocol=C.protocol_at(90_000, rounds=0, tuning_sets=1, reporting_sets=1, reality_families=1),
     train_envs=8, train_seconds=9.0, val_envs=4, val_seconds=9.0, test_envs=4, test_seconds=9.0,
     kim_2d_envs=4, kim_2d_seconds=9.0, epochs=1, batch_size=16, lr_factors=(1.0, 0.3), ablations=False,
     floor_envs=2, floor_starts_s=(6.0,), floor_pushes_mps=(1e-3,),
     navigation=C.NavigationConfig(episodes=1, timeout_s=2.0, kim_2d_timeout_s=4.0),
     curve=C.CurveConfig(windows=(20,), envs=8, seconds=9.0, epochs=1, batch_size=16),
     studies=(C.Study("dropout_0", (("model_set", ("dropout=0.0",)),)),),
-    nav_planners=("fdm", "heuristic"))
+    nav_planners=("fdm", "heuristic"),
+    reality=C.RealityConfig(families=(("ice",),), envs=8, val_envs=8, test_envs=8, seconds=9.0, mix_ratio=1.0,
+                            finetune_lrs=(1e-4,), finetune_epochs=1, real_only_lr_factors=(1.0,), real_only_epochs=1,
+                            batch_size=16))
 REPORTING_STAGES = ("collect test_", "score ")
 
 
@@ -72,6 +75,11 @@ def test_every_stage_runs_and_the_page_is_its_json(tiny_run):
     assert results["seeds"]["test sets"] == list(TINY.protocol.test)
     assert "| test sets | 90200, 90201, 90202, 90203 |" in text
     assert "## Learning curve" in text and f"| {results['curve']['points']['20']['model']['train_windows']:,} |" in text
+    real = results["reality"]["ice"]
+    assert set(real["real"]["methods"]) == {"sim_only", "finetuned", "real_only", "const_vel"}
+    assert set(real["real"]["paired"]) == {"finetuned_vs_sim_only", "real_only_vs_sim_only", "finetuned_vs_real_only"}
+    assert set(real["forgetting"]) == set(C.TEST_WORLDS) and real["models"]["finetuned"]["learning_rate"] == 1e-4
+    assert results["seeds"]["reality test sets"] == [90800] and "## Reality gap" in text and "| ice | " in text
     assert results["commits"] == ["abc1234"] and not results["dirty"]
     assert not re.search(r"session|this machine", text, re.IGNORECASE)
 
@@ -138,6 +146,10 @@ def test_the_protocol_keeps_its_sets_apart():
         dataclasses.replace(TINY, rounds=2)
     with pytest.raises(ValueError, match="paper's settings"):
         C.NavigationConfig(grid=(C.PATH_TERM_2HZ,))
+    with pytest.raises(ValueError, match="reality_training holds 1 seeds for 2 reality families"):
+        dataclasses.replace(TINY, reality=dataclasses.replace(TINY.reality, families=(("ice",), ("soft",))))
+    with pytest.raises(ValueError, match="the same tuning budget"):
+        dataclasses.replace(TINY.reality, finetune_lrs=(1e-4, 3e-5))
     for scale in C.SCALES.values():
         seeds = [s for group in scale.protocol.seeds().values() for s in group]
         assert len(seeds) == len(set(seeds))

@@ -10,8 +10,10 @@ chosen on one set is reported on it:
   the 2D world alone);
 - curve: the random-command collection the learning curve's subsets are drawn from;
 - tuning tiles: navigation tile sets on which every planner's settings are chosen;
-- reporting: the test sets (one per test world), the predictability floor's worlds and the reporting tile
-  sets, each scored once per method in the final stage.
+- reality training and validation: per reality family, the small safe-only "real" collections a model is
+  fine-tuned on and its learning rate chosen on;
+- reporting: the test sets (one per test world), the predictability floor's worlds, the reporting tile
+  sets and the reality families' "real" test sets, each scored once per method in the final stage.
 
 A world, its spawns and its command schedule all derive from a collection's seed, so disjoint seeds mean
 disjoint terrain and commands. The committed pretrained model (`experiments/results/medium/model_union_lr`)
@@ -44,6 +46,9 @@ class Protocol:
     floor: tuple[int, ...]  # one per TEST_WORLDS
     tuning_tiles: tuple[int, ...]
     reporting_tiles: tuple[int, ...]
+    reality_training: tuple[int, ...] = ()  # one per reality family (`RealityConfig.families`)
+    reality_validation: tuple[int, ...] = ()
+    reality_test: tuple[int, ...] = ()
 
     def __post_init__(self):
         for name in ("test", "floor"):
@@ -67,21 +72,26 @@ class Protocol:
     def seeds(self) -> dict[str, tuple[int, ...]]:
         """role -> its seeds, training and tuning roles first, reporting ones last."""
         return {"training": self.training, "validation": (self.validation,), "kim_2d": (self.kim_2d,),
-                "curve": (self.curve,),
+                "curve": (self.curve,), "reality training": self.reality_training,
+                "reality validation": self.reality_validation,
                 "tuning tiles": self.tuning_tiles, "test sets": self.test, "floor": self.floor,
-                "reporting tiles": self.reporting_tiles}
+                "reporting tiles": self.reporting_tiles, "reality test sets": self.reality_test}
 
 
-def protocol_at(base: int, rounds: int, tuning_sets: int, reporting_sets: int) -> Protocol:
+def protocol_at(base: int, rounds: int, tuning_sets: int, reporting_sets: int, reality_families: int = 0) -> Protocol:
     """The protocol laid out from `base`: training base, base + 1, ... (one per round), the learning curve's
-    collection base + 50, validation base + 100, the 2D world base + 150, test sets base + 200 + i, floor worlds base + 300 + i, tuning tile sets base +
-    400 + k, reporting tile sets base + 500 + k."""
+    collection base + 50, validation base + 100, the 2D world base + 150, test sets base + 200 + i, floor
+    worlds base + 300 + i, tuning tile sets base + 400 + k, reporting tile sets base + 500 + k, and per
+    reality family j its training, validation and test sets base + 600 + j, base + 700 + j, base + 800 + j."""
     n = len(TEST_WORLDS)
     return Protocol(training=tuple(base + r for r in range(max(rounds, 1))), validation=base + 100, kim_2d=base + 150,
                     curve=base + 50,
                     test=tuple(base + 200 + i for i in range(n)), floor=tuple(base + 300 + i for i in range(n)),
                     tuning_tiles=tuple(base + 400 + k for k in range(tuning_sets)),
-                    reporting_tiles=tuple(base + 500 + k for k in range(reporting_sets)))
+                    reporting_tiles=tuple(base + 500 + k for k in range(reporting_sets)),
+                    reality_training=tuple(base + 600 + j for j in range(reality_families)),
+                    reality_validation=tuple(base + 700 + j for j in range(reality_families)),
+                    reality_test=tuple(base + 800 + j for j in range(reality_families)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,6 +193,57 @@ STUDIES = (
 
 
 @dataclasses.dataclass(frozen=True)
+class RealityConfig:
+    """The reality gap (the paper's real-world fine-tuning): per family (one or several composed reality
+    families, `fdm_jax.sim.reality`), safe-only "real" collections of the training world (train, validation
+    and test envs x seconds; seeds from the protocol), then
+
+    - fine-tuned: ours from its best weights (`train --init`), its real training windows mixed with
+      `mix_ratio` times as many of its own training windows (the authors mix simulated and real batches
+      about 10:1), `finetune_epochs` epochs at each of `finetune_lrs` (constant: fewer epochs than the
+      plateau schedule's patience), the rate chosen on the real validation set;
+    - real only: ours' architecture trained from scratch on the real windows alone for `real_only_epochs`,
+      at ours' default rate times each of `real_only_lr_factors` (as many candidates as the fine-tune has);
+
+    scored once on the real test set against ours trained on simulation alone, and on the simulated test sets
+    (what fine-tuning forgot). families: empty = no reality stage."""
+
+    families: tuple[tuple[str, ...], ...] = ()
+    envs: int = 512
+    val_envs: int = 128
+    test_envs: int = 256
+    seconds: float = 20.0
+    mix_ratio: float = 10.0
+    finetune_lrs: tuple[float, ...] = (1e-4, 3e-5)
+    finetune_epochs: int = 2
+    real_only_lr_factors: tuple[float, ...] = (1.0, 0.3)
+    real_only_epochs: int = 16
+    batch_size: int = 256
+
+    def __post_init__(self):
+        from fdm_jax.sim.reality import check_realities
+        from fdm_jax.train.optim import OptimConfig
+
+        for family in self.families:
+            if not family:
+                raise ValueError("RealityConfig.families holds an empty family: give at least one reality name")
+            check_realities(family)
+        if len(set(self.families)) != len(self.families):
+            raise ValueError(f"RealityConfig.families {self.families} repeat")
+        if len(self.finetune_lrs) != len(self.real_only_lr_factors):
+            raise ValueError(f"RealityConfig: {len(self.finetune_lrs)} fine-tuning rates against "
+                             f"{len(self.real_only_lr_factors)} real-only ones: give both the same tuning budget")
+        if not 1 <= self.finetune_epochs <= OptimConfig.plateau_patience:
+            raise ValueError(f"RealityConfig.finetune_epochs = {self.finetune_epochs}: give 1 to "
+                             f"{OptimConfig.plateau_patience} (the plateau schedule's patience), so the rate stays "
+                             "constant as the paper's")
+
+    @staticmethod
+    def name(family: tuple[str, ...]) -> str:
+        return "+".join(family)
+
+
+@dataclasses.dataclass(frozen=True)
 class ScaleConfig:
     """Sizes of every stage at one scale, with its protocol.
 
@@ -222,6 +283,8 @@ class ScaleConfig:
     platform: str = "quadruped"
     pretrained: bool = True
     """Score the committed pretrained model beside the ones this scale trains."""
+    reality: RealityConfig = RealityConfig()
+    """The reality-gap stage (`RealityConfig`; no families: none)."""
 
     def __post_init__(self):
         if len(self.protocol.training) != max(self.rounds, 1):
@@ -238,32 +301,46 @@ class ScaleConfig:
         names = [study.name for study in self.studies]
         if len(set(names)) != len(names):
             raise ValueError(f"ScaleConfig {self.name!r}: study names {names} repeat")
+        families = len(self.reality.families)
+        for role in ("reality_training", "reality_validation", "reality_test"):
+            if len(getattr(self.protocol, role)) != families:
+                raise ValueError(f"ScaleConfig {self.name!r}: Protocol.{role} holds {len(getattr(self.protocol, role))} "
+                                 f"seeds for {families} reality families: give one per family")
         if not self.lr_factors or min(self.lr_factors) <= 0:
             raise ValueError(f"ScaleConfig {self.name!r}: lr_factors {self.lr_factors} must be positive and non-empty")
 
+
+# Every reality family alone: physics the simulator lacks (slipping, sinking, entangling, weaker motors) and
+# sensing it lacks (noisier proprioception, a biased elevation map).
+REALITY_FAMILIES = (("ice",), ("soft",), ("grass",), ("weak_motors",), ("proprio_noise",), ("map_bias",))
 
 SCALES = {
     # Under an hour on 2 CPU cores: about 8k training windows, test sets of about 500 windows per world, no
     # ablations; ours, the pretrained model and the heuristic navigate.
     "demo": ScaleConfig(
-        name="demo", protocol=protocol_at(10_000, rounds=0, tuning_sets=1, reporting_sets=1),
+        name="demo", protocol=protocol_at(10_000, rounds=0, tuning_sets=1, reporting_sets=1, reality_families=1),
         train_envs=256, train_seconds=60.0, val_envs=64, val_seconds=20.0, test_envs=64, test_seconds=20.0,
-        kim_2d_envs=128, kim_2d_seconds=20.0, epochs=16, batch_size=128, ablations=False),
+        kim_2d_envs=128, kim_2d_seconds=20.0, epochs=16, batch_size=128, ablations=False,
+        reality=RealityConfig(families=(("ice",),), envs=128, val_envs=32, test_envs=64, mix_ratio=3.0,
+                              real_only_epochs=8, batch_size=128)),
     # About 100k training windows in 4 rounds; hours on 2 CPU cores.
     "medium": ScaleConfig(
-        name="medium", protocol=protocol_at(20_000, rounds=4, tuning_sets=1, reporting_sets=2),
+        name="medium", protocol=protocol_at(20_000, rounds=4, tuning_sets=1, reporting_sets=2,
+                                            reality_families=len(REALITY_FAMILIES)),
         train_envs=2_500, train_seconds=20.0, val_envs=256, val_seconds=20.0, test_envs=256, test_seconds=20.0,
         kim_2d_envs=1_000, kim_2d_seconds=20.0, epochs=8, batch_size=2048, rounds=4, lr_factors=(1.0, 0.3, 0.1),
         floor_envs=128, navigation=NavigationConfig(episodes=32, grid=WIDE_GRID), nav_planners=NAV_PLANNERS,
-        curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000), envs=37_500), studies=STUDIES),
+        curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000), envs=37_500), studies=STUDIES,
+        reality=RealityConfig(families=REALITY_FAMILIES)),
     # docs/reference.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; about 50k test windows per world.
     "paper": ScaleConfig(
-        name="paper", protocol=protocol_at(30_000, rounds=15, tuning_sets=2, reporting_sets=4),
+        name="paper", protocol=protocol_at(30_000, rounds=15, tuning_sets=2, reporting_sets=4,
+                                           reality_families=len(REALITY_FAMILIES)),
         train_envs=10_000, train_seconds=20.0, val_envs=1_000, val_seconds=20.0, test_envs=6_000, test_seconds=20.0,
         kim_2d_envs=10_000, kim_2d_seconds=20.0, epochs=8, batch_size=2048, rounds=15, lr_factors=(1.0, 0.3, 0.1),
         floor_envs=256, navigation=NavigationConfig(episodes=80, grid=WIDE_GRID), nav_planners=NAV_PLANNERS,
         curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000, 1_000_000, 1_200_000), envs=150_000),
-        studies=STUDIES),
+        studies=STUDIES, reality=RealityConfig(families=REALITY_FAMILIES, envs=2_000, val_envs=256, test_envs=512)),
 }
 
 

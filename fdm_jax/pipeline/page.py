@@ -16,7 +16,8 @@ from fdm_jax.eval.plots import METHOD_LABELS
 WORLDS = ("plane", "2d", "2d3d", "3d")
 NAV_WORLDS = ("nav2d", "nav3d")
 # results.json is written with sorted keys: the page lays things out in these orders instead.
-ROLES = ("training", "validation", "kim_2d", "curve", "tuning tiles", "test sets", "floor", "reporting tiles")
+ROLES = ("training", "validation", "kim_2d", "curve", "reality training", "reality validation", "tuning tiles",
+         "test sets", "floor", "reporting tiles", "reality test sets")
 PLANNER_LABELS = {"fdm": "Ours", "pretrained": "Ours (pretrained)", "kim": "Kim et al. (3D-trained)",
                   "kim_2d": "Kim et al. (2D-trained, paper)", "heuristic": "Heuristic", "oracle": "Oracle"}
 PAPER_PLANNER = {"fdm": "fdm", "kim_2d": "kim", "heuristic": "heuristic"}
@@ -110,8 +111,15 @@ def setup_section(results: dict) -> list[str]:
              "test sets": f"{s['test_envs']} envs x {s['test_seconds']:g} s per world ({', '.join(WORLDS)})",
              "floor": f"{s['floor_envs']} envs per world, windows from {', '.join(f'{t:g}' for t in s['floor_starts_s'])} s",
              "reporting tiles": f"{s['navigation']['episodes']} episodes per set"}
+    r = s["reality"]
+    families = ", ".join("+".join(f) for f in r["families"])
+    for role, envs in (("reality training", r["envs"]), ("reality validation", r["val_envs"]),
+                       ("reality test sets", r["test_envs"])):
+        sizes[role] = f"{envs} envs x {r['seconds']:g} s per family ({families}), safe windows only"
     for role in ROLES:
-        seeds = results["seeds"][role]
+        seeds = results["seeds"].get(role)
+        if not seeds:
+            continue
         lines.append(f"| {role} | {', '.join(map(str, seeds))} | {sizes.get(role, '')} |")
     nav = s["navigation"]
     lines += ["", f"Learning-rate factors (times each family's default, the same for ours and Kim et al.): "
@@ -236,6 +244,58 @@ def floor_section(results: dict) -> list[str]:
                          f"{_num(f['failure_disagreement'], 1, 100)}"
                          f"{_interval(f['failure_disagreement_ci95'], 1, 100)} | {model('fdm')} | "
                          f"{model('pretrained')} | {_num(f['models']['const_vel']['final_error_mean_m'])} |")
+    return lines
+
+
+def _epochs(n: int) -> str:
+    return f"{n} epoch{'' if n == 1 else 's'}"
+
+
+def reality_section(results: dict) -> list[str]:
+    reality = results.get("reality") or {}
+    if not reality:
+        return ["No reality families at this scale."]
+    rc = results["scale"]["reality"]
+    paper_reduction = ", ".join(f"{place} -{100 * r:.1f} %" for place, r in paper.FINE_TUNE_ERROR_REDUCTION.items())
+    lines = [f"Each family's \"real\" data: safe-only collections of the training world with physics or sensing the "
+             f"training simulator lacks. Fine-tuned: ours from its best weights, real windows mixed with "
+             f"{rc['mix_ratio']:g} times as many of its own training windows, {_epochs(rc['finetune_epochs'])} at a "
+             f"constant rate; real only: ours' architecture on the real windows alone for "
+             f"{_epochs(rc['real_only_epochs'])}; each at the rate with the lowest real validation loss. Scored once on the family's real test "
+             "set: final error (m) [95 %], and the paired differences (m, and relative). The paper's fine-tuning on "
+             f"real logs: {paper_reduction} of the mean position error.", "",
+             "| Family | Real windows (train / val / test) | Sim only | Fine-tuned | Real only | Constant velocity | "
+             "Fine-tuned - sim only | relative | Real only - sim only | Fine-tuned - real only |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in reality.items():
+        m, d = r["real"]["methods"], r["real"]["paired"]
+
+        def err(method):
+            return f"{_num(m[method]['final_error_mean'])}{_interval(m[method]['final_error_mean_ci95'])}"
+
+        ft = d["finetuned_vs_sim_only"]
+        w = r["windows"]
+        lines.append(f"| {name} | {w['train']:,} / {w['val']:,} / {w['test']:,} | {err('sim_only')} | {err('finetuned')} | "
+                     f"{err('real_only')} | {err('const_vel')} | "
+                     f"{difference(ft['error_difference_m'], ft['error_difference_ci95'])} | "
+                     f"{difference(ft['relative_difference'], ft['relative_difference_ci95'], 1, 100, ' %')} | "
+                     f"{difference(d['real_only_vs_sim_only']['error_difference_m'], d['real_only_vs_sim_only']['error_difference_ci95'])} | "
+                     f"{difference(d['finetuned_vs_real_only']['error_difference_m'], d['finetuned_vs_real_only']['error_difference_ci95'])} |")
+    lines += ["", "What fine-tuning forgot: the fine-tuned model - ours on the simulated test sets, final error (m) and "
+              "F1 (each at its threshold fitted on the simulated validation set, else 0.5), paired.", "",
+              "| Family | " + " | ".join(WORLDS) + " |", "|---|" + "---|" * len(WORLDS)]
+    for name, r in reality.items():
+        cells = []
+        for world in WORLDS:
+            d = r["forgetting"][world]["paired"]["finetuned_vs_sim_only"]
+            cells.append(f"{difference(d['error_difference_m'], d['error_difference_ci95'])}; F1 "
+                         f"{difference(d['f1_difference'], d['f1_difference_ci95'])}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "| Family | Fine-tuned: rate, windows, steps | Real only: rate, windows, steps |", "|---|---|---|"]
+    for name, r in reality.items():
+        cards = [f"{_num(r['models'][k]['learning_rate'], 5)}, {r['models'][k]['train_windows']:,}, "
+                 f"{r['models'][k]['steps']:,}" for k in ("finetuned", "real_only")]
+        lines.append(f"| {name} | " + " | ".join(cards) + " |")
     return lines
 
 
@@ -372,6 +432,10 @@ def render(results: dict) -> str:
         "## Navigation",
         "",
         *navigation_section(results),
+        "",
+        "## Reality gap",
+        "",
+        *reality_section(results),
         "",
         "## Not established here",
         "",

@@ -7,21 +7,26 @@ Stages, each skipped when its output is complete (OUT/stages.json records the co
    same data and keep each one's run with the lowest validation loss; the input ablations at ours' rate;
    Kim et al. for planning on the 2D world at Kim et al.'s rate; the learning curve's points (ours on
    growing subsets of one collection, each by the same rule); the studies (changes to ours' recipe, each
-   judged against ours on the validation set);
+   judged against ours on the validation set); per reality family, ours fine-tuned on safe-only "real"
+   collections and a model trained on them alone, each rate chosen on the real validation set
+   (`fdm_jax.pipeline.reality`);
 3. fit every run's failure threshold on the validation set;
 4. tune every planner's settings on the tuning tile sets (the same grid for each);
 5. score, once per method, on the reporting sets, which nothing before this stage opens: the test sets
    (prediction, with paired differences, and the learning curve), the predictability floor and the
    reporting tile sets
-   (navigation with the paper's settings and with the tuned ones);
+   (navigation with the paper's settings and with the tuned ones), and the reality families' real test sets
+   (with the fine-tuned models on the simulated test sets: what fine-tuning forgot);
 6. write OUT/results.json and the page OUT/README.md generated from it (`fdm_jax.pipeline.page`).
 
 OUT/
   stages.json, results.json, README.md, curve_losses.png
-  data/{train | rounds in runs/fdm_rounds, validation, kim_2d_train, curve}
-  runs/{fdm_lr*, kim_lr*, no_*, kim_2d, curve_N, study_NAME}, runs/selection.json, runs/studies.json
+  data/{train | rounds in runs/fdm_rounds, validation, kim_2d_train, curve, real_F_train, real_F_val}
+  runs/{fdm_lr*, kim_lr*, no_*, kim_2d, curve_N, study_NAME, real_F_finetune_lr*, real_F_only_lr*},
+    runs/selection.json, runs/studies.json, runs/reality_selection.json
   navigation/tuning/seed_S/, navigation/tuning/chosen.json
-  reporting/{OPENED, test_W, report/, curve/, curve.json, floor.json, navigation/seed_S/}
+  reporting/{OPENED, test_W, test_real_F, report/, curve/, curve.json, floor.json, navigation/seed_S/,
+    reality.json}
 """
 
 from __future__ import annotations
@@ -31,81 +36,30 @@ import json
 import pathlib
 from typing import Literal
 
-from fdm_jax.data.collect import CollectArgs, collect_main
 from fdm_jax.eval.floor import FloorConfig, floor_metrics, twin_windows
 from fdm_jax.data import open_dataset
 from fdm_jax.eval.report import EvalArgs, EvalConfig, eval_main, load_run, paired_metrics, predict_world
-from fdm_jax.eval.threshold import NoFailingWindowsError, ThresholdArgs, threshold_main
 from fdm_jax.eval.plots import training_curves_figure
 from fdm_jax.io import OutDir, png_bytes, write_bytes_atomic, write_json_atomic
 from fdm_jax.models.const_vel import ConstantVelocityModel
-from fdm_jax.models.runs import (THRESHOLD_FILE, checkpoint_provenance, load_model, read_failure_threshold,
+from fdm_jax.models.runs import (checkpoint_provenance, load_model, read_failure_threshold,
                                  read_history)
 from fdm_jax.pipeline import page
 from fdm_jax.pipeline.config import (ABLATIONS, NAV_WORLDS, PAPER_SETTINGS, PATH_TERM_2HZ, PRETRAINED_RUN,
                                      TEST_WORLDS, PlannerSettings, ScaleConfig, scale_config)
+from fdm_jax.pipeline.reality import score_reality, train_reality
 from fdm_jax.pipeline.stages import Stages
+from fdm_jax.pipeline.steps import (SUMMARY, Layout, collect, fit_threshold, learning_rates, preset, select_runs,
+                                    train)
 from fdm_jax.plan.episodes import BenchmarkConfig
 from fdm_jax.plan.navigate import NavigateArgs, navigate_main, read_metrics
 from fdm_jax.plan.pooled import paired_difference, pool_row, summarize, tile_set
 from fdm_jax.train.cli import TrainArgs, train_main
-from fdm_jax.train.families import get_training_family
 
-SUMMARY = "metrics.json"  # a finished run's summary (train_main)
 CURVE_FIGURE = "curve_losses.png"  # beside the page
 # Each navigation planner: the benchmark planner it runs as and whether a learned model drives it.
 PLANNER_KIND = {"fdm": "fdm", "pretrained": "fdm", "kim": "kim", "kim_2d": "kim", "heuristic": "heuristic",
                 "oracle": "oracle"}
-
-
-@dataclasses.dataclass(frozen=True)
-class Layout:
-    """Where a scale's outputs go under OUT (module docstring)."""
-
-    out: pathlib.Path
-
-    @property
-    def data(self) -> pathlib.Path:
-        return self.out / "data"
-
-    @property
-    def runs(self) -> pathlib.Path:
-        return self.out / "runs"
-
-    @property
-    def tuning(self) -> pathlib.Path:
-        return self.out / "navigation" / "tuning"
-
-    @property
-    def reporting(self) -> pathlib.Path:
-        return self.out / "reporting"
-
-    @property
-    def opened(self) -> pathlib.Path:
-        """Written when the scoring stage first opens the reporting sets."""
-        return self.reporting / "OPENED"
-
-
-def _preset(cfg: ScaleConfig) -> str:
-    return "paper" if cfg.name == "paper" else "demo"
-
-
-def _collect(cfg: ScaleConfig, stages: Stages, world: str, out: pathlib.Path, envs: int, seconds: float, seed: int,
-             backend: str, progress: bool) -> pathlib.Path:
-    stages.run(f"collect {out.name}", (out / "metadata.json").exists(), lambda: collect_main(CollectArgs(
-        platform=cfg.platform, world=world, out=out, envs=envs, seconds=seconds, backend=backend, seed=seed,
-        preset=_preset(cfg), resume=out.exists(), progress=progress)))
-    return out
-
-
-def _train(cfg: ScaleConfig, stages: Stages, out: pathlib.Path, data: tuple[pathlib.Path, ...],
-           val: tuple[pathlib.Path, ...], family: str, lr: float, ablation: str = "none",
-           progress: bool = True) -> pathlib.Path:
-    stages.run(f"train {out.name}", (out / SUMMARY).exists(), lambda: train_main(TrainArgs(
-        out=out, data=data, val=val, model=family, ablation=ablation, preset=_preset(cfg), epochs=cfg.epochs,
-        batch_size=cfg.batch_size if family == "fdm" else None, lr=lr, seed=0, resume=out.exists(),
-        progress=progress)))
-    return out
 
 
 def training_data(cfg: ScaleConfig, layout: Layout, stages: Stages, validation: pathlib.Path, backend: str,
@@ -114,49 +68,22 @@ def training_data(cfg: ScaleConfig, layout: Layout, stages: Stages, validation: 
     (its planner drives a rising share of the envs), seeds protocol.training."""
     seeds = cfg.protocol.training
     if not cfg.rounds:
-        return (_collect(cfg, stages, "train", layout.data / "train", cfg.train_envs, cfg.train_seconds, seeds[0],
+        return (collect(cfg, stages, "train", layout.data / "train", cfg.train_envs, cfg.train_seconds, seeds[0],
                          backend, progress),)
     run = layout.runs / "fdm_rounds"
     stages.run("train fdm_rounds (with their collections)", (run / SUMMARY).exists(), lambda: train_main(TrainArgs(
         out=run, rounds=cfg.rounds, val=(validation,), platform=cfg.platform, envs=cfg.train_envs,
-        seconds=cfg.train_seconds, backend=backend, preset=_preset(cfg), epochs=cfg.epochs,
+        seconds=cfg.train_seconds, backend=backend, preset=preset(cfg), epochs=cfg.epochs,
         batch_size=cfg.batch_size, planner_share=cfg.planner_share, seed=seeds[0], resume=run.exists(),
         progress=progress)))
     return tuple(run / "rounds" / f"round_{k}" for k in range(cfg.rounds))
 
 
-def learning_rates(cfg: ScaleConfig, family: str) -> tuple[float, ...]:
-    """The sweep of one family: the scale's factors times the family's default rate."""
-    default = get_training_family(family).default_learning_rate
-    return tuple(float(f"{default * factor:.3g}") for factor in cfg.lr_factors)
-
-
-def select_runs(candidates: dict[str, list[pathlib.Path]]) -> dict:
-    """family -> {"chosen": run, "val_loss": {run: best validation loss}}: the lowest validation loss wins."""
-    selection = {}
-    for family, runs in candidates.items():
-        losses = {str(run): json.loads((run / SUMMARY).read_text())["best_val_loss"] for run in runs}
-        selection[family] = {"chosen": min(losses, key=losses.get), "val_loss": losses}
-    return selection
-
-
-def fit_threshold(stages: Stages, run: pathlib.Path, validation: pathlib.Path) -> None:
-    """The run's failure threshold with the best F1 on the validation set; one without failing windows (tiny
-    scales) leaves the run at the paper's 0.5."""
-    def fit():
-        try:
-            threshold_main(ThresholdArgs(run=run, val=validation))
-        except NoFailingWindowsError as err:
-            print(f"threshold {run.name}: not fitted, {err}")
-
-    stages.run(f"threshold {run.name}", (run / THRESHOLD_FILE).exists(), fit)
-
-
 def train_models(cfg: ScaleConfig, layout: Layout, stages: Stages, training: tuple[pathlib.Path, ...],
                  validation: pathlib.Path, backend: str, progress: bool) -> dict[str, pathlib.Path]:
     """Stages 2-3: method -> its selected run (fdm, kim, the ablations, kim_2d where it plans)."""
-    candidates = {family: [_train(cfg, stages, layout.runs / f"{family}_lr{lr:g}", training, (validation,), family,
-                                  lr, progress=progress) for lr in learning_rates(cfg, family)]
+    candidates = {family: [train(cfg, stages, layout.runs / f"{family}_lr{lr:g}", training, (validation,), family,
+                                  lr, progress=progress) for lr in learning_rates(family, cfg.lr_factors)]
                   for family in ("fdm", "kim")}
     selection = select_runs(candidates)
     write_json_atomic(layout.runs / "selection.json", selection)
@@ -165,13 +92,13 @@ def train_models(cfg: ScaleConfig, layout: Layout, stages: Stages, training: tup
           for family in runs}
     if cfg.ablations:
         for ablation in ABLATIONS:
-            runs[ablation] = _train(cfg, stages, layout.runs / ablation, training, (validation,), "fdm", lr["fdm"],
+            runs[ablation] = train(cfg, stages, layout.runs / ablation, training, (validation,), "fdm", lr["fdm"],
                                     ablation, progress)
     if "kim_2d" in cfg.nav_planners:
-        data_2d = _collect(cfg, stages, "2d", layout.data / "kim_2d_train", cfg.kim_2d_envs, cfg.kim_2d_seconds,
+        data_2d = collect(cfg, stages, "2d", layout.data / "kim_2d_train", cfg.kim_2d_envs, cfg.kim_2d_seconds,
                            cfg.protocol.kim_2d, backend, progress)
         # Validated on a share of its own envs: the paper trains and selects it on the 2D world alone.
-        runs["kim_2d"] = _train(cfg, stages, layout.runs / "kim_2d", (data_2d,), (), "kim", lr["kim"],
+        runs["kim_2d"] = train(cfg, stages, layout.runs / "kim_2d", (data_2d,), (), "kim", lr["kim"],
                                 progress=progress)
     for method, run in runs.items():
         if method != "kim_2d":
@@ -185,13 +112,13 @@ def train_curve(cfg: ScaleConfig, layout: Layout, stages: Stages, validation: pa
     random-command collection, every point for `cfg.curve.epochs` at `cfg.curve.batch_size` and rate `lr`."""
     if not cfg.curve.windows:
         return {}
-    data = _collect(cfg, stages, "train", layout.data / "curve", cfg.curve.envs, cfg.curve.seconds,
+    data = collect(cfg, stages, "train", layout.data / "curve", cfg.curve.envs, cfg.curve.seconds,
                     cfg.protocol.curve, backend, progress)
     runs = {}
     for windows in cfg.curve.windows:
         out = layout.runs / f"curve_{windows}"
         stages.run(f"train {out.name}", (out / SUMMARY).exists(), lambda out=out, windows=windows: train_main(
-            TrainArgs(out=out, data=(data,), val=(validation,), model="fdm", preset=_preset(cfg),
+            TrainArgs(out=out, data=(data,), val=(validation,), model="fdm", preset=preset(cfg),
                       epochs=cfg.curve.epochs, batch_size=cfg.curve.batch_size, lr=lr, max_windows=windows, seed=0,
                       resume=out.exists(), progress=progress)))
         runs[windows] = out
@@ -212,7 +139,7 @@ def run_studies(cfg: ScaleConfig, layout: Layout, stages: Stages, training: tupl
     for study in cfg.studies:
         out = layout.runs / f"study_{study.name}"
         stages.run(f"train {out.name}", (out / SUMMARY).exists(), lambda out=out, study=study: train_main(
-            dataclasses.replace(TrainArgs(out=out, data=training, val=(validation,), model="fdm", preset=_preset(cfg),
+            dataclasses.replace(TrainArgs(out=out, data=training, val=(validation,), model="fdm", preset=preset(cfg),
                                           epochs=cfg.epochs, batch_size=cfg.batch_size, lr=lr, seed=0,
                                           resume=out.exists(), progress=progress), **dict(study.changes))))
         runs[study.name] = out
@@ -306,7 +233,7 @@ def _settings(name: str) -> PlannerSettings:
 def collect_test_sets(cfg: ScaleConfig, layout: Layout, stages: Stages, backend: str,
                       progress: bool) -> tuple[pathlib.Path, ...]:
     """The reporting test sets, one per test world (REPORTING/test_W)."""
-    return tuple(_collect(cfg, stages, world, layout.reporting / f"test_{world}", cfg.test_envs, cfg.test_seconds,
+    return tuple(collect(cfg, stages, world, layout.reporting / f"test_{world}", cfg.test_envs, cfg.test_seconds,
                           seed, backend, progress) for world, seed in zip(TEST_WORLDS, cfg.protocol.test))
 
 
@@ -447,13 +374,14 @@ def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_
         # Every stage before scoring chooses something; run now, it would choose with the reporting sets seen.
         stages.sealed = (f"{layout.reporting} was already scored (a changed config or a deleted output): a choice "
                          "made now would be made after the reporting sets were seen; reproduce into a fresh --out")
-    validation = _collect(cfg, stages, "train", layout.data / "validation", cfg.val_envs, cfg.val_seconds,
+    validation = collect(cfg, stages, "train", layout.data / "validation", cfg.val_envs, cfg.val_seconds,
                           cfg.protocol.validation, backend, progress)
     training = training_data(cfg, layout, stages, validation, backend, progress)
     runs = train_models(cfg, layout, stages, training, validation, backend, progress)
     fdm_lr = json.loads((runs["fdm"] / "run.json").read_text())["train_config"]["optim"]["learning_rate"]
     curve_runs = train_curve(cfg, layout, stages, validation, fdm_lr, backend, progress)
     studies = run_studies(cfg, layout, stages, training, validation, runs["fdm"], progress)
+    reality_runs = train_reality(cfg, layout, stages, training, validation, runs["fdm"], backend, progress)
     models = planner_runs(cfg, runs)
     tuned = tune_planners(cfg, layout, stages, models, backend)
     stages.sealed = None
@@ -464,11 +392,13 @@ def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_
     curve = score_curve(cfg, layout, stages, curve_runs, tests)
     floor = score_floor(cfg, layout, stages, runs)
     navigation = score_navigation(cfg, layout, stages, models, tuned, backend)
+    reality = score_reality(cfg, layout, stages, runs["fdm"], reality_runs, tests, backend, progress)
     results = {
         "scale": dataclasses.asdict(cfg), "seeds": {k: list(v) for k, v in cfg.protocol.seeds().items()},
         "commits": stages.commits(), "dirty": stages.dirty(), "stages": stages.log,
         "models": model_cards(cfg, runs, json.loads((layout.runs / "selection.json").read_text())),
         "studies": studies, "prediction": prediction, "curve": curve, "floor": floor, "tuning": tuned, "navigation": navigation,
+        "reality": reality,
     }
     write_json_atomic(layout.out / "results.json", results)
     results = json.loads((layout.out / "results.json").read_text())  # the page is rendered from the file as read

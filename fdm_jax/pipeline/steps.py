@@ -1,0 +1,96 @@
+"""The steps every pipeline stage is made of: where a scale's outputs go (`Layout`), one collection, one
+training run, the learning-rate sweep and its selection on validation loss, a run's failure threshold."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+
+from fdm_jax.data.collect import CollectArgs, collect_main
+from fdm_jax.eval.threshold import NoFailingWindowsError, ThresholdArgs, threshold_main
+from fdm_jax.models.runs import THRESHOLD_FILE
+from fdm_jax.pipeline.config import ScaleConfig
+from fdm_jax.pipeline.stages import Stages
+from fdm_jax.train.cli import TrainArgs, train_main
+from fdm_jax.train.families import get_training_family
+
+SUMMARY = "metrics.json"  # a finished run's summary (train_main)
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """Where a scale's outputs go under OUT (module docstring)."""
+
+    out: pathlib.Path
+
+    @property
+    def data(self) -> pathlib.Path:
+        return self.out / "data"
+
+    @property
+    def runs(self) -> pathlib.Path:
+        return self.out / "runs"
+
+    @property
+    def tuning(self) -> pathlib.Path:
+        return self.out / "navigation" / "tuning"
+
+    @property
+    def reporting(self) -> pathlib.Path:
+        return self.out / "reporting"
+
+    @property
+    def opened(self) -> pathlib.Path:
+        """Written when the scoring stage first opens the reporting sets."""
+        return self.reporting / "OPENED"
+
+
+def preset(cfg: ScaleConfig) -> str:
+    return "paper" if cfg.name == "paper" else "demo"
+
+
+def collect(cfg: ScaleConfig, stages: Stages, world: str, out: pathlib.Path, envs: int, seconds: float, seed: int,
+            backend: str, progress: bool, **fields) -> pathlib.Path:
+    """One collection of the scale's platform into `out` (fields: more `CollectArgs`, e.g. reality)."""
+    stages.run(f"collect {out.name}", (out / "metadata.json").exists(), lambda: collect_main(CollectArgs(
+        platform=cfg.platform, world=world, out=out, envs=envs, seconds=seconds, backend=backend, seed=seed,
+        preset=preset(cfg), resume=out.exists(), progress=progress, **fields)))
+    return out
+
+
+def train(cfg: ScaleConfig, stages: Stages, out: pathlib.Path, data: tuple[pathlib.Path, ...],
+          val: tuple[pathlib.Path, ...], family: str, lr: float, ablation: str = "none",
+          progress: bool = True) -> pathlib.Path:
+    stages.run(f"train {out.name}", (out / SUMMARY).exists(), lambda: train_main(TrainArgs(
+        out=out, data=data, val=val, model=family, ablation=ablation, preset=preset(cfg), epochs=cfg.epochs,
+        batch_size=cfg.batch_size if family == "fdm" else None, lr=lr, seed=0, resume=out.exists(),
+        progress=progress)))
+    return out
+
+
+def learning_rates(family: str, factors: tuple[float, ...]) -> tuple[float, ...]:
+    """A sweep of one family: factors (e.g. the scale's `lr_factors`) times the family's default rate."""
+    default = get_training_family(family).default_learning_rate
+    return tuple(float(f"{default * factor:.3g}") for factor in factors)
+
+
+def select_runs(candidates: dict[str, list[pathlib.Path]]) -> dict:
+    """family -> {"chosen": run, "val_loss": {run: best validation loss}}: the lowest validation loss wins."""
+    selection = {}
+    for family, runs in candidates.items():
+        losses = {str(run): json.loads((run / SUMMARY).read_text())["best_val_loss"] for run in runs}
+        selection[family] = {"chosen": min(losses, key=losses.get), "val_loss": losses}
+    return selection
+
+
+def fit_threshold(stages: Stages, run: pathlib.Path, validation: pathlib.Path) -> None:
+    """The run's failure threshold with the best F1 on the validation set; one without failing windows (tiny
+    scales) leaves the run at the paper's 0.5."""
+    def fit():
+        try:
+            threshold_main(ThresholdArgs(run=run, val=validation))
+        except NoFailingWindowsError as err:
+            print(f"threshold {run.name}: not fitted, {err}")
+
+    stages.run(f"threshold {run.name}", (run / THRESHOLD_FILE).exists(), fit)
