@@ -14,10 +14,12 @@ import fdm_jax.data.dataset
 from fdm_jax.models.runs import checkpoint_provenance
 from fdm_jax.pipeline import config as C
 from fdm_jax.pipeline import page, reproduce as R
+from fdm_jax.pipeline.platforms import readable_by
 from fdm_jax.pipeline.stages import DirtyCheckoutError, SealedError, Stages
 
 TINY = C.ScaleConfig(
-    name="tiny", protocol=C.protocol_at(90_000, rounds=0, tuning_sets=1, reporting_sets=1, reality_families=1),
+    name="tiny", protocol=C.protocol_at(90_000, rounds=0, tuning_sets=1, reporting_sets=1, reality_families=1,
+                                        platforms=True),
     train_envs=8, train_seconds=9.0, val_envs=4, val_seconds=9.0, test_envs=4, test_seconds=9.0,
     kim_2d_envs=4, kim_2d_seconds=9.0, epochs=1, batch_size=16, lr_factors=(1.0, 0.3), ablations=False,
     floor_envs=2, floor_starts_s=(6.0,), floor_pushes_mps=(1e-3,),
@@ -27,7 +29,9 @@ TINY = C.ScaleConfig(
     nav_planners=("fdm", "heuristic"),
     reality=C.RealityConfig(families=(("ice",),), envs=8, val_envs=8, test_envs=8, seconds=9.0, mix_ratio=1.0,
                             finetune_lrs=(1e-4,), finetune_epochs=1, real_only_lr_factors=(1.0,), real_only_epochs=1,
-                            batch_size=16))
+                            batch_size=16),
+    platform_awareness=C.PlatformsConfig(platforms=("quadruped", "quadruped_quiet"), envs=8, seconds=9.0, val_envs=4,
+                                         test_envs=4, epochs=1, batch_size=16, probe_envs=2))
 REPORTING_STAGES = ("collect test_", "score ")
 
 
@@ -80,6 +84,14 @@ def test_every_stage_runs_and_the_page_is_its_json(tiny_run):
     assert set(real["real"]["paired"]) == {"finetuned_vs_sim_only", "real_only_vs_sim_only", "finetuned_vs_real_only"}
     assert set(real["forgetting"]) == set(C.TEST_WORLDS) and real["models"]["finetuned"]["learning_rate"] == 1e-4
     assert results["seeds"]["reality test sets"] == [90800] and "## Reality gap" in text and "| ice | " in text
+    plat = results["platforms"]
+    for world in C.TEST_WORLDS:
+        assert set(plat["worlds"][world]["quadruped_quiet"]["methods"]) == {"quadruped", "quadruped_quiet", "const_vel"}
+        assert set(plat["worlds"][world]["quadruped_quiet"]["paired"]) == {"quadruped_quiet_vs_quadruped",
+                                                                             "quadruped_quiet_vs_const_vel"}
+    assert set(plat["probes"]["stairs"]["quadruped"]["models"]) == {"quadruped", "quadruped_quiet"}
+    assert "## Platform awareness" in text and (out / "platform_probes.png").stat().st_size > 0
+    assert results["seeds"]["platform test sets"] == [90920, 90921, 90922, 90923]
     assert results["commits"] == ["abc1234"] and not results["dirty"]
     assert not re.search(r"session|this machine", text, re.IGNORECASE)
 
@@ -153,6 +165,11 @@ def test_the_protocol_keeps_its_sets_apart():
     for scale in C.SCALES.values():
         seeds = [s for group in scale.protocol.seeds().values() for s in group]
         assert len(seeds) == len(set(seeds))
+
+
+def test_a_model_reads_only_the_windows_of_robots_with_its_joints():
+    assert readable_by(C.PLATFORMS, "quadruped_quiet") == ("quadruped", "quadruped_quiet")
+    assert readable_by(C.PLATFORMS, "wheeled") == ("wheeled",)
 
 
 def test_choose_settings_prefers_success_then_fewer_failures_then_the_grid_order():

@@ -12,8 +12,11 @@ chosen on one set is reported on it:
 - tuning tiles: navigation tile sets on which every planner's settings are chosen;
 - reality training and validation: per reality family, the small safe-only "real" collections a model is
   fine-tuned on and its learning rate chosen on;
+- platform training and validation: the collections every platform's own model trains and is selected on
+  (one seed each, shared by the platforms: the same worlds, spawns and commands for every robot);
 - reporting: the test sets (one per test world), the predictability floor's worlds, the reporting tile
-  sets and the reality families' "real" test sets, each scored once per method in the final stage.
+  sets, the reality families' "real" test sets and the platforms' test sets (one per test world, shared by
+  the platforms), each scored once per method in the final stage.
 
 A world, its spawns and its command schedule all derive from a collection's seed, so disjoint seeds mean
 disjoint terrain and commands. The committed pretrained model (`experiments/results/medium/model_union_lr`)
@@ -49,9 +52,12 @@ class Protocol:
     reality_training: tuple[int, ...] = ()  # one per reality family (`RealityConfig.families`)
     reality_validation: tuple[int, ...] = ()
     reality_test: tuple[int, ...] = ()
+    platform_training: tuple[int, ...] = ()  # one seed, or none without the platforms stage
+    platform_validation: tuple[int, ...] = ()
+    platform_test: tuple[int, ...] = ()  # one per TEST_WORLDS, or none
 
     def __post_init__(self):
-        for name in ("test", "floor"):
+        for name in ("test", "floor") + (("platform_test",) if self.platform_test else ()):
             if len(getattr(self, name)) != len(TEST_WORLDS):
                 raise ValueError(f"Protocol.{name} holds {len(getattr(self, name))} seeds: give one per test world "
                                  f"{TEST_WORLDS}")
@@ -73,16 +79,20 @@ class Protocol:
         """role -> its seeds, training and tuning roles first, reporting ones last."""
         return {"training": self.training, "validation": (self.validation,), "kim_2d": (self.kim_2d,),
                 "curve": (self.curve,), "reality training": self.reality_training,
-                "reality validation": self.reality_validation,
+                "reality validation": self.reality_validation, "platform training": self.platform_training,
+                "platform validation": self.platform_validation,
                 "tuning tiles": self.tuning_tiles, "test sets": self.test, "floor": self.floor,
-                "reporting tiles": self.reporting_tiles, "reality test sets": self.reality_test}
+                "reporting tiles": self.reporting_tiles, "reality test sets": self.reality_test,
+                "platform test sets": self.platform_test}
 
 
-def protocol_at(base: int, rounds: int, tuning_sets: int, reporting_sets: int, reality_families: int = 0) -> Protocol:
+def protocol_at(base: int, rounds: int, tuning_sets: int, reporting_sets: int, reality_families: int = 0,
+                platforms: bool = False) -> Protocol:
     """The protocol laid out from `base`: training base, base + 1, ... (one per round), the learning curve's
     collection base + 50, validation base + 100, the 2D world base + 150, test sets base + 200 + i, floor
-    worlds base + 300 + i, tuning tile sets base + 400 + k, reporting tile sets base + 500 + k, and per
-    reality family j its training, validation and test sets base + 600 + j, base + 700 + j, base + 800 + j."""
+    worlds base + 300 + i, tuning tile sets base + 400 + k, reporting tile sets base + 500 + k, per reality
+    family j its training, validation and test sets base + 600 + j, base + 700 + j, base + 800 + j, and with
+    platforms their training, validation and test sets base + 900, base + 910, base + 920 + i."""
     n = len(TEST_WORLDS)
     return Protocol(training=tuple(base + r for r in range(max(rounds, 1))), validation=base + 100, kim_2d=base + 150,
                     curve=base + 50,
@@ -91,7 +101,10 @@ def protocol_at(base: int, rounds: int, tuning_sets: int, reporting_sets: int, r
                     reporting_tiles=tuple(base + 500 + k for k in range(reporting_sets)),
                     reality_training=tuple(base + 600 + j for j in range(reality_families)),
                     reality_validation=tuple(base + 700 + j for j in range(reality_families)),
-                    reality_test=tuple(base + 800 + j for j in range(reality_families)))
+                    reality_test=tuple(base + 800 + j for j in range(reality_families)),
+                    platform_training=(base + 900,) if platforms else (),
+                    platform_validation=(base + 910,) if platforms else (),
+                    platform_test=tuple(base + 920 + i for i in range(n)) if platforms else ())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -244,6 +257,35 @@ class RealityConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class PlatformsConfig:
+    """Platform awareness (the paper's platform-aware predictions): one FDM per platform, each trained on the
+    same collections (the protocol's platform seeds: the same worlds, spawns and command schedules for every
+    robot) by the same rule (envs x seconds of the training world, `epochs` at `batch_size` and ours'
+    selected learning rate, the best checkpoint on the platform's own validation set, the failure threshold
+    fitted there); every model scored on every platform's test sets, and probed with the same commands on
+    the same terrain (`probe_envs` robots each: a pure sideways command on flat ground, a walk at a
+    `stair_rise` m stair flight). platforms: empty = no platforms stage."""
+
+    platforms: tuple[str, ...] = ()
+    envs: int = 1_000
+    seconds: float = 20.0
+    val_envs: int = 128
+    test_envs: int = 128
+    epochs: int = 16
+    batch_size: int = 512
+    probe_envs: int = 8
+    stair_rise: float = 0.15
+
+    def __post_init__(self):
+        from fdm_jax.robots.platforms import PLATFORM_NAMES
+
+        unknown = set(self.platforms) - set(PLATFORM_NAMES)
+        if unknown or len(set(self.platforms)) != len(self.platforms) or len(self.platforms) == 1:
+            raise ValueError(f"PlatformsConfig.platforms {self.platforms}: give two or more distinct platforms of "
+                             f"{PLATFORM_NAMES} (or none)")
+
+
+@dataclasses.dataclass(frozen=True)
 class ScaleConfig:
     """Sizes of every stage at one scale, with its protocol.
 
@@ -285,6 +327,8 @@ class ScaleConfig:
     """Score the committed pretrained model beside the ones this scale trains."""
     reality: RealityConfig = RealityConfig()
     """The reality-gap stage (`RealityConfig`; no families: none)."""
+    platform_awareness: PlatformsConfig = PlatformsConfig()
+    """The platforms stage (`PlatformsConfig`; no platforms: none)."""
 
     def __post_init__(self):
         if len(self.protocol.training) != max(self.rounds, 1):
@@ -306,6 +350,9 @@ class ScaleConfig:
             if len(getattr(self.protocol, role)) != families:
                 raise ValueError(f"ScaleConfig {self.name!r}: Protocol.{role} holds {len(getattr(self.protocol, role))} "
                                  f"seeds for {families} reality families: give one per family")
+        if bool(self.platform_awareness.platforms) != bool(self.protocol.platform_training):
+            raise ValueError(f"ScaleConfig {self.name!r}: the platforms stage and Protocol.platform_* seeds go "
+                             "together: lay the protocol out with protocol_at(..., platforms=True)")
         if not self.lr_factors or min(self.lr_factors) <= 0:
             raise ValueError(f"ScaleConfig {self.name!r}: lr_factors {self.lr_factors} must be positive and non-empty")
 
@@ -313,34 +360,41 @@ class ScaleConfig:
 # Every reality family alone: physics the simulator lacks (slipping, sinking, entangling, weaker motors) and
 # sensing it lacks (noisier proprioception, a biased elevation map).
 REALITY_FAMILIES = (("ice",), ("soft",), ("grass",), ("weak_motors",), ("proprio_noise",), ("map_bias",))
+# The perceptive quadruped, the blind one with low foot clearance (Barry's "quiet" policy) and the skid-steer.
+PLATFORMS = ("quadruped", "quadruped_quiet", "wheeled")
 
 SCALES = {
     # Under an hour on 2 CPU cores: about 8k training windows, test sets of about 500 windows per world, no
     # ablations; ours, the pretrained model and the heuristic navigate.
     "demo": ScaleConfig(
-        name="demo", protocol=protocol_at(10_000, rounds=0, tuning_sets=1, reporting_sets=1, reality_families=1),
+        name="demo", protocol=protocol_at(10_000, rounds=0, tuning_sets=1, reporting_sets=1, reality_families=1,
+                                          platforms=True),
         train_envs=256, train_seconds=60.0, val_envs=64, val_seconds=20.0, test_envs=64, test_seconds=20.0,
         kim_2d_envs=128, kim_2d_seconds=20.0, epochs=16, batch_size=128, ablations=False,
         reality=RealityConfig(families=(("ice",),), envs=128, val_envs=32, test_envs=64, mix_ratio=3.0,
-                              real_only_epochs=8, batch_size=128)),
+                              real_only_epochs=8, batch_size=128),
+        platform_awareness=PlatformsConfig(platforms=PLATFORMS, envs=128, val_envs=32, test_envs=32, epochs=8,
+                                           batch_size=128)),
     # About 100k training windows in 4 rounds; hours on 2 CPU cores.
     "medium": ScaleConfig(
         name="medium", protocol=protocol_at(20_000, rounds=4, tuning_sets=1, reporting_sets=2,
-                                            reality_families=len(REALITY_FAMILIES)),
+                                            reality_families=len(REALITY_FAMILIES), platforms=True),
         train_envs=2_500, train_seconds=20.0, val_envs=256, val_seconds=20.0, test_envs=256, test_seconds=20.0,
         kim_2d_envs=1_000, kim_2d_seconds=20.0, epochs=8, batch_size=2048, rounds=4, lr_factors=(1.0, 0.3, 0.1),
         floor_envs=128, navigation=NavigationConfig(episodes=32, grid=WIDE_GRID), nav_planners=NAV_PLANNERS,
         curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000), envs=37_500), studies=STUDIES,
-        reality=RealityConfig(families=REALITY_FAMILIES)),
+        reality=RealityConfig(families=REALITY_FAMILIES), platform_awareness=PlatformsConfig(platforms=PLATFORMS)),
     # docs/reference.md: 15 rounds of 80k windows (10k envs), 8 epochs per round; about 50k test windows per world.
     "paper": ScaleConfig(
         name="paper", protocol=protocol_at(30_000, rounds=15, tuning_sets=2, reporting_sets=4,
-                                           reality_families=len(REALITY_FAMILIES)),
+                                           reality_families=len(REALITY_FAMILIES), platforms=True),
         train_envs=10_000, train_seconds=20.0, val_envs=1_000, val_seconds=20.0, test_envs=6_000, test_seconds=20.0,
         kim_2d_envs=10_000, kim_2d_seconds=20.0, epochs=8, batch_size=2048, rounds=15, lr_factors=(1.0, 0.3, 0.1),
         floor_envs=256, navigation=NavigationConfig(episodes=80, grid=WIDE_GRID), nav_planners=NAV_PLANNERS,
         curve=CurveConfig(windows=(10_000, 30_000, 100_000, 300_000, 1_000_000, 1_200_000), envs=150_000),
-        studies=STUDIES, reality=RealityConfig(families=REALITY_FAMILIES, envs=2_000, val_envs=256, test_envs=512)),
+        studies=STUDIES, reality=RealityConfig(families=REALITY_FAMILIES, envs=2_000, val_envs=256, test_envs=512),
+        platform_awareness=PlatformsConfig(platforms=PLATFORMS, envs=10_000, val_envs=1_000, test_envs=1_000,
+                                           epochs=8, batch_size=2048)),
 }
 
 

@@ -16,8 +16,9 @@ from fdm_jax.eval.plots import METHOD_LABELS
 WORLDS = ("plane", "2d", "2d3d", "3d")
 NAV_WORLDS = ("nav2d", "nav3d")
 # results.json is written with sorted keys: the page lays things out in these orders instead.
-ROLES = ("training", "validation", "kim_2d", "curve", "reality training", "reality validation", "tuning tiles",
-         "test sets", "floor", "reporting tiles", "reality test sets")
+ROLES = ("training", "validation", "kim_2d", "curve", "reality training", "reality validation", "platform training",
+         "platform validation", "tuning tiles", "test sets", "floor", "reporting tiles", "reality test sets",
+         "platform test sets")
 PLANNER_LABELS = {"fdm": "Ours", "pretrained": "Ours (pretrained)", "kim": "Kim et al. (3D-trained)",
                   "kim_2d": "Kim et al. (2D-trained, paper)", "heuristic": "Heuristic", "oracle": "Oracle"}
 PAPER_PLANNER = {"fdm": "fdm", "kim_2d": "kim", "heuristic": "heuristic"}
@@ -116,6 +117,11 @@ def setup_section(results: dict) -> list[str]:
     for role, envs in (("reality training", r["envs"]), ("reality validation", r["val_envs"]),
                        ("reality test sets", r["test_envs"])):
         sizes[role] = f"{envs} envs x {r['seconds']:g} s per family ({families}), safe windows only"
+    pa = s["platform_awareness"]
+    for role, envs in (("platform training", pa["envs"]), ("platform validation", pa["val_envs"]),
+                       ("platform test sets", pa["test_envs"])):
+        sizes[role] = (f"{envs} envs x {pa['seconds']:g} s per platform ({', '.join(pa['platforms'])})"
+                       + (" and test world" if role == "platform test sets" else ", training world"))
     for role in ROLES:
         seeds = results["seeds"].get(role)
         if not seeds:
@@ -299,6 +305,71 @@ def reality_section(results: dict) -> list[str]:
     return lines
 
 
+def _probe(entry: dict, model: str, key: str) -> str:
+    return _num(entry["models"][model][key]) if model in entry["models"] else "-"
+
+
+def platforms_section(results: dict) -> list[str]:
+    plat = results.get("platforms") or {}
+    if not plat:
+        return ["No platforms stage at this scale."]
+    pc = results["scale"]["platform_awareness"]
+    names = list(pc["platforms"])
+    lines = [f"One model per platform, each trained on the same collections (the same worlds, spawns and commands; "
+             f"{pc['envs']} envs x {pc['seconds']:g} s of the training world) for {_epochs(pc['epochs'])} at batch "
+             f"{pc['batch_size']} and ours' selected rate. Every model on every platform's test windows: final "
+             "error (m) [95 %] and F1 (at each model's threshold fitted on its own platform's validation set); "
+             "the platform's own model is in bold, and the last column pairs it against each other model on the "
+             "same windows. A model reads only the windows of robots with its joints ('-': a quadruped's model "
+             "cannot read the wheeled robot's proprioception).", "",
+             "| World | Windows of | Windows | " + " | ".join(f"{n}'s model" for n in names)
+             + " | Constant velocity | Own model - other (m) |", "|---|---|---|" + "---|" * (len(names) + 2)]
+    for world in WORLDS:
+        for platform in names:
+            r = plat["worlds"][world][platform]
+
+            def cell(method):
+                m = r["methods"].get(method)
+                if m is None:
+                    return "-"
+                f1 = m.get("fitted", m)["f1"] if method != "const_vel" else None
+                text = (f"{_num(m['final_error_mean'])}{_interval(m['final_error_mean_ci95'])}"
+                        + (f"; F1 {_num(f1)}" if f1 is not None else ""))
+                return f"**{text}**" if method == platform else text
+
+            own = "; ".join(f"vs {b.split('_vs_')[1]}: {difference(d['error_difference_m'], d['error_difference_ci95'])}"
+                            for b, d in r["paired"].items())
+            lines.append(f"| {world} | {platform} | {r['windows']:,} | " + " | ".join(cell(n) for n in names)
+                         + f" | {cell('const_vel')} | {own} |")
+    probes = plat["probes"]
+    sideways, stairs = probes["sideways"], probes["stairs"]
+    lines += ["", f"The same commands on the same terrain for every platform ({pc['probe_envs']} robots each, after 1 s "
+              "of history): after 5 s of a pure sideways command (0.4 m/s) on flat ground, the lateral travel (m) "
+              f"each robot made and each model predicts; walking at 0.5 m/s into a {pc['stair_rise']:g} m stair "
+              "flight, the forward travel (m) and the share of robots that failed, with each model's prediction "
+              "(failure: the highest step probability, mean over robots).", "",
+              "| Probe | Robot | Simulated | " + " | ".join(f"{n}'s model" for n in names) + " |",
+              "|---|---|---|" + "---|" * len(names)]
+    for platform in names:
+        e = sideways[platform]
+        lines.append(f"| sideways, lateral travel (m) | {platform} | {_num(e['actual']['lateral_m'])} | "
+                     + " | ".join(_probe(e, n, "lateral_m") for n in names) + " |")
+    for platform in names:
+        e = stairs[platform]
+        lines.append(f"| stairs, forward travel (m) | {platform} | {_num(e['actual']['forward_m'])} | "
+                     + " | ".join(_probe(e, n, "forward_m") for n in names) + " |")
+    for platform in names:
+        e = stairs[platform]
+        lines.append(f"| stairs, failure | {platform} | {_num(e['actual']['failed'])} | "
+                     + " | ".join(_probe(e, n, "failure_prob") for n in names) + " |")
+    lines += ["", "| Model | Windows, steps | Failure threshold |", "|---|---|---|"]
+    for name in names:
+        m = plat["models"][name]
+        lines.append(f"| {name} | {m['train_windows']:,}, {m['steps']:,} | {_num(m['failure_threshold'])} |")
+    lines += ["", "![each platform's simulated paths and the models' predictions for the probes](platform_probes.png)"]
+    return lines
+
+
 def _nav_rows(nav: dict, suffix: str) -> list[str]:
     lines = ["| World | Planner | Settings | Success (%) [95 %] | Failed (%) | Timed out (%) | Paper (%) |",
              "|---|---|---|---|---|---|---|"]
@@ -432,6 +503,10 @@ def render(results: dict) -> str:
         "## Navigation",
         "",
         *navigation_section(results),
+        "",
+        "## Platform awareness",
+        "",
+        *platforms_section(results),
         "",
         "## Reality gap",
         "",

@@ -9,24 +9,27 @@ Stages, each skipped when its output is complete (OUT/stages.json records the co
    growing subsets of one collection, each by the same rule); the studies (changes to ours' recipe, each
    judged against ours on the validation set); per reality family, ours fine-tuned on safe-only "real"
    collections and a model trained on them alone, each rate chosen on the real validation set
-   (`fdm_jax.pipeline.reality`);
+   (`fdm_jax.pipeline.reality`); per platform, its own model on collections shared by every platform
+   (`fdm_jax.pipeline.platforms`);
 3. fit every run's failure threshold on the validation set;
 4. tune every planner's settings on the tuning tile sets (the same grid for each);
 5. score, once per method, on the reporting sets, which nothing before this stage opens: the test sets
    (prediction, with paired differences, and the learning curve), the predictability floor and the
    reporting tile sets
    (navigation with the paper's settings and with the tuned ones), and the reality families' real test sets
-   (with the fine-tuned models on the simulated test sets: what fine-tuning forgot);
+   (with the fine-tuned models on the simulated test sets: what fine-tuning forgot), and the platforms'
+   test sets and probes (every platform's model on every platform's windows);
 6. write OUT/results.json and the page OUT/README.md generated from it (`fdm_jax.pipeline.page`).
 
 OUT/
-  stages.json, results.json, README.md, curve_losses.png
-  data/{train | rounds in runs/fdm_rounds, validation, kim_2d_train, curve, real_F_train, real_F_val}
-  runs/{fdm_lr*, kim_lr*, no_*, kim_2d, curve_N, study_NAME, real_F_finetune_lr*, real_F_only_lr*},
+  stages.json, results.json, README.md, curve_losses.png, platform_probes.png
+  data/{train | rounds in runs/fdm_rounds, validation, kim_2d_train, curve, real_F_train, real_F_val,
+    platform_P_train, platform_P_val}
+  runs/{fdm_lr*, kim_lr*, no_*, kim_2d, curve_N, study_NAME, real_F_finetune_lr*, real_F_only_lr*, platform_P},
     runs/selection.json, runs/studies.json, runs/reality_selection.json
   navigation/tuning/seed_S/, navigation/tuning/chosen.json
-  reporting/{OPENED, test_W, test_real_F, report/, curve/, curve.json, floor.json, navigation/seed_S/,
-    reality.json}
+  reporting/{OPENED, test_W, test_real_F, test_platform_P_W, report/, curve/, curve.json, floor.json,
+    navigation/seed_S/, reality.json, platforms.json}
 """
 
 from __future__ import annotations
@@ -47,6 +50,8 @@ from fdm_jax.models.runs import (checkpoint_provenance, load_model, read_failure
 from fdm_jax.pipeline import page
 from fdm_jax.pipeline.config import (ABLATIONS, NAV_WORLDS, PAPER_SETTINGS, PATH_TERM_2HZ, PRETRAINED_RUN,
                                      TEST_WORLDS, PlannerSettings, ScaleConfig, scale_config)
+from fdm_jax.pipeline.platforms import FIGURE as PLATFORMS_FIGURE
+from fdm_jax.pipeline.platforms import score_platforms, train_platforms
 from fdm_jax.pipeline.reality import score_reality, train_reality
 from fdm_jax.pipeline.stages import Stages
 from fdm_jax.pipeline.steps import (SUMMARY, Layout, collect, fit_threshold, learning_rates, preset, select_runs,
@@ -382,6 +387,7 @@ def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_
     curve_runs = train_curve(cfg, layout, stages, validation, fdm_lr, backend, progress)
     studies = run_studies(cfg, layout, stages, training, validation, runs["fdm"], progress)
     reality_runs = train_reality(cfg, layout, stages, training, validation, runs["fdm"], backend, progress)
+    platform_runs = train_platforms(cfg, layout, stages, fdm_lr, progress, backend)
     models = planner_runs(cfg, runs)
     tuned = tune_planners(cfg, layout, stages, models, backend)
     stages.sealed = None
@@ -393,12 +399,13 @@ def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_
     floor = score_floor(cfg, layout, stages, runs)
     navigation = score_navigation(cfg, layout, stages, models, tuned, backend)
     reality = score_reality(cfg, layout, stages, runs["fdm"], reality_runs, tests, backend, progress)
+    platforms = score_platforms(cfg, layout, stages, platform_runs, backend, progress)
     results = {
         "scale": dataclasses.asdict(cfg), "seeds": {k: list(v) for k, v in cfg.protocol.seeds().items()},
         "commits": stages.commits(), "dirty": stages.dirty(), "stages": stages.log,
         "models": model_cards(cfg, runs, json.loads((layout.runs / "selection.json").read_text())),
         "studies": studies, "prediction": prediction, "curve": curve, "floor": floor, "tuning": tuned, "navigation": navigation,
-        "reality": reality,
+        "reality": reality, "platforms": platforms,
     }
     write_json_atomic(layout.out / "results.json", results)
     results = json.loads((layout.out / "results.json").read_text())  # the page is rendered from the file as read
@@ -407,13 +414,13 @@ def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_
 
 
 def publish(out: pathlib.Path, target: pathlib.Path) -> None:
-    """Copies a finished scale's page, results.json and the figure beside them into `target` (e.g.
+    """Copies a finished scale's page, results.json and the figures beside them into `target` (e.g.
     results/demo), each by rename."""
     out = pathlib.Path(out)
     if not (out / "results.json").exists():
         raise FileNotFoundError(f"{out / 'results.json'} does not exist: run `reproduce --out {out}` to the end first")
     target.mkdir(parents=True, exist_ok=True)
-    for name in ("results.json", "README.md", CURVE_FIGURE):
+    for name in ("results.json", "README.md", CURVE_FIGURE, PLATFORMS_FIGURE):
         if (out / name).exists():
             write_bytes_atomic(target / name, (out / name).read_bytes())
 

@@ -52,10 +52,11 @@ def preset(cfg: ScaleConfig) -> str:
 
 def collect(cfg: ScaleConfig, stages: Stages, world: str, out: pathlib.Path, envs: int, seconds: float, seed: int,
             backend: str, progress: bool, **fields) -> pathlib.Path:
-    """One collection of the scale's platform into `out` (fields: more `CollectArgs`, e.g. reality)."""
-    stages.run(f"collect {out.name}", (out / "metadata.json").exists(), lambda: collect_main(CollectArgs(
-        platform=cfg.platform, world=world, out=out, envs=envs, seconds=seconds, backend=backend, seed=seed,
-        preset=preset(cfg), resume=out.exists(), progress=progress, **fields)))
+    """One collection of the scale's platform into `out` (fields: other `CollectArgs`, e.g. reality or platform)."""
+    args = dict(platform=cfg.platform, world=world, out=out, envs=envs, seconds=seconds, backend=backend, seed=seed,
+                preset=preset(cfg), resume=out.exists(), progress=progress)
+    stages.run(f"collect {out.name}", (out / "metadata.json").exists(),
+               lambda: collect_main(CollectArgs(**{**args, **fields})))
     return out
 
 
