@@ -13,7 +13,7 @@ import fdm_jax.data
 import fdm_jax.data.dataset
 from fdm_jax.models.runs import checkpoint_provenance
 from fdm_jax.pipeline import config as C
-from fdm_jax.pipeline import page, reproduce as R
+from fdm_jax.pipeline import page, reproduce as R, steps
 from fdm_jax.pipeline.platforms import readable_by
 from fdm_jax.pipeline.stages import DirtyCheckoutError, SealedError, Stages
 
@@ -42,7 +42,7 @@ def tiny_run(tmp_path_factory):
     stages = Stages(out / "stages.json", commit="abc1234")
     opened, navigated = [], []
     patch = pytest.MonkeyPatch()
-    real_open, real_navigate = fdm_jax.data.open_dataset, R.navigate_main
+    real_open, real_navigate = fdm_jax.data.open_dataset, steps.navigate_main
 
     def recording_open(path, *args, **kwargs):
         opened.append((str(path), stages.current))
@@ -54,7 +54,7 @@ def tiny_run(tmp_path_factory):
 
     patch.setattr(fdm_jax.data, "open_dataset", recording_open)
     patch.setattr(fdm_jax.data.dataset, "open_dataset", recording_open)
-    patch.setattr(R, "navigate_main", recording_navigate)
+    patch.setattr(steps, "navigate_main", recording_navigate)
     try:
         results = R.reproduce(TINY, out, backend="mujoco", progress=False, stages=stages)
     finally:
@@ -91,6 +91,8 @@ def test_every_stage_runs_and_the_page_is_its_json(tiny_run):
                                                                              "quadruped_quiet_vs_const_vel"}
     assert set(plat["probes"]["stairs"]["quadruped"]["models"]) == {"quadruped", "quadruped_quiet"}
     assert "## Platform awareness" in text and (out / "platform_probes.png").stat().st_size > 0
+    assert set(plat["navigation"]["rows"]) == {"quadruped", "quadruped_quiet"}
+    assert set(plat["navigation"]["paired"]) == {"quadruped_vs_quadruped_quiet"}
     assert results["seeds"]["platform test sets"] == [90920, 90921, 90922, 90923]
     assert results["commits"] == ["abc1234"] and not results["dirty"]
     assert not re.search(r"session|this machine", text, re.IGNORECASE)
@@ -127,7 +129,8 @@ def test_reporting_sets_are_opened_only_by_the_scoring_stages(tiny_run):
     tuning, reported = set(TINY.protocol.tuning_tiles), set(TINY.protocol.reporting_tiles)
     assert {seed for seed, stage in navigated if stage == "tune navigation"} == tuning
     assert {seed for seed, stage in navigated if stage == "score navigation"} == reported
-    assert {stage for _, stage in navigated} == {"tune navigation", "score navigation"}
+    assert {seed for seed, stage in navigated if stage == "score platform navigation"} == reported
+    assert {stage for _, stage in navigated} == {"tune navigation", "score navigation", "score platform navigation"}
 
 
 def test_a_rerun_skips_every_stage_and_a_new_choice_after_scoring_is_refused(tiny_run, tmp_path):

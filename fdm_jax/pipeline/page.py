@@ -362,6 +362,18 @@ def platforms_section(results: dict) -> list[str]:
         e = stairs[platform]
         lines.append(f"| stairs, failure | {platform} | {_num(e['actual']['failed'])} | "
                      + " | ".join(_probe(e, n, "failure_prob") for n in names) + " |")
+    nav = plat.get("navigation")
+    if nav:
+        lines += ["", f"Each robot planning with its own model on the {nav['world']} reporting tiles (the paper's settings, "
+                  "the same tiles and goals for every robot): success [95 %], failures and time-outs; paired "
+                  "differences of success over the same tiles.", "",
+                  "| Robot | Episodes | Success (%) | Failures (%) | Time-outs (%) |", "|---|---|---|---|---|"]
+        for name in names:
+            r = nav["rows"][name]
+            lines.append(f"| {name} | {r['episodes']} | {_num(r['success_rate'], 1, 100)}{_interval(r['success_ci95'], 1, 100)} | "
+                         f"{_num(r['failure_rate'], 1, 100)} | {_num(r['timeout_rate'], 1, 100)} |")
+        lines += [""] + [f"- {pair.replace('_vs_', ' - ')}: success {difference(d['difference'], d['ci95'], 1, 100, ' points')}"
+                         for pair, d in nav["paired"].items()]
     lines += ["", "| Model | Windows, steps | Failure threshold |", "|---|---|---|"]
     for name in names:
         m = plat["models"][name]

@@ -9,14 +9,18 @@ quadruped's model cannot read the wheeled robot's proprioception) and constant v
 each platform's own model paired against every other on that platform's windows; and the probes, the same
 command sequence on the same terrain for every platform: a pure sideways command on flat ground (what
 lateral travel each model predicts for each robot) and a walk at a stair flight (what failure each model
-predicts). REPORTING/platforms.json; the probes' figure beside the page.
+predicts). REPORTING/platforms.json; the probes' figure beside the page. Then every platform's robot plans
+with its own model on the nav3d reporting tile sets (the paper's settings, the same tiles for every robot):
+REPORTING/platform_navigation.json.
 
 OUT/data/platform_P_{train,val}, OUT/runs/platform_P, OUT/reporting/test_platform_P_W,
-OUT/reporting/platforms.json, OUT/platform_probes.png
+OUT/reporting/platforms.json, OUT/reporting/navigation_platforms/seed_S, OUT/reporting/platform_navigation.json,
+OUT/platform_probes.png
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import pathlib
 
@@ -29,9 +33,10 @@ from fdm_jax.eval.report import EvalConfig, paired_metrics, predict_world, world
 from fdm_jax.io import png_bytes, write_bytes_atomic, write_json_atomic
 from fdm_jax.models.const_vel import ConstantVelocityModel
 from fdm_jax.models.runs import checkpoint_provenance, load_model, read_failure_threshold
-from fdm_jax.pipeline.config import TEST_WORLDS, ScaleConfig
+from fdm_jax.pipeline.config import PAPER_SETTINGS, TEST_WORLDS, ScaleConfig
 from fdm_jax.pipeline.stages import Stages
-from fdm_jax.pipeline.steps import SUMMARY, Layout, collect, fit_threshold, preset
+from fdm_jax.pipeline.steps import SUMMARY, Layout, collect, fit_threshold, navigate_row, pooled_rows, preset
+from fdm_jax.plan.pooled import paired_difference, summarize
 from fdm_jax.robots.platforms import get_platform
 from fdm_jax.sim.env import CONTROL_DT
 from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS, Simulator
@@ -39,6 +44,8 @@ from fdm_jax.terrain import build_world
 from fdm_jax.train.cli import TrainArgs, train_main
 
 RESULTS = "platforms.json"
+NAVIGATION = "platform_navigation.json"
+NAVIGATION_WORLD = "nav3d"  # ramps and stairs: what the platforms can climb differs
 
 
 def readable_by(platforms: tuple[str, ...], data_platform: str) -> tuple[str, ...]:
@@ -194,4 +201,31 @@ def score_platforms(cfg: ScaleConfig, layout: Layout, stages: Stages, runs: dict
                                  "worlds": worlds, "probes": probes})
 
     stages.run("score platforms", path.exists(), score)
+    return json.loads(path.read_text())
+
+
+def score_platform_navigation(cfg: ScaleConfig, layout: Layout, stages: Stages, runs: dict[str, pathlib.Path],
+                              backend: str) -> dict:
+    """Every platform's robot planning towards the goals of the nav3d reporting tile sets with its own model
+    and the paper's settings: {"world", "settings", "rows": {platform: `pooled.summarize`}, "paired":
+    {"P_vs_Q": `pooled.paired_difference`}} (the same tiles for every robot); REPORTING/platform_navigation.json."""
+    if not runs:
+        return {}
+    path = layout.reporting / NAVIGATION
+    dirs = [layout.reporting / "navigation_platforms" / f"seed_{seed}" for seed in cfg.protocol.reporting_tiles]
+
+    def score():
+        for seed, out in zip(cfg.protocol.reporting_tiles, dirs):
+            for platform, run in runs.items():
+                navigate_row(cfg, out, NAVIGATION_WORLD, "fdm", run, PAPER_SETTINGS, seed, backend,
+                             f"platform_{platform}", cfg.navigation.timeout_s)
+        rows = pooled_rows(dirs, NAVIGATION_WORLD, [f"platform_{p}" for p in runs])
+        by_platform = {p: rows[f"platform_{p}"] for p in runs}
+        write_json_atomic(path, {
+            "world": NAVIGATION_WORLD, "settings": PAPER_SETTINGS.name,
+            "rows": {p: summarize(e) for p, e in by_platform.items()},
+            "paired": {f"{a}_vs_{b}": paired_difference(by_platform[a], by_platform[b], a, b)
+                       for a, b in itertools.combinations(runs, 2)}})
+
+    stages.run("score platform navigation", path.exists(), score)
     return json.loads(path.read_text())

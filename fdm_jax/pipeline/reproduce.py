@@ -51,14 +51,12 @@ from fdm_jax.pipeline import page
 from fdm_jax.pipeline.config import (ABLATIONS, NAV_WORLDS, PAPER_SETTINGS, PATH_TERM_2HZ, PRETRAINED_RUN,
                                      TEST_WORLDS, PlannerSettings, ScaleConfig, scale_config)
 from fdm_jax.pipeline.platforms import FIGURE as PLATFORMS_FIGURE
-from fdm_jax.pipeline.platforms import score_platforms, train_platforms
+from fdm_jax.pipeline.platforms import score_platform_navigation, score_platforms, train_platforms
 from fdm_jax.pipeline.reality import score_reality, train_reality
 from fdm_jax.pipeline.stages import Stages
-from fdm_jax.pipeline.steps import (SUMMARY, Layout, collect, fit_threshold, learning_rates, preset, select_runs,
-                                    train)
-from fdm_jax.plan.episodes import BenchmarkConfig
-from fdm_jax.plan.navigate import NavigateArgs, navigate_main, read_metrics
-from fdm_jax.plan.pooled import paired_difference, pool_row, summarize, tile_set
+from fdm_jax.pipeline.steps import (SUMMARY, Layout, collect, fit_threshold, learning_rates, navigate_row,
+                                    pooled_rows, preset, select_runs, train)
+from fdm_jax.plan.pooled import paired_difference, summarize
 from fdm_jax.train.cli import TrainArgs, train_main
 
 CURVE_FIGURE = "curve_losses.png"  # beside the page
@@ -177,23 +175,9 @@ def _row_name(planner: str, settings: PlannerSettings) -> str:
 def _navigate(cfg: ScaleConfig, out: pathlib.Path, world: str, planner: str, run: pathlib.Path | None,
               settings: PlannerSettings, seed: int, backend: str) -> None:
     """One row (planner with settings) on one tile set into OUT/metrics.json, unless it is there."""
-    row = _row_name(planner, settings)
-    if row in read_metrics(out / "metrics.json").get("worlds", {}).get(world, {}):
-        return
-    kind = PLANNER_KIND[planner]
     nav = cfg.navigation
-    timeout_s = nav.kim_2d_timeout_s if planner == "kim_2d" else nav.timeout_s
-    navigate_main(NavigateArgs(
-        world=world, planner=kind, out=out, run=run, episodes=nav.episodes, batch_envs=nav.episodes,
-        backend="mujoco" if kind == "oracle" else backend, seed=seed, path_weight=settings.path_weight,
-        replan_ticks=settings.replan_ticks, fitted_threshold=settings.threshold == "fitted", row=row,
-        plot_episodes=0, progress=False), BenchmarkConfig(timeout_s=timeout_s))
-
-
-def _pooled_rows(dirs: list[pathlib.Path], world: str, rows: list[str]):
-    """row -> `pooled.Episodes` of that row over the tile sets in `dirs`."""
-    metrics = {d: read_metrics(d / "metrics.json") for d in dirs}
-    return {row: pool_row([tile_set(m, d, world, row) for d, m in metrics.items()], row) for row in rows}
+    navigate_row(cfg, out, world, PLANNER_KIND[planner], run, settings, seed, backend, _row_name(planner, settings),
+                 nav.kim_2d_timeout_s if planner == "kim_2d" else nav.timeout_s)
 
 
 def choose_settings(pooled: dict[str, dict]) -> str:
@@ -221,7 +205,7 @@ def tune_planners(cfg: ScaleConfig, layout: Layout, stages: Stages, models: dict
                 for seed, out in zip(cfg.protocol.tuning_tiles, dirs):
                     for settings in grid:
                         _navigate(cfg, out, world, planner, models[planner], settings, seed, backend)
-                episodes = _pooled_rows(dirs, world, [_row_name(planner, s) for s in grid])
+                episodes = pooled_rows(dirs, world, [_row_name(planner, s) for s in grid])
                 pooled = {s.name: summarize(episodes[_row_name(planner, s)]) for s in grid}
                 chosen[world][planner] = {"chosen": choose_settings(pooled), "pooled": pooled}
         write_json_atomic(chosen_file, chosen)
@@ -331,7 +315,7 @@ def score_navigation(cfg: ScaleConfig, layout: Layout, stages: Stages, models: d
             for seed, out in zip(cfg.protocol.reporting_tiles, dirs):
                 for planner, settings in dict.fromkeys(rows.values()):
                     _navigate(cfg, out, world, planner, models[planner], settings, seed, backend)
-            episodes = _pooled_rows(dirs, world, sorted({_row_name(p, s) for p, s in rows.values()}))
+            episodes = pooled_rows(dirs, world, sorted({_row_name(p, s) for p, s in rows.values()}))
             by_row = {name: episodes[_row_name(p, s)] for name, (p, s) in rows.items()}
             result[world] = {
                 "rows": {name: {**summarize(e), "planner": rows[name][0], "settings": rows[name][1].name}
@@ -400,6 +384,8 @@ def reproduce(cfg: ScaleConfig, out: pathlib.Path, backend: str = "auto", allow_
     navigation = score_navigation(cfg, layout, stages, models, tuned, backend)
     reality = score_reality(cfg, layout, stages, runs["fdm"], reality_runs, tests, backend, progress)
     platforms = score_platforms(cfg, layout, stages, platform_runs, backend, progress)
+    if platforms:
+        platforms["navigation"] = score_platform_navigation(cfg, layout, stages, platform_runs, backend)
     results = {
         "scale": dataclasses.asdict(cfg), "seeds": {k: list(v) for k, v in cfg.protocol.seeds().items()},
         "commits": stages.commits(), "dirty": stages.dirty(), "stages": stages.log,

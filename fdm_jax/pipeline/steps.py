@@ -1,5 +1,6 @@
 """The steps every pipeline stage is made of: where a scale's outputs go (`Layout`), one collection, one
-training run, the learning-rate sweep and its selection on validation loss, a run's failure threshold."""
+training run, the learning-rate sweep and its selection on validation loss, a run's failure threshold, one
+navigation row on one tile set and a row's tile sets pooled."""
 
 from __future__ import annotations
 
@@ -10,8 +11,11 @@ import pathlib
 from fdm_jax.data.collect import CollectArgs, collect_main
 from fdm_jax.eval.threshold import NoFailingWindowsError, ThresholdArgs, threshold_main
 from fdm_jax.models.runs import THRESHOLD_FILE
-from fdm_jax.pipeline.config import ScaleConfig
+from fdm_jax.pipeline.config import PlannerSettings, ScaleConfig
 from fdm_jax.pipeline.stages import Stages
+from fdm_jax.plan.episodes import BenchmarkConfig
+from fdm_jax.plan.navigate import NavigateArgs, navigate_main, read_metrics
+from fdm_jax.plan.pooled import pool_row, tile_set
 from fdm_jax.train.cli import TrainArgs, train_main
 from fdm_jax.train.families import get_training_family
 
@@ -95,3 +99,23 @@ def fit_threshold(stages: Stages, run: pathlib.Path, validation: pathlib.Path) -
             print(f"threshold {run.name}: not fitted, {err}")
 
     stages.run(f"threshold {run.name}", (run / THRESHOLD_FILE).exists(), fit)
+
+
+def navigate_row(cfg: ScaleConfig, out: pathlib.Path, world: str, kind: str, run: pathlib.Path | None,
+                 settings: PlannerSettings, seed: int, backend: str, row: str, timeout_s: float) -> None:
+    """Row `row` (benchmark planner `kind` with `settings`, its model `run`'s platform) on the tile set of
+    `seed` into OUT/metrics.json, unless it is there."""
+    if row in read_metrics(out / "metrics.json").get("worlds", {}).get(world, {}):
+        return
+    nav = cfg.navigation
+    navigate_main(NavigateArgs(
+        world=world, planner=kind, out=out, run=run, episodes=nav.episodes, batch_envs=nav.episodes,
+        backend="mujoco" if kind == "oracle" else backend, seed=seed, path_weight=settings.path_weight,
+        replan_ticks=settings.replan_ticks, fitted_threshold=settings.threshold == "fitted", row=row,
+        plot_episodes=0, progress=False), BenchmarkConfig(timeout_s=timeout_s))
+
+
+def pooled_rows(dirs: list[pathlib.Path], world: str, rows: list[str]):
+    """row -> `pooled.Episodes` of that row over the tile sets in `dirs`."""
+    metrics = {d: read_metrics(d / "metrics.json") for d in dirs}
+    return {row: pool_row([tile_set(m, d, world, row) for d, m in metrics.items()], row) for row in rows}
