@@ -203,6 +203,9 @@ def test_imported_windows_equal_the_collected_ones(log, store, tmp_path):
     assert not list(tmp_path.glob("*.import-partial"))
     with pytest.raises(ValueError, match="was imported from the bag .* import the bag again"):
         recut_main(RecutArgs(data=out, out=tmp_path / "recut"))
+    windows, _, _ = B.import_bag(B.ImportBagArgs(bag=bag, out=tmp_path / "segments", seed=SEED,
+                                                 windows_per_env_s=2.0, segment_s=2.0))
+    np.testing.assert_array_equal(windows["env_id"], windows["t0"] // 100)  # 2 s segments of 100 ticks
 
 
 def test_a_ros1_bag_reads_as_its_ros2_twin(log, store, tmp_path):

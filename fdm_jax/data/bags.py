@@ -438,6 +438,9 @@ class ImportBagArgs:
     """Random windows drawn per logged second, >= 0."""
     seed: int = 0
     """Seeds the window selection."""
+    segment_s: float = 60.0
+    """Windows starting in the same segment of this many seconds share an env_id: one log is one robot, so
+    the intervals that resample whole envs resample segments of it instead."""
     overwrite: bool = False
     """Replace an existing collection at --out."""
 
@@ -462,8 +465,11 @@ def import_bag(args: ImportBagArgs) -> tuple[dict[str, np.ndarray], World, dict]
     if len(ticks) < cfg.min_records:
         raise BagError(f"{args.bag}: odometry and joint states overlap for {(len(ticks) - 1) * cfg.dt:.2f} s; a "
                        f"window needs {(cfg.min_records - 1) * cfg.dt:.2f} s")
+    if not args.segment_s > 0:
+        raise ValueError(f"--segment-s must be positive, got {args.segment_s}")
     env, t0 = windows_lib.select_windows(traj, cfg, np.random.default_rng([args.seed, 0]))
     windows = windows_lib.cut_windows(traj, env, t0, cfg)
+    windows["env_id"] = (t0 // int(round(args.segment_s / cfg.dt))).astype(np.int32)
     map_stamps = np.asarray([m.stamp for m in maps], np.int64)
     map_of = np.searchsorted(map_stamps, ticks[t0], side="right") - 1
     has_map = map_of >= 0
@@ -475,7 +481,7 @@ def import_bag(args: ImportBagArgs) -> tuple[dict[str, np.ndarray], World, dict]
     metadata = {
         "platform": args.platform, "world": f"bag:{args.bag.name}", "seed": args.seed, "backend": "bag",
         "bag": str(args.bag.resolve()), "schema": dataclasses.asdict(args.schema) | {"joint_names": list(joint_names)},
-        "envs": 1, "seconds": (len(ticks) - 1) * cfg.dt, "windows_per_env_s": args.windows_per_env_s,
+        "envs": 1, "segment_s": args.segment_s, "seconds": (len(ticks) - 1) * cfg.dt, "windows_per_env_s": args.windows_per_env_s,
         "safe_only": True, "reality": [], "maps": len(maps),
         "windows_without_map": int((~has_map).sum()), "windows_on_unknown_cells": int((~known).sum()),
         "records_per_env": len(ticks), "proprio_dim": int(traj["proprio"].shape[-1]), "dt": cfg.dt,
