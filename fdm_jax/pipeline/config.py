@@ -192,7 +192,7 @@ class Study:
 
 
 # What may limit ours at a scale: regularisation, the loss balance between failing and other windows, the
-# forecast's width and the number of optimiser steps.
+# width of the history encoder and of the forecast, and the number of optimiser steps.
 STUDIES = (
     Study("no_augmentation", (("augment", False),)),
     Study("adamw_0.1", (("weight_decay", 0.1), ("decoupled_weight_decay", True))),
@@ -201,7 +201,9 @@ STUDIES = (
     Study("failure_weight_1", (("loss_set", ("failure_weight=1.0",)),)),
     Study("position_weight_3.4", (("loss_set", ("position_weight=3.4",)),)),
     Study("forecast_hidden_256", (("model_set", ("forecast_hidden=256",)),)),
+    Study("history_hidden_128", (("model_set", ("history_hidden=128",)),)),
     Study("cosine_schedule", (("schedule", "cosine"),)),
+    Study("epochs_16", (("epochs", 16),)),
 )
 
 
