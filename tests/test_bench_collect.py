@@ -16,3 +16,27 @@ def test_ratio_summary_is_the_median_of_the_pairs_with_their_range():
     assert summary["ceiling_steps_per_s"] == pytest.approx(100.0)
     assert summary["steps_per_s"] == pytest.approx(70.0)
     assert summary["repeats"] == 3
+
+
+def test_the_ceiling_replays_the_physics_the_closed_loop_ran():
+    """The ceiling's controls are the closed loop's own: stepping the engine through them alone retraces the
+    closed loop's walk, so the ratio compares the same physics with and without everything around it."""
+    import numpy as np
+
+    from fdm_jax.data.bench import WALK_COMMAND, walk_controls
+    from fdm_jax.sim.rollout import Simulator
+    from fdm_jax.terrain import build_world
+
+    sim = Simulator("quadruped", build_world("plane", 0), "mujoco")
+    qpos, qvel = sim.spawn(0, 4)
+    n_ticks = 50
+    controls = walk_controls(sim, qpos, qvel, n_ticks)
+    records = sim.run(qpos, qvel, lambda t: np.tile(np.array([WALK_COMMAND], np.float32), (4, 1)), n_ticks)
+    assert not (records["failed"] | ~records["valid"]).any(), "the replay is only the walk while nobody froze"
+    state = sim.backend.init(qpos, qvel)
+    for t in range(n_ticks):
+        state = sim.backend.advance(state, controls[:, t])
+    replayed, _ = sim.backend.qpos_qvel(state)
+    np.testing.assert_array_equal(replayed[:, :3].astype(np.float32), records["pos_world"][:, -1])
+    assert np.linalg.norm(records["pos_world"][:, -1, :2] - records["pos_world"][:, 0, :2], axis=1).min() > 0.1
+    sim.backend.close()

@@ -2,9 +2,12 @@
 
 Everything is measured in one run on one model (the quadruped on the training world), so the ratios
 compare like with like: `ceiling` is the engine stepping open-loop with nothing else (mujoco.rollout;
-a jitted scan of mjx.step), `steps_per_s` the full closed loop (controller, sensors, labels, freezing),
-`windows_per_s` the whole collection (simulation, windowing, sensors at window starts, writing zarr), once
-compiled.
+a jitted scan of mjx.step) through the same walk (the joint targets the closed loop applied, replayed),
+`steps_per_s` the full closed loop (controller, sensors, labels, freezing), `windows_per_s` the whole
+collection (simulation, windowing, sensors at window starts, writing zarr), once compiled. A walking robot
+costs the engine about a quarter more per step than a standing one (its contacts make and break), so a
+ceiling of robots standing still (`standing_ceiling_steps_per_s`, reported beside it) is not the physics
+the closed loop runs.
 
 `closed_loop_ratio` is closed-loop steps/s over the ceiling's; the target is 0.8 or more on MuJoCo C.
 Ceiling and closed loop are measured in `repeats` interleaved pairs and the ratio is the median of the
@@ -70,8 +73,24 @@ class Rate:
         return self.steps / self.cpu_s
 
 
-def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_steps: int) -> Rate:
-    """mujoco.rollout open-loop for n_steps from standing poses qpos [N, nq] with ctrl [N, nu]."""
+WALK_COMMAND = (0.6, 0.0, 0.2)  # (vx, vy, yaw rate) of every closed-loop measurement: a walk with a turn
+
+
+def walk_controls(sim: Simulator, qpos: np.ndarray, qvel: np.ndarray, n_ticks: int) -> np.ndarray:
+    """The joint targets [N, T, nu] the closed loop applies under WALK_COMMAND from (qpos [N, nq],
+    qvel [N, nv]), tick by tick (`EnvState.last_action`; an env that froze keeps its last one)."""
+    command = np.tile(np.array([WALK_COMMAND], np.float32), (len(qpos), 1))
+    phys, state = sim.initial(qpos, qvel)
+    controls = []
+    for _ in range(n_ticks):
+        phys, state = sim.host_tick(phys, state, command)
+        controls.append(np.asarray(state.last_action))
+    return np.stack(controls, axis=1)
+
+
+def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, controls: np.ndarray) -> Rate:
+    """mujoco.rollout open-loop from standing poses qpos [N, nq] through controls [N, T, nu], each held for
+    a tick's physics steps, in one call."""
     data = mujoco.MjData(model)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     states = np.empty((len(qpos), mujoco.mj_stateSize(model, spec)))
@@ -81,38 +100,42 @@ def mujoco_ceiling(model: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, n_
         mujoco.mj_getState(model, data, states[i], spec)
     nthread = host_threads()
     datas = [mujoco.MjData(model) for _ in range(nthread)]
-    control = np.repeat(ctrl[:, None, :], n_steps, axis=1)
+    control = np.repeat(np.asarray(controls, np.float64), PHYSICS_STEPS_PER_TICK, axis=1)
     with mujoco.rollout.Rollout(nthread=nthread) as runner:
         runner.rollout(model, datas, states, control[:, :1], nstep=1)  # thread pool warm-up
-        _, wall, cpu = timed(lambda: runner.rollout(model, datas, states, control, nstep=n_steps))
-    return Rate(len(qpos) * n_steps, wall, cpu)
+        _, wall, cpu = timed(lambda: runner.rollout(model, datas, states, control, nstep=control.shape[1]))
+    return Rate(control.shape[0] * control.shape[1], wall, cpu)
 
 
-def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, ctrl: np.ndarray, n_steps: int):
+def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, controls: np.ndarray):
     """A function () -> Rate of the backend's own vmapped mjx.step loop, open-loop (no controller, sensors or
-    labels): the same compiled physics the env's scan runs, and nothing else. Compiled before it returns."""
+    labels) through controls [N, T, nu]: the same compiled physics the env's scan runs, and nothing else.
+    Compiled before it returns."""
     data = backend.init(qpos, np.zeros((len(qpos), backend.mj_model.nv)))
-    n_ticks = max(1, n_steps // PHYSICS_STEPS_PER_TICK)
-    run = jax.jit(lambda d, u: jax.lax.scan(lambda x, _: (backend.advance(x, u), None), d, None, length=n_ticks)[0])
-    ctrl = jnp.asarray(ctrl, jnp.float32)
-    jax.block_until_ready(run(data, ctrl))
+    run = jax.jit(lambda d, us: jax.lax.scan(lambda x, u: (backend.advance(x, u), None), d, us)[0])
+    ticks = jnp.asarray(np.swapaxes(controls, 0, 1), jnp.float32)  # [T, N, nu]
+    jax.block_until_ready(run(data, ticks))
 
     def rate() -> Rate:
-        _, wall, cpu = timed(run, data, ctrl)
-        return Rate(len(qpos) * n_ticks * PHYSICS_STEPS_PER_TICK, wall, cpu)
+        _, wall, cpu = timed(run, data, ticks)
+        return Rate(ticks.shape[0] * ticks.shape[1] * PHYSICS_STEPS_PER_TICK, wall, cpu)
 
     return rate
 
 
+def ticks_of(seconds: float) -> int:
+    return max(1, int(round(seconds / CONTROL_DT)))
+
+
 def closed_loop(sim: Simulator, qpos, qvel, seconds: float):
-    """A function () -> Rate of the env's full closed loop under a constant walking command. Compiled (one
+    """A function () -> Rate of the env's full closed loop under WALK_COMMAND. Compiled (one
     run, of the same length: MJX scans compile per length) before it returns.
 
     Counts the env-steps the engine actually ran (`steps_frozen_envs`): MJX steps every env of the batch
     each tick, MuJoCo C only the envs still live at that tick.
     """
-    n_ticks = max(1, int(round(seconds / CONTROL_DT)))
-    command = np.tile(np.array([[0.6, 0.0, 0.2]], np.float32), (len(qpos), 1))
+    n_ticks = ticks_of(seconds)
+    command = np.tile(np.array([WALK_COMMAND], np.float32), (len(qpos), 1))
     sim.run(qpos, qvel, lambda t: command, n_ticks)
 
     def rate() -> Rate:
@@ -177,19 +200,24 @@ def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig(), devices: int =
     """Both backends and both ceilings, with ratios; with devices > 1 also MJX over 1 to `devices` devices.
     Returns {"collect": {backend: {...}, "mjx_devices": [...] where devices > 1}}."""
     world = build_world(cfg.world, cfg.seed)
+    recorder = Simulator(cfg.platform, world, "mujoco")
+    qpos, qvel = recorder.spawn(cfg.seed, cfg.envs)
+    walk = walk_controls(recorder, qpos, qvel, ticks_of(max(cfg.mujoco_seconds, cfg.mjx_seconds)))
+    standing = np.asarray(jax.vmap(recorder.platform.joint_positions)(jnp.asarray(qpos)))
+    recorder.backend.close()
     results = {}
     # MJX first: a live mujoco.rollout thread pool was seen to starve XLA's CPU threads afterwards.
     for backend, seconds, repeats in (("mjx", cfg.mjx_seconds, cfg.mjx_repeats),
                                       ("mujoco", cfg.mujoco_seconds, cfg.mujoco_repeats)):
         sim = Simulator(cfg.platform, world, backend)
-        qpos, qvel = sim.spawn(cfg.seed, cfg.envs)
-        standing = np.asarray(jax.vmap(sim.platform.joint_positions)(jnp.asarray(qpos)))
-        n_steps = int(round(seconds / sim.model.opt.timestep))
+        controls = walk[:, :ticks_of(seconds)]
         entry = {"envs": cfg.envs}
         if backend == "mujoco":
-            ceiling = functools.partial(mujoco_ceiling, sim.model, qpos, standing, n_steps)
+            ceiling = functools.partial(mujoco_ceiling, sim.model, qpos, controls)
+            still = np.repeat(standing[:, None], controls.shape[1], axis=1)
+            entry["standing_ceiling_steps_per_s"] = mujoco_ceiling(sim.model, qpos, still).per_s
         else:
-            ceiling, entry["ceiling_compile_s"], _ = timed(mjx_ceiling, sim.backend, qpos, standing, n_steps)
+            ceiling, entry["ceiling_compile_s"], _ = timed(mjx_ceiling, sim.backend, qpos, controls)
         loop = closed_loop(sim, qpos, qvel, seconds)
         pairs = [(ceiling(), loop()) for _ in range(repeats)]
         entry.update(ratio_summary(*zip(*pairs)))

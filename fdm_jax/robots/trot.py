@@ -202,9 +202,9 @@ def _foothold(cfg: TrotConfig, terrain, target_xy: jnp.ndarray, heading: jnp.nda
     candidates = target_xy + shifts[:, None] * heading
     around = jnp.linspace(-cfg.edge_radius, cfg.edge_radius, 5)
     behind = knee * jnp.linspace(cfg.shank_reach / 4, cfg.shank_reach, 4)
-    h_around = terrain(candidates[:, None, :] + around[None, :, None] * heading)
-    h_behind = terrain(candidates[:, None, :] + behind[None, :, None] * heading)
-    h_foot = terrain(candidates)
+    # One read of every point: the middle of `around` is the candidate itself (an offset of exactly 0).
+    heights = terrain(candidates[:, None, :] + jnp.concatenate([around, behind])[None, :, None] * heading)
+    h_around, h_behind, h_foot = heights[:, :5], heights[:, 5:], heights[:, 2]
     flat = (h_around.max(axis=1) - h_around.min(axis=1)) < cfg.edge_tolerance
     shank_clear = (h_behind.max(axis=1) - h_foot) < cfg.shank_tolerance
     clear = flat & shank_clear

@@ -43,6 +43,79 @@ def stack_records(records: list, commands: np.ndarray, episodes: list | None = N
     return out
 
 
+class TickFunctions:
+    """The JAX halves of a tick for one platform and env config, vmapped over envs: each plain (to compose
+    inside a caller's jit or scan) and compiled once (`*_jit`, for the host loop).
+
+    Built once per (platform, config, nv) by `tick_functions`, so every Simulator of the same robot shares
+    them: a new world, collection round or test reuses what an earlier one compiled (the terrain is an
+    argument, so worlds of the same grid shape share the compiled code too).
+    """
+
+    def __init__(self, platform: Platform, cfg: env_lib.EnvConfig, nv: int):
+        p, c = platform, cfg
+        self.nv = nv
+        self.reset = jax.jit(jax.vmap(lambda t, q, v: env_lib.reset(p, t, c, q, v), in_axes=(None, 0, 0)))
+        self.control = jax.vmap(functools.partial(env_lib.control, p), in_axes=(None, 0, 0, 0, 0))
+        self.observe = jax.vmap(lambda t, *a: env_lib.observe(p, t, c, *a), in_axes=(None, 0, 0, 0, 0, 0, 0))
+        self.spawn_qpos = jax.jit(jax.vmap(lambda g, xy, yaw: env_lib.spawn_qpos(p, g, xy, yaw),
+                                           in_axes=(None, 0, 0)))
+        self.control_jit = jax.jit(self.control)
+        self.observe_jit = jax.jit(self.observe)
+        self.restarted_jit = jax.jit(self.restarted)
+        self.between_ticks_jit = jax.jit(self.between_ticks)
+
+    def restarted(self, terrain: env_lib.Terrain, state: env_lib.EnvState, episode: jnp.ndarray,
+                  pool: jnp.ndarray):
+        """(restart [N] bool, qpos [N, nq], qvel [N, nv], state): the envs that ended restart in the
+        standing state at their next pool pose [N, K, nq]; the others keep theirs. Pure JAX."""
+        restart = state.frozen
+        qpos = jnp.take_along_axis(pool, (episode % pool.shape[1])[:, None, None], axis=1)[:, 0]
+        qvel = jnp.zeros((qpos.shape[0], self.nv), qpos.dtype)
+        fresh = self.reset(terrain, qpos, qvel)
+        state = jax.tree.map(
+            lambda old, new: jnp.where(restart.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), state, fresh)
+        return restart, qpos, qvel, state
+
+    def between_ticks(self, terrain: env_lib.Terrain, before: env_lib.EnvState, after: env_lib.EnvState, qpos,
+                      qvel, ctrl, command, episode, pool, next_command):
+        """Everything between two physics calls of the host loop, as one pure function (one compiled call
+        a tick instead of three): the sensor half of tick t, the respawn of the envs that ended, and the
+        controller half of tick t + 1 from where each env then stands.
+
+        before, after: as in `env.observe`; qpos [N, nq], qvel [N, nv]: the physics after tick t; ctrl [N, nu],
+        command [N, 3]: what tick t applied; episode [N] int32; pool [N, K, nq] or None (no respawn);
+        next_command [N, 3]: the command of tick t + 1.
+
+        Returns (state, record, restart, restart_qpos, restart_qvel, episode, after, ctrl, active): state,
+        episode and active [N] bool (~frozen) at the start of tick t + 1; record: tick t's report (before any
+        respawn); restart [N] bool: the envs whose physics the host must reset to (restart_qpos [N, nq],
+        restart_qvel [N, nv]); after, ctrl: `env.control`'s outputs for tick t + 1.
+        """
+        state = self.observe(terrain, before, after, qpos, qvel, ctrl, command)
+        record = state.record
+        restart = jnp.zeros(len(episode), bool)
+        restart_qpos, restart_qvel = qpos, qvel
+        if pool is not None:
+            # Resetting every env costs as much as observing them all; most ticks nobody ends.
+            restart, restart_qpos, restart_qvel, state = jax.lax.cond(
+                jnp.any(state.frozen), self.restarted, lambda t, s, e, p: (restart, qpos, qvel, s),
+                terrain, state, episode, pool)
+            episode = episode + restart.astype(episode.dtype)
+            # The host resets these envs' physics to exactly these poses (float32 values held in float64), so
+            # the controller reads them here without waiting for the host.
+            qpos = jnp.where(restart[:, None], restart_qpos, qpos)
+            qvel = jnp.where(restart[:, None], restart_qvel, qvel)
+        after, next_ctrl = self.control(terrain, state, qpos, qvel, next_command)
+        return state, record, restart, restart_qpos, restart_qvel, episode, after, next_ctrl, ~state.frozen
+
+
+@functools.lru_cache(maxsize=None)
+def tick_functions(platform: Platform, cfg: env_lib.EnvConfig, nv: int) -> TickFunctions:
+    """The shared `TickFunctions` of a platform and env config (both frozen, hashable dataclasses)."""
+    return TickFunctions(platform, cfg, nv)
+
+
 class Simulator:
     """Closed-loop rollouts of one platform on one world.
 
@@ -75,16 +148,7 @@ class Simulator:
         self.mesh = mesh
         # The terrain is an argument of every compiled function, not a constant baked into it.
         self.terrain = env_lib.Terrain(self.grid, BoxColliders.from_model(self.model, "base"))
-        p, c = self.platform, self.cfg
-        self._reset = jax.jit(jax.vmap(lambda t, q, v: env_lib.reset(p, t, c, q, v), in_axes=(None, 0, 0)))
-        self._control = jax.vmap(functools.partial(env_lib.control, p), in_axes=(None, 0, 0, 0, 0))
-        self._observe = jax.vmap(lambda t, *a: env_lib.observe(p, t, c, *a), in_axes=(None, 0, 0, 0, 0, 0, 0))
-        self._spawn_qpos = jax.jit(jax.vmap(lambda g, xy, yaw: env_lib.spawn_qpos(p, g, xy, yaw),
-                                            in_axes=(None, 0, 0)))
-        self._control_jit = jax.jit(self._control)
-        self._observe_jit = jax.jit(self._observe)
-        self._restarted_jit = jax.jit(self._restarted)
-        self._between_ticks_jit = jax.jit(self._between_ticks)
+        self._fns = tick_functions(self.platform, self.cfg, self.model.nv)
 
     def spawn(self, seed: int, n_envs: int) -> tuple[np.ndarray, np.ndarray]:
         """Standing poses at n_envs spawn points sampled on traversable cells: qpos [N, nq], qvel [N, nv]."""
@@ -93,12 +157,12 @@ class Simulator:
 
     def standing(self, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Standing poses at xy [N, 2] world m with yaw [N] rad: qpos [N, nq], qvel [N, nv] (at rest)."""
-        qpos = self._spawn_qpos(self.grid, jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32))
+        qpos = self._fns.spawn_qpos(self.grid, jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32))
         return np.asarray(qpos), np.zeros((len(qpos), self.model.nv), np.float32)
 
     def initial(self, qpos: np.ndarray, qvel: np.ndarray):
         """(physics, env state) of N envs at (qpos [N, nq], qvel [N, nv])."""
-        state = self._reset(self.terrain, jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
+        state = self._fns.reset(self.terrain, jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
         return self.backend.init(qpos, qvel), state
 
     def tick(self, terrain: env_lib.Terrain, phys, state: env_lib.EnvState, command: jnp.ndarray):
@@ -106,9 +170,9 @@ class Simulator:
 
         command: [N, 3]. Frozen envs (failed or ended) keep their physics and state.
         """
-        after, ctrl = self._control(terrain, state, phys.qpos, phys.qvel, command)
+        after, ctrl = self._fns.control(terrain, state, phys.qpos, phys.qvel, command)
         new_phys = self.backend.advance(phys, ctrl)
-        new_state = self._observe(terrain, state, after, new_phys.qpos, new_phys.qvel, ctrl, command)
+        new_state = self._fns.observe(terrain, state, after, new_phys.qpos, new_phys.qvel, ctrl, command)
         return self.backend.select(state.frozen, phys, new_phys), new_state
 
     def _host_qpos_qvel(self, phys) -> tuple[np.ndarray, np.ndarray]:
@@ -118,41 +182,9 @@ class Simulator:
     def host_tick(self, phys, state: env_lib.EnvState, command) -> tuple:
         """The same tick with the physics on the host (MuJoCo C backend): (phys, state)."""
         command = np.asarray(command, np.float32)
-        after, ctrl = self._control_jit(self.terrain, state, *self._host_qpos_qvel(phys), command)
+        after, ctrl = self._fns.control_jit(self.terrain, state, *self._host_qpos_qvel(phys), command)
         new_phys = self.backend.advance(phys, np.asarray(ctrl), active=~np.asarray(state.frozen))
-        return new_phys, self._observe_jit(self.terrain, state, after, *self._host_qpos_qvel(new_phys), ctrl, command)
-
-    def _between_ticks(self, terrain: env_lib.Terrain, before: env_lib.EnvState, after: env_lib.EnvState, qpos,
-                       qvel, ctrl, command, episode, pool, next_command):
-        """Everything between two physics calls of the host loop, as one pure function (one compiled call
-        a tick instead of three): the sensor half of tick t, the respawn of the envs that ended, and the
-        controller half of tick t + 1 from where each env then stands.
-
-        before, after: as in `env.observe`; qpos [N, nq], qvel [N, nv]: the physics after tick t; ctrl [N, nu],
-        command [N, 3]: what tick t applied; episode [N] int32; pool [N, K, nq] or None (no respawn);
-        next_command [N, 3]: the command of tick t + 1.
-
-        Returns (state, record, restart, restart_qpos, restart_qvel, episode, after, ctrl, active): state,
-        episode and active [N] bool (~frozen) at the start of tick t + 1; record: tick t's report (before any
-        respawn); restart [N] bool: the envs whose physics the host must reset to (restart_qpos [N, nq],
-        restart_qvel [N, nv]); after, ctrl: `env.control`'s outputs for tick t + 1.
-        """
-        state = self._observe(terrain, before, after, qpos, qvel, ctrl, command)
-        record = state.record
-        restart = jnp.zeros(len(episode), bool)
-        restart_qpos, restart_qvel = qpos, qvel
-        if pool is not None:
-            # Resetting every env costs as much as observing them all; most ticks nobody ends.
-            restart, restart_qpos, restart_qvel, state = jax.lax.cond(
-                jnp.any(state.frozen), self._restarted, lambda t, s, e, p: (restart, qpos, qvel, s),
-                terrain, state, episode, pool)
-            episode = episode + restart.astype(episode.dtype)
-            # The host resets these envs' physics to exactly these poses (float32 values held in float64), so
-            # the controller reads them here without waiting for the host.
-            qpos = jnp.where(restart[:, None], restart_qpos, qpos)
-            qvel = jnp.where(restart[:, None], restart_qvel, qvel)
-        after, next_ctrl = self._control(terrain, state, qpos, qvel, next_command)
-        return state, record, restart, restart_qpos, restart_qvel, episode, after, next_ctrl, ~state.frozen
+        return new_phys, self._fns.observe_jit(self.terrain, state, after, *self._host_qpos_qvel(new_phys), ctrl, command)
 
     def spawn_pool(self, seed: int, n_envs: int, per_env: int) -> np.ndarray:
         """Standing poses [N, per_env, nq] at spawn points sampled on traversable cells: where each env
@@ -160,25 +192,13 @@ class Simulator:
         qpos, _ = self.spawn(seed, n_envs * per_env)
         return qpos.reshape(n_envs, per_env, -1)
 
-    def _restarted(self, terrain: env_lib.Terrain, state: env_lib.EnvState, episode: jnp.ndarray,
-                   pool: jnp.ndarray):
-        """(restart [N] bool, qpos [N, nq], qvel [N, nv], state): the envs that ended restart in the
-        standing state at their next pool pose; the others keep theirs. Pure JAX."""
-        restart = state.frozen
-        qpos = jnp.take_along_axis(pool, (episode % pool.shape[1])[:, None, None], axis=1)[:, 0]
-        qvel = jnp.zeros((qpos.shape[0], self.model.nv), qpos.dtype)
-        fresh = self._reset(terrain, qpos, qvel)
-        state = jax.tree.map(
-            lambda old, new: jnp.where(restart.reshape((-1,) + (1,) * (new.ndim - 1)), new, old), state, fresh)
-        return restart, qpos, qvel, state
-
     def respawn(self, terrain: env_lib.Terrain, phys, state: env_lib.EnvState, episode: jnp.ndarray,
                 pool: jnp.ndarray):
         """Envs that ended start a new episode at their next pool pose [N, K, nq]: (phys, state, episode).
 
         Pure JAX on the MJX backend (use inside jit/scan); MuJoCo C resets the envs' host state.
         """
-        restart, qpos, qvel, state = self._restarted_jit(terrain, state, episode, pool)
+        restart, qpos, qvel, state = self._fns.restarted_jit(terrain, state, episode, pool)
         return self.backend.respawn(phys, restart, qpos, qvel), state, episode + restart.astype(episode.dtype)
 
     def run(self, qpos: np.ndarray, qvel: np.ndarray, command_fn: Callable[[int], np.ndarray],
@@ -196,16 +216,18 @@ class Simulator:
 
     def _run_host(self, phys, state, episode, pool, commands, progress) -> tuple[list, list]:
         """The MuJoCo C loop of `run`: physics on the host, the JAX work between two physics calls in one
-        compiled call (`_between_ticks`). Returns the [T] records and [T] episode counters after each tick."""
+        compiled call (`TickFunctions.between_ticks`). Returns the [T] records and [T] episode counters after
+        each tick."""
+        fns = self._fns
         records, episodes = [], []
-        after, ctrl = self._control_jit(self.terrain, state, *self._host_qpos_qvel(phys), commands[0])
+        after, ctrl = fns.control_jit(self.terrain, state, *self._host_qpos_qvel(phys), commands[0])
         active = ~np.asarray(state.frozen)
         for t in range(len(commands)):
             phys = self.backend.advance(phys, np.asarray(ctrl), active=active)
             next_command = commands[min(t + 1, len(commands) - 1)]  # the last tick's is never applied
             state, record, restart, restart_qpos, restart_qvel, next_episode, after, ctrl, active = \
-                self._between_ticks_jit(self.terrain, state, after, *self._host_qpos_qvel(phys), ctrl,
-                                        commands[t], episode, pool, next_command)
+                fns.between_ticks_jit(self.terrain, state, after, *self._host_qpos_qvel(phys), ctrl, commands[t],
+                                      episode, pool, next_command)
             records.append(record)
             episodes.append(np.asarray(episode))
             restart, active, episode = np.asarray(restart), np.asarray(active), next_episode
