@@ -40,3 +40,12 @@ def test_the_ceiling_replays_the_physics_the_closed_loop_ran():
     np.testing.assert_array_equal(replayed[:, :3].astype(np.float32), records["pos_world"][:, -1])
     assert np.linalg.norm(records["pos_world"][:, -1, :2] - records["pos_world"][:, 0, :2], axis=1).min() > 0.1
     sim.backend.close()
+
+
+def test_the_engine_by_tick_ratio_is_the_median_of_its_rounds():
+    ceilings = [Rate(100.0, 1.0, 2.0), Rate(100.0, 2.0, 2.0), Rate(100.0, 1.0, 2.0)]
+    loops = [Rate(70.0, 1.0, 2.0)] * 3
+    by_tick = [Rate(90.0, 1.0, 2.0), Rate(50.0, 1.0, 2.0), Rate(95.0, 1.0, 2.0)]
+    summary = ratio_summary(ceilings, loops, by_tick)
+    assert summary["engine_by_tick_ratio"] == pytest.approx(0.95)  # ratios 0.9, 1.0, 0.95
+    assert "engine_by_tick_ratio" not in ratio_summary(ceilings, loops)

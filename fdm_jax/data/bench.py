@@ -4,10 +4,13 @@ Everything is measured in one run on one model (the quadruped on the training wo
 compare like with like: `ceiling` is the engine stepping open-loop with nothing else (mujoco.rollout;
 a jitted scan of mjx.step) through the same walk (the joint targets the closed loop applied, replayed),
 `steps_per_s` the full closed loop (controller, sensors, labels, freezing), `windows_per_s` the whole
-collection (simulation, windowing, sensors at window starts, writing zarr), once compiled. A walking robot
-costs the engine about a quarter more per step than a standing one (its contacts make and break), so a
-ceiling of robots standing still (`standing_ceiling_steps_per_s`, reported beside it) is not the physics
-the closed loop runs.
+collection (simulation, windowing, sensors at window starts, writing zarr), once compiled. A ceiling of
+robots standing still is reported beside it (`standing_ceiling_steps_per_s`): it is other physics, even
+where its rate comes out the same.
+
+`engine_by_tick_ratio` (MuJoCo C) is the engine stepping the same walk one tick per call, with nothing
+between the calls, over the ceiling: what calling the engine every tick costs by itself, so that the rest
+of the gap to `closed_loop_ratio` is the closed loop's own work between the calls.
 
 `closed_loop_ratio` is closed-loop steps/s over the ceiling's; the target is 0.8 or more on MuJoCo C.
 Ceiling and closed loop are measured in `repeats` interleaved pairs and the ratio is the median of the
@@ -123,6 +126,23 @@ def mjx_ceiling(backend: MjxBackend, qpos: np.ndarray, controls: np.ndarray):
     return rate
 
 
+def engine_by_tick(backend, qpos: np.ndarray, qvel: np.ndarray, controls: np.ndarray):
+    """A function () -> Rate of MuJoCo C stepping the same walk (controls [N, T, nu]) one tick per call, as
+    the closed loop calls it, with nothing between the calls: what the engine loses to being called every
+    tick, apart from the work the closed loop does between the calls."""
+    state = backend.init(qpos, qvel)
+
+    def rate() -> Rate:
+        def run():
+            x = state
+            for t in range(controls.shape[1]):
+                x = backend.advance(x, controls[:, t])
+        _, wall, cpu = timed(run)
+        return Rate(controls.shape[0] * controls.shape[1] * PHYSICS_STEPS_PER_TICK, wall, cpu)
+
+    return rate
+
+
 def ticks_of(seconds: float) -> int:
     return max(1, int(round(seconds / CONTROL_DT)))
 
@@ -149,10 +169,14 @@ def closed_loop(sim: Simulator, qpos, qvel, seconds: float):
     return rate
 
 
-def ratio_summary(ceilings: list[Rate], loops: list[Rate]) -> dict:
-    """Medians of interleaved (ceiling, closed loop) pairs, the wall ratio's spread, and the CPU ratio."""
+def ratio_summary(ceilings: list[Rate], loops: list[Rate], by_tick: list[Rate] = ()) -> dict:
+    """Medians of interleaved (ceiling, closed loop) pairs, the wall ratio's spread, and the CPU ratio; with
+    by_tick (the engine alone called tick by tick, measured in the same rounds) its ratio to the ceiling."""
     ratios = [loop.per_s / ceiling.per_s for ceiling, loop in zip(ceilings, loops)]
-    return {
+    extra = {}
+    if by_tick:
+        extra["engine_by_tick_ratio"] = float(np.median([e.per_s / c.per_s for c, e in zip(ceilings, by_tick)]))
+    return {**extra,
         "ceiling_steps_per_s": float(np.median([c.per_s for c in ceilings])),
         "steps_per_s": float(np.median([loop.per_s for loop in loops])),
         "closed_loop_ratio": float(np.median(ratios)),
@@ -219,8 +243,12 @@ def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig(), devices: int =
         else:
             ceiling, entry["ceiling_compile_s"], _ = timed(mjx_ceiling, sim.backend, qpos, controls)
         loop = closed_loop(sim, qpos, qvel, seconds)
-        pairs = [(ceiling(), loop()) for _ in range(repeats)]
-        entry.update(ratio_summary(*zip(*pairs)))
+        if backend == "mujoco":
+            by_tick = engine_by_tick(sim.backend, qpos, qvel, controls)
+            rounds = [(ceiling(), loop(), by_tick()) for _ in range(repeats)]
+        else:
+            rounds = [(ceiling(), loop()) for _ in range(repeats)]
+        entry.update(ratio_summary(*zip(*rounds)))
         results[backend] = entry
         if backend == "mujoco":
             sim.backend.close()
