@@ -449,6 +449,8 @@ def import_bag(args: ImportBagArgs) -> tuple[dict[str, np.ndarray], World, dict]
     """(windows, the stored world, metadata) of a bag: see the module docstring."""
     if not 0 <= args.windows_per_env_s < float("inf"):
         raise ValueError(f"--windows-per-env-s must be >= 0, got {args.windows_per_env_s}")
+    if not args.segment_s > 0:
+        raise ValueError(f"--segment-s must be positive, got {args.segment_s}")
     if not args.bag.exists():
         raise FileNotFoundError(f"no bag at {args.bag}: pass a ROS 1 .bag file or a ROS 2 bag directory")
     topics = [getattr(args.schema, kind) for kind in _TYPES]
@@ -465,8 +467,6 @@ def import_bag(args: ImportBagArgs) -> tuple[dict[str, np.ndarray], World, dict]
     if len(ticks) < cfg.min_records:
         raise BagError(f"{args.bag}: odometry and joint states overlap for {(len(ticks) - 1) * cfg.dt:.2f} s; a "
                        f"window needs {(cfg.min_records - 1) * cfg.dt:.2f} s")
-    if not args.segment_s > 0:
-        raise ValueError(f"--segment-s must be positive, got {args.segment_s}")
     env, t0 = windows_lib.select_windows(traj, cfg, np.random.default_rng([args.seed, 0]))
     windows = windows_lib.cut_windows(traj, env, t0, cfg)
     windows["env_id"] = (t0 // int(round(args.segment_s / cfg.dt))).astype(np.int32)
@@ -481,7 +481,8 @@ def import_bag(args: ImportBagArgs) -> tuple[dict[str, np.ndarray], World, dict]
     metadata = {
         "platform": args.platform, "world": f"bag:{args.bag.name}", "seed": args.seed, "backend": "bag",
         "bag": str(args.bag.resolve()), "schema": dataclasses.asdict(args.schema) | {"joint_names": list(joint_names)},
-        "envs": 1, "segment_s": args.segment_s, "seconds": (len(ticks) - 1) * cfg.dt, "windows_per_env_s": args.windows_per_env_s,
+        "envs": 1, "segment_s": args.segment_s, "seconds": (len(ticks) - 1) * cfg.dt,
+        "windows_per_env_s": args.windows_per_env_s,
         "safe_only": True, "reality": [], "maps": len(maps),
         "windows_without_map": int((~has_map).sum()), "windows_on_unknown_cells": int((~known).sum()),
         "records_per_env": len(ticks), "proprio_dim": int(traj["proprio"].shape[-1]), "dt": cfg.dt,

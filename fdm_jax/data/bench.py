@@ -130,14 +130,15 @@ def engine_by_tick(backend, qpos: np.ndarray, qvel: np.ndarray, controls: np.nda
     """A function () -> Rate of MuJoCo C stepping the same walk (controls [N, T, nu]) one tick per call, as
     the closed loop calls it, with nothing between the calls: what the engine loses to being called every
     tick, apart from the work the closed loop does between the calls."""
-    state = backend.init(qpos, qvel)
+    initial = backend.init(qpos, qvel)
+
+    def walk():
+        state = initial
+        for t in range(controls.shape[1]):
+            state = backend.advance(state, controls[:, t])
 
     def rate() -> Rate:
-        def run():
-            x = state
-            for t in range(controls.shape[1]):
-                x = backend.advance(x, controls[:, t])
-        _, wall, cpu = timed(run)
+        _, wall, cpu = timed(walk)
         return Rate(controls.shape[0] * controls.shape[1] * PHYSICS_STEPS_PER_TICK, wall, cpu)
 
     return rate
@@ -240,14 +241,12 @@ def bench_collect(cfg: CollectBenchConfig = CollectBenchConfig(), devices: int =
             ceiling = functools.partial(mujoco_ceiling, sim.model, qpos, controls)
             still = np.repeat(standing[:, None], controls.shape[1], axis=1)
             entry["standing_ceiling_steps_per_s"] = mujoco_ceiling(sim.model, qpos, still).per_s
+            extra = [engine_by_tick(sim.backend, qpos, qvel, controls)]
         else:
             ceiling, entry["ceiling_compile_s"], _ = timed(mjx_ceiling, sim.backend, qpos, controls)
-        loop = closed_loop(sim, qpos, qvel, seconds)
-        if backend == "mujoco":
-            by_tick = engine_by_tick(sim.backend, qpos, qvel, controls)
-            rounds = [(ceiling(), loop(), by_tick()) for _ in range(repeats)]
-        else:
-            rounds = [(ceiling(), loop()) for _ in range(repeats)]
+            extra = []
+        measures = [ceiling, closed_loop(sim, qpos, qvel, seconds), *extra]
+        rounds = [tuple(measure() for measure in measures) for _ in range(repeats)]
         entry.update(ratio_summary(*zip(*rounds)))
         results[backend] = entry
         if backend == "mujoco":

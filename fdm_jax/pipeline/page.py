@@ -309,6 +309,24 @@ def _probe(entry: dict, model: str, key: str) -> str:
     return _num(entry["models"][model][key]) if model in entry["models"] else "-"
 
 
+# The probe table's rows: (label, probe, the simulated figure, the models' figure).
+PROBE_ROWS = (("sideways, lateral travel (m)", "sideways", "lateral_m", "lateral_m"),
+              ("stairs, forward travel (m)", "stairs", "forward_m", "forward_m"),
+              ("stairs, failure", "stairs", "failed", "failure_prob"))
+
+
+def _platform_cell(methods: dict, method: str, platform: str) -> str:
+    """Final error [95 %] and F1 at the fitted threshold of `method` on `platform`'s windows ('-' where the
+    model cannot read them), in bold for the platform's own model."""
+    m = methods.get(method)
+    if m is None:
+        return "-"
+    text = f"{_num(m['final_error_mean'])}{_interval(m['final_error_mean_ci95'])}"
+    if method != "const_vel":
+        text += f"; F1 {_num(m.get('fitted', m)['f1'])}"
+    return f"**{text}**" if method == platform else text
+
+
 def platforms_section(results: dict) -> list[str]:
     plat = results.get("platforms") or {}
     if not plat:
@@ -327,22 +345,12 @@ def platforms_section(results: dict) -> list[str]:
     for world in WORLDS:
         for platform in names:
             r = plat["worlds"][world][platform]
-
-            def cell(method):
-                m = r["methods"].get(method)
-                if m is None:
-                    return "-"
-                f1 = m.get("fitted", m)["f1"] if method != "const_vel" else None
-                text = (f"{_num(m['final_error_mean'])}{_interval(m['final_error_mean_ci95'])}"
-                        + (f"; F1 {_num(f1)}" if f1 is not None else ""))
-                return f"**{text}**" if method == platform else text
-
             own = "; ".join(f"vs {b.split('_vs_')[1]}: {difference(d['error_difference_m'], d['error_difference_ci95'])}"
                             for b, d in r["paired"].items())
-            lines.append(f"| {world} | {platform} | {r['windows']:,} | " + " | ".join(cell(n) for n in names)
-                         + f" | {cell('const_vel')} | {own} |")
+            lines.append(f"| {world} | {platform} | {r['windows']:,} | "
+                         + " | ".join(_platform_cell(r["methods"], n, platform) for n in names)
+                         + f" | {_platform_cell(r['methods'], 'const_vel', platform)} | {own} |")
     probes = plat["probes"]
-    sideways, stairs = probes["sideways"], probes["stairs"]
     lines += ["", f"The same commands on the same terrain for every platform ({pc['probe_envs']} robots each, after 1 s "
               "of history): after 5 s of a pure sideways command (0.4 m/s) on flat ground, the lateral travel (m) "
               f"each robot made and each model predicts; walking at 0.5 m/s into a {pc['stair_rise']:g} m stair "
@@ -350,18 +358,11 @@ def platforms_section(results: dict) -> list[str]:
               "(failure: the highest step probability, mean over robots).", "",
               "| Probe | Robot | Simulated | " + " | ".join(f"{n}'s model" for n in names) + " |",
               "|---|---|---|" + "---|" * len(names)]
-    for platform in names:
-        e = sideways[platform]
-        lines.append(f"| sideways, lateral travel (m) | {platform} | {_num(e['actual']['lateral_m'])} | "
-                     + " | ".join(_probe(e, n, "lateral_m") for n in names) + " |")
-    for platform in names:
-        e = stairs[platform]
-        lines.append(f"| stairs, forward travel (m) | {platform} | {_num(e['actual']['forward_m'])} | "
-                     + " | ".join(_probe(e, n, "forward_m") for n in names) + " |")
-    for platform in names:
-        e = stairs[platform]
-        lines.append(f"| stairs, failure | {platform} | {_num(e['actual']['failed'])} | "
-                     + " | ".join(_probe(e, n, "failure_prob") for n in names) + " |")
+    for label, probe, actual, predicted in PROBE_ROWS:
+        for platform in names:
+            e = probes[probe][platform]
+            lines.append(f"| {label} | {platform} | {_num(e['actual'][actual])} | "
+                         + " | ".join(_probe(e, n, predicted) for n in names) + " |")
     nav = plat.get("navigation")
     if nav:
         lines += ["", f"Each robot planning with its own model on the {nav['world']} reporting tiles (the paper's settings, "

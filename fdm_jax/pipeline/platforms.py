@@ -28,6 +28,7 @@ import numpy as np
 
 from fdm_jax.data import open_dataset
 from fdm_jax.data import windows as windows_lib
+from fdm_jax.data.collect import window_config
 from fdm_jax.eval.locomotion import stairs_course
 from fdm_jax.eval.report import EvalConfig, paired_metrics, predict_world, world_metrics
 from fdm_jax.io import png_bytes, write_bytes_atomic, write_json_atomic
@@ -38,7 +39,6 @@ from fdm_jax.pipeline.stages import Stages
 from fdm_jax.pipeline.steps import SUMMARY, Layout, collect, fit_threshold, navigate_row, pooled_rows, preset
 from fdm_jax.plan.pooled import paired_difference, summarize
 from fdm_jax.robots.platforms import get_platform
-from fdm_jax.sim.env import CONTROL_DT
 from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS, Simulator
 from fdm_jax.terrain import build_world
 from fdm_jax.train.cli import TrainArgs, train_main
@@ -47,12 +47,6 @@ RESULTS = "platforms.json"
 NAVIGATION = "platform_navigation.json"
 NAVIGATION_WORLD = "nav3d"  # ramps and stairs: what the platforms can climb differs
 
-
-def readable_by(platforms: tuple[str, ...], data_platform: str) -> tuple[str, ...]:
-    """The platforms whose models read `data_platform`'s windows: those with its joint count (the
-    proprioception holds the joints' readings, so a quadruped's model cannot read the wheeled robot's)."""
-    joints = get_platform(data_platform).n_joints
-    return tuple(p for p in platforms if get_platform(p).n_joints == joints)
 FIGURE = "platform_probes.png"
 # Probe commands (vx, vy, yaw rate), held from the window's start for its 5 s horizon, after a second of
 # history under the first command.
@@ -61,6 +55,13 @@ PROBES = {
     "stairs": {"history": (0.5, 0.0, 0.0), "future": (0.5, 0.0, 0.0)},
 }
 PROBE_T0 = 2 * COMMAND_HOLD_TICKS  # 1 s of history before the probe's window starts
+
+
+def readable_by(platforms: tuple[str, ...], data_platform: str) -> tuple[str, ...]:
+    """The platforms whose models read `data_platform`'s windows: those with its joint count (the
+    proprioception holds the joints' readings, so a quadruped's model cannot read the wheeled robot's)."""
+    joints = get_platform(data_platform).n_joints
+    return tuple(p for p in platforms if get_platform(p).n_joints == joints)
 
 
 def train_platforms(cfg: ScaleConfig, layout: Layout, stages: Stages, lr: float, progress: bool,
@@ -101,7 +102,7 @@ def probe_windows(platform: str, name: str, cfg: ScaleConfig) -> dict[str, np.nd
     y = 0.5 * (np.arange(n) - (n - 1) / 2)
     qpos, qvel = sim.standing(np.stack([np.full(n, x0), y], axis=-1), np.linspace(-0.15, 0.15, n))
     probe = PROBES[name]
-    wcfg = windows_lib.WindowConfig(dt=CONTROL_DT, future_stride=COMMAND_HOLD_TICKS)
+    wcfg = window_config(windows_lib.WindowConfig.windows_per_env_s)
     ticks = PROBE_T0 + wcfg.horizon_ticks + 1
 
     def command(t):
@@ -114,6 +115,13 @@ def probe_windows(platform: str, name: str, cfg: ScaleConfig) -> dict[str, np.nd
     return {**windows, **sensed}
 
 
+def _probe_summary(pose: np.ndarray, **failure: float) -> dict:
+    """Final-step forward and lateral means over the robots of pose [n, F, 4] (heading frame at the window's
+    start), their paths [n, F, 2], and the failure figure given."""
+    return {"forward_m": float(pose[:, -1, 0].mean()), "lateral_m": float(pose[:, -1, 1].mean()),
+            "paths": np.asarray(pose[:, :, :2]).round(3).tolist(), **failure}
+
+
 def probe_results(models: dict, cfg: ScaleConfig) -> dict:
     """{probe: {platform: {"actual": {"lateral_m", "forward_m", "failed"}, "paths": [n, F, 2] m,
     "models": {model: {"lateral_m", "forward_m", "failure_prob", "paths"}}}}}: means over the probe's robots,
@@ -124,18 +132,12 @@ def probe_results(models: dict, cfg: ScaleConfig) -> dict:
         out[name] = {}
         for platform in cfg.platform_awareness.platforms:
             windows = probe_windows(platform, name, cfg)
-            truth = windows["future_pose"]
-
-            def summary(pose, failure):
-                return {"forward_m": float(pose[:, -1, 0].mean()), "lateral_m": float(pose[:, -1, 1].mean()),
-                        "paths": np.asarray(pose[:, :, :2]).round(3).tolist(), **failure}
-
-            entry = {"actual": summary(truth, {"failed": float(windows["future_failure"][:, -1].mean())}),
+            entry = {"actual": _probe_summary(windows["future_pose"],
+                                              failed=float(windows["future_failure"][:, -1].mean())),
                      "models": {}}
             for model_name in readable_by(tuple(models), platform):
-                model = models[model_name]
-                pose, prob = (np.asarray(a) for a in model.predict(windows))
-                entry["models"][model_name] = summary(pose, {"failure_prob": float(prob.max(axis=1).mean())})
+                pose, prob = (np.asarray(a) for a in models[model_name].predict(windows))
+                entry["models"][model_name] = _probe_summary(pose, failure_prob=float(prob.max(axis=1).mean()))
             out[name][platform] = entry
     return out
 
