@@ -150,7 +150,8 @@ def test_two_ppo_chunks_train_resume_and_save_a_loadable_policy(tiny_policy):
     act, loaded = load_policy(out)
     assert loaded["observation_size"] == LocomotionEnv(PLANE, backend="mujoco").observation_size
     action = act(jnp.zeros((3, loaded["observation_size"])))
-    assert action.shape == (3, 12) and bool(jnp.all(jnp.abs(action) <= 1.0))
+    assert action.shape == (3, 12) and bool(jnp.all(jnp.isfinite(action)))
+    assert loaded["train_config"]["network"]["init_noise_std"] == TINY_PPO.network.init_noise_std
 
 
 def test_a_finished_run_resumes_without_training_and_refuses_other_settings(tiny_policy, tmp_path):
@@ -182,15 +183,14 @@ def test_configs_name_what_is_wrong(tmp_path):
 
 
 def _zeroed_policy(source, out):
-    """The policy of `source` with its output layer zeroed: it always acts 0 (tanh of a zero mean)."""
+    """The policy of `source` with its output layer zeroed: it always acts 0 (a zero mean)."""
     from flax import serialization
 
     from fdm_jax.robots.policy import POLICY_FILE, META_FILE
 
     state = serialization.msgpack_restore((source / POLICY_FILE).read_bytes())
     layers = state["policy"]["params"]
-    last = sorted(layers, key=lambda name: int(name.split("_")[-1]))[-1]
-    layers[last] = {k: np.zeros_like(v) for k, v in layers[last].items()}
+    layers["Dense_0"] = {k: np.zeros_like(v) for k, v in layers["Dense_0"].items()}  # the mean head
     out.mkdir()
     (out / POLICY_FILE).write_bytes(serialization.msgpack_serialize(state))
     (out / META_FILE).write_text((source / META_FILE).read_text())
@@ -255,3 +255,41 @@ def test_the_committed_policy_loads_and_walks_10_s_on_a_plane():
     assert not records["failed"].any() and records["valid"][:, -1].all()
     travelled = np.linalg.norm(records["pos_world"][:, -1, :2] - records["pos_world"][:, 0, :2], axis=-1)
     assert np.all(travelled > 2.0)
+
+
+def test_an_untrained_policy_acts_near_zero_with_the_configured_noise():
+    """PPO starts from the scripted trot: the fresh mean head acts close to 0, the noise is init_noise_std."""
+    from fdm_jax.robots.policy import PolicyNetwork, _templates
+
+    network = PolicyNetwork()
+    networks, make_policy, normalizer, policy = _templates(network, 50, 12)
+    obs = 3.0 * jax.random.normal(jax.random.PRNGKey(1), (64, 50))
+    mean = make_policy((normalizer, policy), deterministic=True)(obs, jax.random.PRNGKey(0))[0]
+    assert float(jnp.abs(mean).max()) < 0.05
+    logits = networks.policy_network.apply(normalizer, policy, obs)
+    std = networks.parametric_action_distribution.create_dist(logits).scale
+    np.testing.assert_allclose(std, network.init_noise_std, rtol=1e-6)
+
+
+def test_the_learned_controller_clips_the_policys_action(tmp_path, tiny_policy):
+    """However large the policy's mean, the joint targets stay within action_scale of the trot's."""
+    from flax import serialization
+
+    from fdm_jax.robots import get_platform, learned, trot
+    from fdm_jax.robots.policy import POLICY_FILE
+    from fdm_jax.terrain.worlds import build_world
+
+    out = _zeroed_policy(tiny_policy[0], tmp_path / "loud")
+    state = serialization.msgpack_restore((out / POLICY_FILE).read_bytes())
+    state["policy"]["params"]["Dense_0"]["bias"] = np.full(12, 7.0, np.float32)
+    (out / POLICY_FILE).write_bytes(serialization.msgpack_serialize(state))
+    robot = get_platform("quadruped").robot
+    grid = build_world("plane", 0).grid()
+    qpos = robot.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(()))
+    qvel, command = jnp.zeros(18), jnp.array([0.5, 0.0, 0.0])
+    state, ctrl = learned.learned_step(robot, str(out), learned.learned_init(robot, qpos), qpos, qvel, command, grid)
+    _, trot_ctrl = trot.trot_step(robot.gait, robot.geometry, trot.trot_init(robot.gait, robot.geometry, qpos),
+                                  qpos, qvel, command, grid)
+    scale = learned.residual_config_of(json.loads((out / "policy.json").read_text())).action_scale
+    np.testing.assert_allclose(ctrl - trot_ctrl, scale, rtol=1e-5)
+    np.testing.assert_array_equal(state.action, 1.0)

@@ -1,8 +1,8 @@
 """The policy-training env: our quadruped on one of our worlds, in brax's `Env` interface.
 
 A policy acts at 50 Hz (`fdm_jax.sim.env.CONTROL_DT`) with a residual over the scripted trot's joint
-targets, as the learned platform runs it (`fdm_jax.robots.learned`): ctrl = trot(command) + action_scale *
-action, action in [-1, 1]^12 (brax's tanh policy). A zero action walks exactly the scripted gait, so PPO
+targets, as the learned platform runs it (`fdm_jax.robots.learned.residual_ctrl`): ctrl = trot(command) +
+action_scale * action, the policy's Gaussian action clipped to [-1, 1]^12. A zero action walks exactly the scripted gait, so PPO
 starts from a robot that walks and learns what the trot gets wrong, with far fewer samples than a policy
 that must first learn to stand.
 Commands come from the collection's own time-correlated sampler (`fdm_jax.data.commands`, a new one every
@@ -261,11 +261,11 @@ class LocomotionEnv(Env):
     def advance(self, state: State, action: jax.Array) -> State:
         """One tick, without restarting an ended episode (`restart` does)."""
         cfg, info = self.cfg, state.info
-        action = jnp.clip(action, -1.0, 1.0)
+        action = learned.clip_action(action)
         qpos0, qvel0 = self.physics.qpos_qvel(state.pipeline_state)
         command = info["command"]
         controller, trot_ctrl = self.platform.controller_step(info["controller"], qpos0, qvel0, command, self.grid)
-        ctrl = trot_ctrl + cfg.residual.action_scale * action
+        ctrl = learned.residual_ctrl(cfg.residual, trot_ctrl, action)
         rng, k_push, k_cmd = jax.random.split(jax.random.wrap_key_data(info["rng"]), 3)
         physics = self.physics.advance_one(state.pipeline_state, ctrl)
         qpos, qvel = self.physics.qpos_qvel(physics)

@@ -32,9 +32,9 @@ from fdm_jax.robots.policy import META_FILE, PolicyNetwork, save_policy
 class PPOConfig:
     """brax PPO's settings (names as `ppo.train`'s), legged_gym's (rsl_rl) where they differ from brax's
     defaults: the learning rate adapted to keep the policy's KL step near desired_kl. The entropy bonus is a
-    tenth of legged_gym's: a residual over a gait that already walks needs little exploration, and at 1e-2
-    the action noise grew to a std of 3.5 (pre-tanh) in some joints within 2.5M steps. One iteration collects num_envs x unroll_length x
-    (batch_size * num_minibatches / num_envs) env steps; evals run every num_timesteps / num_evals."""
+    tenth of legged_gym's: a residual over a gait that already walks needs little exploration. One iteration
+    collects num_envs x unroll_length x (batch_size * num_minibatches / num_envs) env steps; evals run
+    every num_timesteps / num_evals, deterministic (the policy's mean, which the learned platform runs)."""
 
     num_timesteps: int = 50_000_000
     chunk_steps: int = 5_000_000
@@ -160,7 +160,8 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
                 desired_kl=p.desired_kl, clipping_epsilon=p.clipping_epsilon,
                 entropy_cost=p.entropy_cost, discounting=p.discounting,
                 gae_lambda=p.gae_lambda, max_grad_norm=p.max_grad_norm, normalize_observations=True,
-                num_evals=p.evals_per_chunk + 1, num_eval_envs=p.num_eval_envs, seed=p.seed + chunk,
+                num_evals=p.evals_per_chunk + 1, num_eval_envs=p.num_eval_envs, deterministic_eval=True,
+                seed=p.seed + chunk,
                 network_factory=network_factory, progress_fn=log, wrap_env_fn=wrap_for_training,
                 max_devices_per_host=devices,
                 save_checkpoint_path=str(chunk_dir.resolve()),

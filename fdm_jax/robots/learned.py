@@ -1,6 +1,6 @@
 """The learned quadruped: a policy's residual over the trot's joint targets, as a platform controller.
 
-ctrl = trot(command) + action_scale * policy(observation), action in [-1, 1]^12. The observation is
+ctrl = trot(command) + action_scale * clip(policy(observation), -1, 1) (`residual_ctrl`). The observation is
 `policy_observation`, the one function the training env (`fdm_jax.locomotion.env`) and this controller
 both call, so what a policy was trained on is what it sees when it drives collection or navigation.
 Observation [observation_size(cfg)]: command 3, projected gravity 3, base linear and angular velocity 6
@@ -28,9 +28,10 @@ POLICY_SCAN = sensors.HeightScanConfig(x_range=(-0.8, 0.8), y_range=(-0.5, 0.5),
 
 @dataclasses.dataclass(frozen=True)
 class ResidualConfig:
-    """What a policy and its controller share. action_scale: rad of joint target per unit action."""
+    """What a policy and its controller share. action_scale: rad of joint target per unit action (legged_gym's
+    0.25: a residual must be able to lift a foot over a riser the trot would stub)."""
 
-    action_scale: float = 0.1
+    action_scale: float = 0.25
     perceptive: bool = True
     scan: sensors.HeightScanConfig = POLICY_SCAN
 
@@ -56,6 +57,17 @@ def policy_observation(robot, cfg: ResidualConfig, qpos, qvel, command, last_act
     if cfg.perceptive:
         parts.append(sensors.height_scan(grid, base.pos_world, base.yaw, cfg.scan).ravel())
     return jnp.concatenate(parts)
+
+
+def clip_action(action: jnp.ndarray) -> jnp.ndarray:
+    """The action [..., 12] a policy's Gaussian output becomes, in [-1, 1]: what the env steps, observes as the
+    last action and penalises, and what the controller runs."""
+    return jnp.clip(action, -1.0, 1.0)
+
+
+def residual_ctrl(cfg: ResidualConfig, trot_ctrl: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
+    """Joint targets [..., 12]: the trot's plus the scaled residual of a clipped `action`."""
+    return trot_ctrl + cfg.action_scale * action
 
 
 @struct.dataclass
@@ -94,5 +106,5 @@ def learned_step(robot, policy_dir: str, state: LearnedState, qpos, qvel, comman
     act, cfg = _policy(policy_dir)
     obs = policy_observation(robot, cfg, qpos, qvel, command, state.action, state.trot.phase, grid)
     trot_state, trot_ctrl = trot.trot_step(robot.gait, robot.geometry, state.trot, qpos, qvel, command, grid)
-    action = act(obs)
-    return LearnedState(trot_state, action), trot_ctrl + cfg.action_scale * action
+    action = clip_action(act(obs))
+    return LearnedState(trot_state, action), residual_ctrl(cfg, trot_ctrl, action)

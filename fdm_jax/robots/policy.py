@@ -27,20 +27,31 @@ META_FILE = "policy.json"
 
 @dataclasses.dataclass(frozen=True)
 class PolicyNetwork:
-    """brax PPO networks (swish MLPs, tanh-normal actions). init_noise_std: the initial action noise; a
-    residual policy starts near the scripted gait, so it starts quieter than brax's 1.0. On a CPU PPO's
-    updates, not the env, bound the training rate, so the value network is two layers (legged_gym: three of
-    512-256-128 on a GPU)."""
+    """brax PPO networks: swish MLPs, Gaussian actions with a state-independent, log-parametrised std (rsl_rl's
+    actor, as legged_gym trains it). brax's default tanh-normal is not used: its std is an output of the
+    policy network, so `init_noise_std` does not apply to it, the entropy bonus grows the std state by
+    state, and its mode saturates at +-1. The env clips actions to [-1, 1] (`learned.clip_action`).
+
+    init_noise_std: the initial action noise, in action units; a residual policy starts near the scripted
+    gait, so quieter than rsl_rl's 1.0. mean_init_scale: the variance scale of the mean head's initial
+    weights (lecun's is 1), so that the first policy acts close to 0, which is the scripted trot. On a CPU
+    PPO's updates, not the env, bound the training rate, so the value network is two layers (legged_gym:
+    three of 512-256-128 on a GPU)."""
 
     policy_hidden: tuple[int, ...] = (128, 128, 128)
     value_hidden: tuple[int, ...] = (256, 256)
-    init_noise_std: float = 0.3
+    init_noise_std: float = 0.5
+    mean_init_scale: float = 1e-4
 
     def factory(self):
         from brax.training.agents.ppo import networks as ppo_networks
 
         return functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=self.policy_hidden,
-                                 value_hidden_layer_sizes=self.value_hidden, init_noise_std=self.init_noise_std)
+                                 value_hidden_layer_sizes=self.value_hidden, distribution_type="normal",
+                                 noise_std_type="log", init_noise_std=self.init_noise_std,
+                                 mean_kernel_init_fn=jax.nn.initializers.variance_scaling,
+                                 mean_kernel_init_kwargs={"scale": self.mean_init_scale, "mode": "fan_in",
+                                                          "distribution": "uniform"})
 
 
 def save_policy(out: pathlib.Path, normalizer, policy_params, meta: dict) -> None:
@@ -64,8 +75,8 @@ def _templates(network: PolicyNetwork, observation_size: int, action_size: int):
 
 
 def load_policy(run: pathlib.Path) -> tuple[Callable[[jnp.ndarray], jnp.ndarray], dict]:
-    """(act, meta) of the policy in `run`: act(obs [..., observation_size]) -> action [..., action_size]
-    in [-1, 1], deterministic (the distribution's mode), pure JAX."""
+    """(act, meta) of the policy in `run`: act(obs [..., observation_size]) -> action [..., action_size],
+    deterministic (the distribution's mean, unclipped: `learned.clip_action` bounds it), pure JAX."""
     meta_path, params_path = run / META_FILE, run / POLICY_FILE
     for path in (meta_path, params_path):
         if not path.exists():
