@@ -52,8 +52,9 @@ class RewardScales:
     """legged_gym's `LeggedRobotCfg.rewards.scales` (rough terrain), per second (multiplied by the tick).
 
     tracking_*: exp(-error^2 / tracking_sigma); feet_air_time: (air time - 0.5 s) at each touchdown while
-    commanded to move; collision: knees within `knee_clearance` of the terrain (our MJCF collides only
-    base and feet, so shank and thigh contact is read from the kinematics).
+    commanded to move; collision: knees within `knee_clearance` of the terrain (legged_gym penalises thigh
+    and shank contact forces, which the physics state the env keeps does not hold, so the knees'
+    kinematics stand in for them).
     """
 
     tracking_lin_vel: float = 1.0

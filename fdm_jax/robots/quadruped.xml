@@ -3,9 +3,9 @@
      As on ANYmal, the leg's mass sits at the hip and the top of the thigh (where its drives are) and the
      shank is light: the swing must follow position targets with kp = 150 within a 0.15 s swing.
      Colliders against the terrain: the base box (reaching 0.1 m past the hips, so a wall ahead is
-     touched by the base) and the four foot spheres; every other geom is visual only (contype 0), since
-     each extra collider against the hfield costs every MJX step. Robot geoms never collide with each
-     other (conaffinity 0). -->
+     touched by the base), the thigh and shank capsules (a stair edge stops a shin, as it does a real
+     leg) and the four foot spheres; the hip spheres are visual only (contype 0). Robot geoms never collide
+     with each other (conaffinity 0). -->
 <mujoco model="quadruped">
   <compiler angle="radian" autolimits="true"/>
   <!-- Newton converges in a few iterations here; the cap bounds what vmapped MJX pays for its slowest env. -->
@@ -20,10 +20,10 @@
       <geom contype="1" conaffinity="0"/>
     </default>
     <default class="thigh">
-      <geom type="capsule" size="0.04" fromto="0 0 0 0 0 -0.3" contype="0" conaffinity="0" rgba="0.2 0.2 0.2 1"/>
+      <geom type="capsule" size="0.04" fromto="0 0 0 0 0 -0.3" contype="1" conaffinity="0" rgba="0.2 0.2 0.2 1"/>
     </default>
     <default class="shank">
-      <geom type="capsule" size="0.025" fromto="0 0 0 0 0 -0.3" contype="0" conaffinity="0" rgba="0.3 0.3 0.3 1"/>
+      <geom type="capsule" size="0.025" fromto="0 0 0 0 0 -0.3" contype="1" conaffinity="0" rgba="0.3 0.3 0.3 1"/>
     </default>
     <default class="foot">
       <geom contype="1" conaffinity="0" type="sphere" size="0.03" pos="0 0 -0.3" rgba="0.1 0.1 0.1 1"/>

@@ -17,6 +17,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from flax import struct
 
 from fdm_jax.robots import Platform
@@ -42,18 +43,23 @@ class EnvConfig:
 
 
 def colliders_reach_past_base(model: mujoco.MjModel, body: str = "base") -> bool:
-    """Whether a collider off the base (a wheel, a foot) reaches past the base box ahead or behind in
-    the model's default pose: such a platform can be pressed against a wall without base contact."""
+    """Whether a collider off the base (a wheel, a foot, a shank) reaches past the base box ahead or behind
+    in the model's default pose, by its bounding box along the base's x axis: such a platform can be
+    pressed against a wall without base contact."""
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
     rot = data.xmat[base].reshape(3, 3)
     box_front = max(model.geom_size[g, 0] + abs(model.geom_pos[g, 0]) for g in range(model.ngeom)
                     if model.geom_bodyid[g] == base and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX)
-    reach = [abs((rot.T @ (data.geom_xpos[g] - data.xpos[base]))[0]) + model.geom_rbound[g]
-             for g in range(model.ngeom)
-             if model.geom_bodyid[g] not in (0, base) and model.geom_contype[g]]
-    return bool(reach) and max(reach) > box_front
+
+    def reach(g: int) -> float:
+        geom_rot = data.geom_xmat[g].reshape(3, 3)
+        centre = rot.T @ (data.geom_xpos[g] + geom_rot @ model.geom_aabb[g, :3] - data.xpos[base])
+        return abs(centre[0]) + (np.abs(rot.T @ geom_rot) @ model.geom_aabb[g, 3:])[0]
+
+    reaches = [reach(g) for g in range(model.ngeom) if model.geom_bodyid[g] not in (0, base) and model.geom_contype[g]]
+    return bool(reaches) and max(reaches) > box_front
 
 
 def default_config(model: mujoco.MjModel) -> EnvConfig:
