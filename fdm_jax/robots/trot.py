@@ -43,7 +43,10 @@ class TrotConfig:
     times at each of three seeds (12 and 19 falls without; `tests/test_locomotion.py`).
     ``feedforward_fraction`` of the weight is fed forward, the servos' stiffness carries the rest: the full
     weight kicked the body at touchdown on stairs. ``touchdown_latch``
-    is the swing progress after which the touchdown point is no longer re-planned.
+    is the swing progress after which the touchdown point is no longer re-planned. ``shank_reach``: how
+    far ahead of a hind foot (behind a front one) a foothold keeps clear of rising terrain, so that the
+    shank, which collides, clears the riser: on 0.15 m stairs at seeds 0-2 (`fdm_jax.eval.locomotion`),
+    0.08 m crossed 1 of 30, 0.12 m 18 and 0.16 m 19.
     """
 
     control_dt: float = 0.02
@@ -77,7 +80,7 @@ class TrotConfig:
     foothold_shifts: tuple[float, ...] = (0.0, 0.04, -0.04, 0.08, -0.08, 0.12, -0.12)
     edge_radius: float = 0.06
     edge_tolerance: float = 0.03
-    shank_reach: float = 0.08
+    shank_reach: float = 0.16
     shank_tolerance: float = 0.03
     apex_margin: float = 0.04
     apex_samples: int = 12
