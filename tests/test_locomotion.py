@@ -207,11 +207,23 @@ def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
 
     from fdm_jax.eval.locomotion import LocomotionEvalConfig, evaluate_platform, render_page
 
-    cfg = LocomotionEvalConfig(seeds=(5,), flat_envs=4, flat_seconds=12.0, rises=(0.15,), stair_tries=2)
+    cfg = LocomotionEvalConfig(seeds=(5,), flat_envs=4, flat_seconds=12.0, rises=(0.15,), stair_tries=2,
+                               failing_worlds=("3d",), test_envs=4, test_seconds=12.0, floor_envs=4)
     figures = evaluate_platform("quadruped", cfg)
     assert figures["falls"] >= 0 and figures["flat_ground"]["5"]["windows"] > 0
     assert 0.0 < figures["const_vel_final_error_m"] < 3.0
     assert 0 <= figures["stairs"]["0.15"]["5"] <= 2
-    results = json.loads(json.dumps({"config": cfg.__dict__, "platforms": {"quadruped_scripted": figures}}))
+    failing = figures["failing_windows"]["3d"]["5"]
+    assert len(failing["windows"]) == 4 and sum(failing["windows"]) > 0
+    assert all(0 <= f <= w for f, w in zip(failing["failing"], failing["windows"]))
+    floor = figures["floor_3d"]["5"]
+    assert sum(floor["windows"]) > 0 and all(d >= 0 for d in floor["distance_m"])
+    # A second platform on the same seeds gets its paired difference from the first.
+    quiet = evaluate_platform("quadruped_quiet", cfg)
+    results = json.loads(json.dumps({"config": cfg.__dict__,
+                                     "platforms": {"quadruped_scripted": figures, "quadruped_zquiet": quiet}}))
     page = render_page(results)
     assert f"{figures['const_vel_final_error_m']:.2f}" in page and "5 of 6" in page
+    share = sum(failing["failing"]) / sum(failing["windows"])
+    quiet_share = sum(quiet["failing_windows"]["3d"]["5"]["failing"]) / sum(quiet["failing_windows"]["3d"]["5"]["windows"])
+    assert f"{share:.2f} | {quiet_share:.2f} ({quiet_share - share:+.2f} " in page

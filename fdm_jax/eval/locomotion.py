@@ -6,7 +6,12 @@ learned policy (`fdm_jax.robots.platforms.learned_platform`) are measured the sa
   failure; the falls (episodes ending in a failure label) and constant velocity's final (5 s) error on
   the non-failing windows cut from the same rollouts, as collection cuts them;
 - stairs: straight walks at 0.5 m/s over a flight up, a landing and the flight down, for each riser
-  height; a crossing ends past the far end without a failure label.
+  height; a crossing ends past the far end without a failure label;
+- failing windows: the share of the windows collection cuts from random-command rollouts of the 2d, 2d3d
+  and 3d test worlds that end in a failure, per env slot (the same spawns and commands for every platform,
+  so two platforms are compared env by env);
+- the predictability floor of the 3d world (`fdm_jax.eval.floor`: twins sharing the full state at each
+  window's start, one pushed by 1e-3 m/s), the twins' mean final distance, per env slot.
 """
 
 from __future__ import annotations
@@ -18,11 +23,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from fdm_jax.data import windows as W
+from fdm_jax.data.collect import window_config
 from fdm_jax.data.commands import random_command_rollout
+from fdm_jax.eval.floor import FloorConfig, simulate_twin_windows
 from fdm_jax.geometry import integrate_velocities
 from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.sim.env import CONTROL_DT
-from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS, Simulator
+from fdm_jax.sim.rollout import Simulator
+from fdm_jax.stats import bootstrap_interval
 from fdm_jax.terrain import build_world
 from fdm_jax.terrain.grid import World
 
@@ -88,11 +96,16 @@ def episode_ends_failed(traj: dict[str, np.ndarray]) -> int:
     return int((last & traj["failed"]).sum())
 
 
-def plane_windows(traj: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
-    """The non-failing windows of a rollout, cut as collection cuts them: (windows, env [M], t0 [M])."""
-    cfg = W.WindowConfig(dt=CONTROL_DT, future_stride=COMMAND_HOLD_TICKS)
+def rollout_windows(traj: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """Every window of a rollout, cut as collection cuts them: (windows, env [M], t0 [M])."""
+    cfg = window_config(W.WindowConfig.windows_per_env_s)
     env, t0 = np.nonzero(W.eligible_starts(traj["failed"], traj["valid"], W.episodes_of(traj), cfg))
-    windows = W.cut_windows(traj, env, t0, cfg)
+    return W.cut_windows(traj, env, t0, cfg), env, t0
+
+
+def plane_windows(traj: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """The non-failing windows of a rollout (`rollout_windows`): (windows, env [M], t0 [M])."""
+    windows, env, t0 = rollout_windows(traj)
     ok = ~windows["future_failure"][:, -1]
     return {k: v[ok] for k, v in windows.items()}, env[ok], t0[ok]
 
@@ -114,6 +127,10 @@ class LocomotionEvalConfig:
     flat_seconds: float = 60.0
     rises: tuple[float, ...] = (0.15, 0.20, 0.25)
     stair_tries: int = 10
+    failing_worlds: tuple[str, ...] = ("2d", "2d3d", "3d")
+    test_envs: int = 64
+    test_seconds: float = 20.0
+    floor_envs: int = 64
 
 
 def flat_ground(platform, seed: int, cfg: LocomotionEvalConfig) -> dict:
@@ -128,9 +145,50 @@ def flat_ground(platform, seed: int, cfg: LocomotionEvalConfig) -> dict:
             "const_vel_final_error_m": float(error.mean())}
 
 
+def failing_windows(platform, world_name: str, seed: int, cfg: LocomotionEvalConfig) -> dict:
+    """[envs] windows and failing windows (a failure by the horizon's end) per env slot of one test world's
+    random-command rollout."""
+    world = build_world(world_name, seed)
+    traj = random_command_rollout(platform, world, "mujoco", jax.random.key(seed), cfg.test_envs, cfg.test_seconds)
+    windows, env, _ = rollout_windows(traj)
+    failing = windows["future_failure"][:, -1]
+    return {"windows": np.bincount(env, minlength=cfg.test_envs).tolist(),
+            "failing": np.bincount(env[failing], minlength=cfg.test_envs).tolist()}
+
+
+def floor_3d(platform, seed: int, cfg: LocomotionEvalConfig) -> dict:
+    """[envs] windows and the sum of their twins' final distances (m) per env slot of the 3d world's floor."""
+    sim = Simulator(platform, build_world("3d", seed), "mujoco")
+    floor = simulate_twin_windows(sim, FloorConfig(envs=cfg.floor_envs), seed)
+    return {"windows": np.bincount(floor.env_id, minlength=cfg.floor_envs).tolist(),
+            "distance_m": np.bincount(floor.env_id, floor.twin_distance, minlength=cfg.floor_envs).tolist()}
+
+
+def _per_env(per_seed: dict, key: str, seeds) -> np.ndarray:
+    """The per-env-slot counts of every seed, seed after seed: [seeds x envs]."""
+    return np.concatenate([np.asarray(per_seed[str(s)][key], np.float64) for s in seeds])
+
+
+def ratio_of_sums(a: np.ndarray, b: np.ndarray) -> float | None:
+    return float(a.sum() / b.sum()) if b.sum() > 0 else None
+
+
+def paired_env_interval(numerator: tuple[np.ndarray, np.ndarray], denominator: tuple[np.ndarray, np.ndarray],
+                        combine) -> list[float] | None:
+    """95 % bootstrap interval of combine(ratio A, ratio B), ratio X = sum(numerator X) / sum(denominator X)
+    over the same resampled env slots for A and B (the slots share spawns and commands)."""
+    def statistic(i):
+        a, b = ratio_of_sums(numerator[0][i], denominator[0][i]), ratio_of_sums(numerator[1][i], denominator[1][i])
+        return None if a is None or b is None else combine(a, b)
+    return bootstrap_interval(len(numerator[0]), statistic)
+
+
 def evaluate_platform(platform, cfg: LocomotionEvalConfig = LocomotionEvalConfig()) -> dict:
     """Every figure of the module docstring, per seed and summed or averaged over seeds."""
     flat = {str(seed): flat_ground(platform, seed, cfg) for seed in cfg.seeds}
+    failing = {world: {str(seed): failing_windows(platform, world, seed, cfg) for seed in cfg.seeds}
+               for world in cfg.failing_worlds}
+    floor = {str(seed): floor_3d(platform, seed, cfg) for seed in cfg.seeds}
     stairs = {}
     for rise in cfg.rises:
         world, far_end = stairs_course(rise)
@@ -143,6 +201,8 @@ def evaluate_platform(platform, cfg: LocomotionEvalConfig = LocomotionEvalConfig
         "const_vel_final_error_m": sum(f["const_vel_final_error_m"] * f["windows"] for f in flat.values()) / windows,
         "stairs": stairs,
         "stairs_tries_per_seed": cfg.stair_tries,
+        "failing_windows": failing,
+        "floor_3d": floor,
     }
 
 
@@ -172,7 +232,41 @@ def render_page(results: dict) -> str:
         goal = f"{3 * tries - 1} of {3 * tries}" if abs(rise - 0.15) < 1e-9 else "stated"
         lines.append(f"| {rise:.2f} m stairs crossed at 0.5 m/s, of {tries} per seed | " + " | ".join(cells)
                      + f" | {goal} |")
+    lines += _failing_and_floor_rows(cfg, platforms, names)
     command = ["python experiments/locomotion.py --out experiments/results/locomotion"]
     command += [f"--policy {meta['path']}" for meta in results.get("policies", {}).values()]
     lines += ["", f"Regenerate: `{' '.join(command)}`.", ""]
     return "\n".join(lines)
+
+
+def _failing_and_floor_rows(cfg: dict, platforms: dict, names: list[str]) -> list[str]:
+    """Rows of the failing share per test world and of the 3d floor, each platform beside the first
+    (the scripted trot) with a paired interval over env slots."""
+    seeds, first = cfg["seeds"], names[0]
+    envs = f"{cfg['test_envs']} robots x {cfg['test_seconds']:g} s per seed"
+    rows = []
+
+    def cells(series, combine, unit):
+        num0, den0 = series(first)
+        out = [f"{ratio_of_sums(num0, den0):.{unit}f}"]
+        for name in names[1:]:
+            num, den = series(name)
+            value, ci = combine(ratio_of_sums(num, den), ratio_of_sums(num0, den0)), \
+                paired_env_interval((num, num0), (den, den0), combine)
+            interval = "no interval" if ci is None else f"[{ci[0]:+.{unit}f}, {ci[1]:+.{unit}f}]"
+            out.append(f"{ratio_of_sums(num, den):.{unit}f} ({value:+.{unit}f} {interval})")
+        return out
+
+    difference = lambda a, b: a - b
+    for world in cfg["failing_worlds"]:
+        series = lambda n, w=world: (_per_env(platforms[n]["failing_windows"][w], "failing", seeds),
+                                     _per_env(platforms[n]["failing_windows"][w], "windows", seeds))
+        rows.append(f"| share of the {world} world's windows that end in a failure ({envs}; a policy's "
+                    f"difference from `{first}`, paired over env slots) | " + " | ".join(cells(series, difference, 2))
+                    + " | side by side |")
+    series = lambda n: (_per_env(platforms[n]["floor_3d"], "distance_m", seeds),
+                        _per_env(platforms[n]["floor_3d"], "windows", seeds))
+    rows.append(f"| predictability floor, 3d: twins' mean final distance after 5 s (m; {cfg['floor_envs']} robots per "
+                f"seed; a policy's ratio to `{first}` - 1, paired over env slots) | "
+                + " | ".join(cells(series, lambda a, b: a / b - 1.0, 2)) + " | at most half the trot's |")
+    return rows
