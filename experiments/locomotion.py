@@ -3,7 +3,10 @@
 
     python experiments/locomotion.py --out experiments/results/locomotion --policy runs/policy
 
-writes OUT/results.json and OUT/README.md (generated from the JSON).
+writes OUT/results.json and OUT/README.md (generated from the JSON). A platform already in OUT/results.json
+under the same evaluation config (a policy: from the same directory, after the same steps) is kept, not
+measured again, so that adding a policy measures only it; each entry records the commit that measured it
+(after a change to the robot or its controller, measure with --fresh).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import tyro
 from fdm_jax import configure_runtime
 from fdm_jax.eval.locomotion import LocomotionEvalConfig, evaluate_platform, render_page
 from fdm_jax.io import write_bytes_atomic, write_json_atomic
+from fdm_jax.provenance import checkout_commit
 from fdm_jax.robots.platforms import learned_platform
 
 
@@ -25,18 +29,37 @@ class LocomotionPageArgs:
     out: pathlib.Path = pathlib.Path("experiments/results/locomotion")
     policy: tuple[pathlib.Path, ...] = ()
     """Directories of `train-policy` runs of the perceptive quadruped, each measured beside the trot."""
+    fresh: bool = False
+    """Measure every platform again, even those OUT/results.json holds."""
+
+
+def _earlier(out: pathlib.Path, config: dict, fresh: bool) -> dict:
+    """The platform entries of OUT/results.json measured under `config` ({} when fresh or none)."""
+    path = out / "results.json"
+    if fresh or not path.exists():
+        return {}
+    results = json.loads(path.read_text())
+    return results["platforms"] if results["config"] == config else {}
 
 
 def main(args: LocomotionPageArgs) -> dict:
-    cfg = LocomotionEvalConfig()
-    platforms = {"quadruped_scripted": evaluate_platform("quadruped", cfg)}
+    cfg, commit = LocomotionEvalConfig(), checkout_commit()
+    config = json.loads(json.dumps(dataclasses.asdict(cfg)))
+    earlier = _earlier(args.out, config, args.fresh)
+    platforms = {"quadruped_scripted": earlier.get("quadruped_scripted")}
     policies = {}
     for path in args.policy:
         meta = json.loads((path / "policy.json").read_text())
         name = f"quadruped_learned_{meta['total_steps'] // 1_000_000}M"
-        platforms[name] = evaluate_platform(learned_platform("quadruped", path), cfg)
         policies[name] = {"total_steps": meta["total_steps"], "commit": meta["commit"], "path": str(path)}
-    results = {"config": dataclasses.asdict(cfg), "platforms": platforms, "policies": policies}
+        kept = earlier.get(name)
+        platforms[name] = kept if kept is not None and kept.get("policy") == policies[name] else None
+    for name, entry in platforms.items():
+        if entry is None:
+            platform = "quadruped" if name not in policies else learned_platform("quadruped", policies[name]["path"])
+            platforms[name] = {**evaluate_platform(platform, cfg), "measured_at": commit,
+                               **({"policy": policies[name]} if name in policies else {})}
+    results = {"config": config, "platforms": platforms, "policies": policies}
     args.out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.out / "results.json", results)
     write_bytes_atomic(args.out / "README.md", render_page(json.loads((args.out / "results.json").read_text())).encode())

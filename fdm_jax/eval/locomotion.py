@@ -214,9 +214,14 @@ def render_page(results: dict) -> str:
     lines = ["# Locomotion: the scripted trot and learned policies, measured through the collection path", "",
              f"Seeds {seeds}; every figure from `Simulator` on MuJoCo C with the platform's own controller "
              "(`fdm_jax/eval/locomotion.py`).", ""]
-    for name, meta in results.get("policies", {}).items():
-        lines.append(f"- `{name}`: brax PPO, {meta['total_steps']:,} env steps, trained at commit "
-                     f"{meta['commit']} (`{meta['path']}`).")
+    for name in names:
+        policy, parts = results.get("policies", {}).get(name), []
+        if policy is not None:
+            parts.append(f"brax PPO, {policy['total_steps']:,} env steps, trained at commit {policy['commit']} "
+                         f"(`{policy['path']}`)")
+        if "measured_at" in platforms[name]:
+            parts.append(f"measured at commit {platforms[name]['measured_at']}")
+        lines.append(f"- `{name}`" + (": " + "; ".join(parts) if parts else "") + ".")
     lines += ["", "| figure | " + " | ".join(f"`{n}`" for n in names) + " | goal |",
               "|---|" + "---|" * len(names) + "---|"]
     envs, seconds = cfg["flat_envs"], cfg["flat_seconds"]
