@@ -119,6 +119,30 @@ def test_zero_action_walks_the_scripted_trot():
     assert float(jnp.mean(states[-1].metrics["tracking_lin_vel"])) > 0.3
 
 
+def test_velocity_is_tracked_in_the_commanded_heading_not_the_base_frame():
+    """A robot that turned 90 deg and walks its commanded 0.5 m/s forward along its new heading is not
+    tracking a straight command; the reference heading turns exactly by the commanded yaw rates."""
+    from fdm_jax.robots import sensors
+
+    env = LocomotionEnv(PLANE, backend="mujoco")
+    qpos = env.platform.initial_qpos(jnp.zeros(2), jnp.asarray(jnp.pi / 2), jnp.zeros(()))
+    qvel = jnp.zeros(env.model.nv).at[:2].set(jnp.array([0.0, 0.5]))  # world frame: along its turned heading
+    base = sensors.base_kinematics(qpos, qvel)
+    command, zeros = jnp.array([0.5, 0.0, 0.0]), jnp.zeros(12)
+
+    def tracking(ref_yaw):
+        return float(env._reward_terms(base, qpos, qvel, zeros, zeros, zeros, command, ref_yaw, jnp.zeros(4),
+                                       jnp.zeros(4, bool), jnp.asarray(False))["tracking_lin_vel"])
+    assert tracking(jnp.pi / 2) == pytest.approx(1.0)  # commanded that heading: perfect
+    assert tracking(0.0) == pytest.approx(float(jnp.exp(-0.5 / env.cfg.rewards.tracking_sigma)), rel=1e-5)
+    states = _rollout(env, n_envs=2, n_steps=30)
+    for before, after in zip(states[:-1], states[1:]):
+        if bool(jnp.any(after.done)):
+            break
+        np.testing.assert_allclose(after.info["ref_yaw"] - before.info["ref_yaw"],
+                                   before.info["command"][:, 2] * 0.02, atol=1e-6)
+
+
 def test_shim_replicates_along_a_new_axis_for_pmap():
     brax_compat.install()
     tree = {"a": jnp.arange(3.0), "b": jnp.ones((2, 2))}

@@ -30,6 +30,7 @@ from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 
 from fdm_jax.data import commands as commands_lib
+from fdm_jax.geometry import rotate_2d
 from fdm_jax.robots import get_platform, learned, sensors
 from fdm_jax.robots.kinematics import feet_world, knees_world
 from fdm_jax.sim import env as env_lib
@@ -44,14 +45,17 @@ from fdm_jax.terrain.worlds import build_world
 
 # What the env does beyond its config's fields; a change of its semantics changes this name, so that
 # train-policy refuses to resume a run made under others.
-ENV_REVISION = "fresh-spawn restarts, terrain curriculum"
+ENV_REVISION = "fresh-spawn restarts, terrain curriculum, heading-referenced velocity tracking"
 
 
 @dataclasses.dataclass(frozen=True)
 class RewardScales:
     """legged_gym's `LeggedRobotCfg.rewards.scales` (rough terrain), per second (multiplied by the tick).
 
-    tracking_*: exp(-error^2 / tracking_sigma); feet_air_time: (air time - 0.5 s) at each touchdown while
+    tracking_*: exp(-error^2 / tracking_sigma), the linear velocity measured in the reference heading (the
+    episode's first heading turned by every yaw rate commanded since), not in the base frame: in the base
+    frame a robot that turns away from a step and walks on along it tracks its command perfectly, and
+    policies learned to do so (legged_gym tracks a commanded heading for the same reason); feet_air_time: (air time - 0.5 s) at each touchdown while
     commanded to move; collision: knees within `knee_clearance` of the terrain (legged_gym penalises thigh
     and shank contact forces, which the physics state the env keeps does not hold, so the knees'
     kinematics stand in for them).
@@ -171,7 +175,8 @@ class LocomotionEnv(Env):
     """brax `Env`: reset(key [2]) -> State; step(State, action [12]) -> State, one env (vmap for a batch).
 
     State.pipeline_state is the physics state (HostTick's [nstate] vector or mjx.Data); State.info holds
-    the controller, command sampler, failure state, actions, feet air time, tick, key and curriculum. A step
+    the controller, command sampler, failure state, actions, feet air time, tick, key, curriculum and the
+    reference heading velocity tracking is measured in (`RewardScales`). A step
     that ends an episode (`done`) returns its reward and `done` with the state of a new episode at a fresh
     spawn point of the env's next curriculum level (`advance`, then `restart`): brax's `AutoResetWrapper`,
     which returns an env to its first spawn every time, is replaced by `wrap_for_training`, which restarts
@@ -235,7 +240,8 @@ class LocomotionEnv(Env):
         info = {"controller": controller, "failure": failure_lib.FailureState.initial(),
                 "action": jnp.zeros(self.action_size), "air_time": jnp.zeros(4), "sampler": sampler,
                 "command": sampler.command, "tick": jnp.zeros((), jnp.int32), "rng": jax.random.key_data(k_next),
-                "level": level.astype(jnp.int32), "spawn_xy": qpos[:2], "commanded_m": jnp.zeros(())}
+                "level": level.astype(jnp.int32), "spawn_xy": qpos[:2], "commanded_m": jnp.zeros(()),
+                "ref_yaw": sensors.base_kinematics(qpos, qvel).yaw}
         obs = self._observe(qpos, qvel, sampler.command, info["action"], controller)
         metrics = {name: jnp.zeros(()) for name in self._reward_names()}
         return State(physics, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
@@ -283,8 +289,9 @@ class LocomotionEnv(Env):
         contact = self._feet_contact(qpos)
         air_time = info["air_time"] + env_lib.CONTROL_DT
         touchdown = contact & (air_time > env_lib.CONTROL_DT)
-        terms = self._reward_terms(base, qpos, qvel, ctrl, action, info["action"], command, air_time, touchdown,
-                                   failed)
+        ref_yaw = info["ref_yaw"] + command[2] * env_lib.CONTROL_DT
+        terms = self._reward_terms(base, qpos, qvel, ctrl, action, info["action"], command, ref_yaw, air_time,
+                                   touchdown, failed)
         reward = sum(getattr(cfg.rewards, name) * value for name, value in terms.items()) * env_lib.CONTROL_DT
         # legged_gym's only_positive_rewards: a clipped total keeps early episodes from learning to fall.
         reward = jnp.where(failed, reward, jnp.maximum(reward, 0.0))
@@ -300,7 +307,7 @@ class LocomotionEnv(Env):
         commanded_m = info["commanded_m"] + jnp.linalg.norm(info["command"][:2]) * env_lib.CONTROL_DT
         mine = {"controller": controller, "failure": failure, "action": action, "air_time": air_time,
                 "sampler": sampler, "command": command, "tick": tick, "rng": jax.random.key_data(rng),
-                "level": info["level"], "spawn_xy": info["spawn_xy"], "commanded_m": commanded_m}
+                "level": info["level"], "spawn_xy": info["spawn_xy"], "commanded_m": commanded_m, "ref_yaw": ref_yaw}
         obs = self._observe(qpos, qvel, command, action, controller)
         obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, 0.0)
         return state.replace(pipeline_state=physics, obs=obs, reward=reward, done=done.astype(jnp.float32),
@@ -331,9 +338,11 @@ class LocomotionEnv(Env):
         return ("tracking_lin_vel", "tracking_ang_vel", "lin_vel_z", "ang_vel_xy", "torques", "action_rate",
                 "feet_air_time", "collision", "termination")
 
-    def _reward_terms(self, base, qpos, qvel, ctrl, action, last_action, command, air_time, touchdown, failed):
+    def _reward_terms(self, base, qpos, qvel, ctrl, action, last_action, command, ref_yaw, air_time, touchdown,
+                      failed):
         sigma = self.cfg.rewards.tracking_sigma
-        lin_error = jnp.sum(jnp.square(command[:2] - base.lin_vel_base[:2]))
+        lin_vel_ref = rotate_2d(qvel[:2], -ref_yaw)  # world velocity in the reference heading (RewardScales)
+        lin_error = jnp.sum(jnp.square(command[:2] - lin_vel_ref))
         yaw_error = jnp.square(command[2] - base.ang_vel_base[2])
         moving = jnp.linalg.norm(command[:2]) > 0.1
         torque = self.platform.joint_torque(ctrl, qpos, qvel)
