@@ -45,7 +45,7 @@ from fdm_jax.terrain.worlds import build_world
 
 # What the env does beyond its config's fields; a change of its semantics changes this name, so that
 # train-policy refuses to resume a run made under others.
-ENV_REVISION = "fresh-spawn restarts, terrain curriculum, heading-referenced velocity tracking"
+ENV_REVISION = "fresh-spawn restarts, terrain curriculum, heading-referenced velocity tracking, observed"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,9 +53,10 @@ class RewardScales:
     """legged_gym's `LeggedRobotCfg.rewards.scales` (rough terrain), per second (multiplied by the tick).
 
     tracking_*: exp(-error^2 / tracking_sigma), the linear velocity measured in the reference heading (the
-    episode's first heading turned by every yaw rate commanded since), not in the base frame: in the base
-    frame a robot that turns away from a step and walks on along it tracks its command perfectly, and
-    policies learned to do so (legged_gym tracks a commanded heading for the same reason); feet_air_time: (air time - 0.5 s) at each touchdown while
+    episode's first heading turned by every yaw rate commanded since, `learned.next_reference_yaw`; the
+    policy observes its error), not in the base frame: in the base frame a robot that turns away from a
+    step and walks on along it tracks its command perfectly, and policies learned to do so (legged_gym
+    tracks a commanded heading for the same reason); feet_air_time: (air time - 0.5 s) at each touchdown while
     commanded to move; collision: knees within `knee_clearance` of the terrain (legged_gym penalises thigh
     and shank contact forces, which the physics state the env keeps does not hold, so the knees'
     kinematics stand in for them).
@@ -242,7 +243,7 @@ class LocomotionEnv(Env):
                 "command": sampler.command, "tick": jnp.zeros((), jnp.int32), "rng": jax.random.key_data(k_next),
                 "level": level.astype(jnp.int32), "spawn_xy": qpos[:2], "commanded_m": jnp.zeros(()),
                 "ref_yaw": sensors.base_kinematics(qpos, qvel).yaw}
-        obs = self._observe(qpos, qvel, sampler.command, info["action"], controller)
+        obs = self._observe(qpos, qvel, sampler.command, info["action"], controller, info["ref_yaw"])
         metrics = {name: jnp.zeros(()) for name in self._reward_names()}
         return State(physics, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
 
@@ -289,7 +290,7 @@ class LocomotionEnv(Env):
         contact = self._feet_contact(qpos)
         air_time = info["air_time"] + env_lib.CONTROL_DT
         touchdown = contact & (air_time > env_lib.CONTROL_DT)
-        ref_yaw = info["ref_yaw"] + command[2] * env_lib.CONTROL_DT
+        ref_yaw = learned.next_reference_yaw(info["ref_yaw"], command, env_lib.CONTROL_DT)
         terms = self._reward_terms(base, qpos, qvel, ctrl, action, info["action"], command, ref_yaw, air_time,
                                    touchdown, failed)
         reward = sum(getattr(cfg.rewards, name) * value for name, value in terms.items()) * env_lib.CONTROL_DT
@@ -308,7 +309,7 @@ class LocomotionEnv(Env):
         mine = {"controller": controller, "failure": failure, "action": action, "air_time": air_time,
                 "sampler": sampler, "command": command, "tick": tick, "rng": jax.random.key_data(rng),
                 "level": info["level"], "spawn_xy": info["spawn_xy"], "commanded_m": commanded_m, "ref_yaw": ref_yaw}
-        obs = self._observe(qpos, qvel, command, action, controller)
+        obs = self._observe(qpos, qvel, command, action, controller, ref_yaw)
         obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, 0.0)
         return state.replace(pipeline_state=physics, obs=obs, reward=reward, done=done.astype(jnp.float32),
                              metrics={**state.metrics, **terms}, info={**info, **mine})
@@ -320,9 +321,9 @@ class LocomotionEnv(Env):
 
     # observation and rewards ----------------------------------------------------------------------------
 
-    def _observe(self, qpos, qvel, command, action, controller) -> jnp.ndarray:
+    def _observe(self, qpos, qvel, command, action, controller, ref_yaw) -> jnp.ndarray:
         return learned.policy_observation(self.platform.robot, self.cfg.residual, qpos, qvel, command, action,
-                                          controller.phase, self.grid)
+                                          controller.phase, ref_yaw, self.grid)
 
     def _feet_contact(self, qpos) -> jnp.ndarray:
         feet = feet_world(self.platform.robot.geometry, qpos)

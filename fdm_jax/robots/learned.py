@@ -5,8 +5,11 @@ ctrl = trot(command) + action_scale * clip(policy(observation), -1, 1) (`residua
 both call, so what a policy was trained on is what it sees when it drives collection or navigation.
 Observation [observation_size(cfg)]: command 3, projected gravity 3, base linear and angular velocity 6
 (base frame), joint positions minus the standing pose 12, joint velocities 12, last action 12, gait phase
-(sin, cos) 2, and for a perceptive policy its height scan (legged_gym's 17 x 11 points at 0.1 m around
-the base), terrain z minus base z.
+(sin, cos) 2, the heading error (sin, cos of the reference heading minus the base's yaw) 2, and for a
+perceptive policy its height scan (legged_gym's 17 x 11 points at 0.1 m around the base), terrain z minus
+base z. The reference heading is the episode's first yaw turned by every yaw rate commanded since
+(`next_reference_yaw`): the training env rewards velocity tracking in it, so that walking on along a step
+after turning away from it does not pay, and the controller keeps it as the env does.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ class ResidualConfig:
 
 def observation_size(cfg: ResidualConfig, n_joints: int = 12) -> int:
     rows, cols = cfg.scan.shape
-    return 12 + 3 * n_joints + 2 + (rows * cols if cfg.perceptive else 0)
+    return 12 + 3 * n_joints + 4 + (rows * cols if cfg.perceptive else 0)
 
 
 def standing_joints(robot) -> jnp.ndarray:
@@ -46,14 +49,21 @@ def standing_joints(robot) -> jnp.ndarray:
     return robot.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(()))[7:]
 
 
-def policy_observation(robot, cfg: ResidualConfig, qpos, qvel, command, last_action, phase,
+def next_reference_yaw(ref_yaw, command, dt: float):
+    """The reference heading [] (rad) one tick of `dt` s later, under `command` [3] (its yaw rate)."""
+    return ref_yaw + command[2] * dt
+
+
+def policy_observation(robot, cfg: ResidualConfig, qpos, qvel, command, last_action, phase, ref_yaw,
                        grid: HeightGrid) -> jnp.ndarray:
-    """One env: qpos [19], qvel [18], command [3], last_action [12], phase [] (the trot's, in [0, 1)) ->
-    [observation_size(cfg)] (module docstring)."""
+    """One env: qpos [19], qvel [18], command [3], last_action [12], phase [] (the trot's, in [0, 1)),
+    ref_yaw [] (the reference heading, rad) -> [observation_size(cfg)] (module docstring)."""
     base = sensors.base_kinematics(qpos, qvel)
+    heading_error = ref_yaw - base.yaw
     parts = [command, base.projected_gravity, base.lin_vel_base, base.ang_vel_base,
              robot.joint_positions(qpos) - standing_joints(robot), robot.joint_velocities(qvel), last_action,
-             jnp.sin(2 * jnp.pi * phase)[None], jnp.cos(2 * jnp.pi * phase)[None]]
+             jnp.sin(2 * jnp.pi * phase)[None], jnp.cos(2 * jnp.pi * phase)[None],
+             jnp.sin(heading_error)[None], jnp.cos(heading_error)[None]]
     if cfg.perceptive:
         parts.append(sensors.height_scan(grid, base.pos_world, base.yaw, cfg.scan).ravel())
     return jnp.concatenate(parts)
@@ -72,10 +82,11 @@ def residual_ctrl(cfg: ResidualConfig, trot_ctrl: jnp.ndarray, action: jnp.ndarr
 
 @struct.dataclass
 class LearnedState:
-    """trot: the gait's state; action: [12] the policy's last action."""
+    """trot: the gait's state; action: [12] the policy's last action; ref_yaw: [] the reference heading."""
 
     trot: trot.TrotState
     action: jnp.ndarray
+    ref_yaw: jnp.ndarray
 
 
 def residual_config_of(meta: dict) -> ResidualConfig:
@@ -98,13 +109,15 @@ def check_policy_dir(policy_dir: pathlib.Path) -> None:
 
 
 def learned_init(robot, qpos) -> LearnedState:
-    return LearnedState(trot.trot_init(robot.gait, robot.geometry, qpos), jnp.zeros(robot.n_joints))
+    return LearnedState(trot.trot_init(robot.gait, robot.geometry, qpos), jnp.zeros(robot.n_joints),
+                        sensors.base_kinematics(qpos, jnp.zeros(6)).yaw)
 
 
 def learned_step(robot, policy_dir: str, state: LearnedState, qpos, qvel, command, grid: HeightGrid):
     """The controller tick of a learned quadruped (module docstring): (state, ctrl [12])."""
     act, cfg = _policy(policy_dir)
-    obs = policy_observation(robot, cfg, qpos, qvel, command, state.action, state.trot.phase, grid)
+    obs = policy_observation(robot, cfg, qpos, qvel, command, state.action, state.trot.phase, state.ref_yaw, grid)
     trot_state, trot_ctrl = trot.trot_step(robot.gait, robot.geometry, state.trot, qpos, qvel, command, grid)
     action = clip_action(act(obs))
-    return LearnedState(trot_state, action), residual_ctrl(cfg, trot_ctrl, action)
+    ref_yaw = next_reference_yaw(state.ref_yaw, command, robot.gait.control_dt)
+    return LearnedState(trot_state, action, ref_yaw), residual_ctrl(cfg, trot_ctrl, action)
