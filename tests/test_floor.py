@@ -14,7 +14,7 @@ from fdm_jax.models.const_vel import ConstantVelocityModel
 from fdm_jax.sim.rollout import Simulator
 from fdm_jax.terrain import build_world
 
-SEED = 3
+SEED = 4
 # Two starts: the twins of both share one batch, the windows come start-major, and on this world and seed
 # an env has failed and respawned before the second start.
 SMALL = F.FloorConfig(starts_s=(1.0, 5.0), push_mps=1e-2, envs=6)

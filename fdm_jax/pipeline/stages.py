@@ -61,6 +61,11 @@ class Stages:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         write_json_atomic(self.path, self.log)
 
+    def completed(self, name: str) -> bool:
+        """Whether stage `name` ran to its end: for a stage that may end without an output (a failure threshold
+        a validation set without failures cannot fit), whose output cannot say it."""
+        return name in self.log
+
     def commits(self) -> list[str]:
         """Every commit that ran a stage, in the order stages completed."""
         return list(dict.fromkeys(entry["commit"] for entry in self.log.values()))

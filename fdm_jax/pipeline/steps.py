@@ -98,7 +98,8 @@ def fit_threshold(stages: Stages, run: pathlib.Path, validation: pathlib.Path) -
         except NoFailingWindowsError as err:
             print(f"threshold {run.name}: not fitted, {err}")
 
-    stages.run(f"threshold {run.name}", (run / THRESHOLD_FILE).exists(), fit)
+    name = f"threshold {run.name}"
+    stages.run(name, (run / THRESHOLD_FILE).exists() or stages.completed(name), fit)
 
 
 def navigate_row(cfg: ScaleConfig, out: pathlib.Path, world: str, kind: str, run: pathlib.Path | None,
