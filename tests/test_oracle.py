@@ -5,7 +5,6 @@ the closed loop each robot plans from its own state whatever the batch order."""
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

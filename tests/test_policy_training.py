@@ -16,6 +16,8 @@ from fdm_jax.locomotion.env import (Curriculum, LocomotionConfig, LocomotionEnv,
 from fdm_jax.robots.policy import load_policy
 from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, platform_config, train_policy
 from fdm_jax.sim.backends import HostTick, MujocoBackend
+from fdm_jax.terrain.grid import height_at
+from fdm_jax.terrain.worlds import WorldConfig
 
 # One curriculum level: every spawn point at every restart.
 PLANE = LocomotionConfig(world="plane", spawn_points=16, episode_s=0.2, curriculum=Curriculum(levels=1, initial_levels=1))
@@ -53,33 +55,47 @@ def test_an_ended_episode_restarts_at_a_fresh_spawn_with_its_counters_at_zero():
         assert bool(jnp.all(restarted.info["tick"] == 0))
         assert bool(jnp.all(restarted.info["action"] == 0)) and bool(jnp.all(restarted.info["controller"].phase == 0))
         qpos, qvel = env.physics.qpos_qvel(restarted.pipeline_state)
-        spawn = jnp.linalg.norm(qpos[:, None, :2] - env._spawns[0][None], axis=-1).min(axis=1)
+        spawn = jnp.linalg.norm(qpos[:, None, :2] - env.level_xy.reshape(-1, 2)[None], axis=-1).min(axis=1)
         assert bool(jnp.all(spawn < 1e-5)) and bool(jnp.all(qvel == 0.0))  # standing at a spawn point
     first, second = (env.physics.qpos_qvel(states[k].pipeline_state)[0][:, :2] for k in ends)
     assert not bool(jnp.allclose(first, second))  # not the first spawn again, as brax's AutoReset would
 
 
-def test_curriculum_levels_rank_the_spawn_points_by_roughness():
-    env = LocomotionEnv(LocomotionConfig(spawn_points=400, curriculum=Curriculum(levels=4, initial_levels=1)),
-                        backend="mujoco")
-    roughness = spawn_roughness(env.grid, np.asarray(env._spawns[0]), env.cfg.curriculum.roughness_radius_m)
-    by_level = roughness[np.asarray(env.spawn_levels)]  # [levels, per level]
-    assert env.spawn_levels.shape == (4, 100)
+def test_curriculum_levels_off_the_locomotion_world_rank_the_spawn_points_by_roughness():
+    env = LocomotionEnv(LocomotionConfig(world="train", spawn_points=400,
+                                         curriculum=Curriculum(levels=4, initial_levels=1)), backend="mujoco")
+    assert env.level_xy.shape == (4, 100, 2)
+    by_level = spawn_roughness(env.grid, np.asarray(env.level_xy).reshape(-1, 2),
+                               env.cfg.curriculum.roughness_radius_m).reshape(4, 100)
     assert (by_level[:-1].max(axis=1) <= by_level[1:].min(axis=1)).all()  # each level rougher than the last
     assert by_level[0].max() < 0.05 < by_level[-1].max()
     state = jax.jit(env.reset)(jax.random.key_data(jax.random.key(0)))
     assert int(state.info["level"]) == 0  # initial_levels = 1
-    level_0 = np.asarray(env._spawns[0])[np.asarray(env.spawn_levels[0])]
-    assert np.linalg.norm(level_0 - np.asarray(state.info["spawn_xy"]), axis=1).min() < 1e-5
+    assert np.linalg.norm(np.asarray(env.level_xy[0]) - np.asarray(state.info["spawn_xy"]), axis=1).min() < 1e-5
+
+
+def test_on_the_locomotion_world_an_env_starts_on_a_patch_of_its_level_standing_on_the_platform():
+    env = LocomotionEnv(LocomotionConfig(spawn_points=40, episode_s=0.2,
+                                         curriculum=Curriculum(levels=10, initial_levels=10)), backend="mujoco")
+    c = WorldConfig().curriculum
+    states = _rollout(env, n_envs=8, n_steps=2 * env.cfg.episode_ticks)
+    levels = np.concatenate([np.asarray(s.info["level"]) for s in states])
+    spawn_xy = np.concatenate([np.asarray(s.info["spawn_xy"]) for s in states])
+    assert len(set(levels.tolist())) > 3  # initial_levels = 10: all over the grid
+    row = np.floor((spawn_xy[:, 1] - env.world.origin[1] - WorldConfig().border_m) / c.patch_m).astype(int)
+    np.testing.assert_array_equal(row, levels)  # row l of the grid is level l
+    qpos = jax.vmap(lambda p: env.physics.qpos_qvel(p)[0])(states[0].pipeline_state)
+    ground = np.asarray(height_at(env.grid, qpos[:, :2]))
+    assert np.all(np.abs(ground - np.asarray(height_at(env.grid, states[0].info["spawn_xy"]))) < 0.05)
+    assert np.all(np.asarray(qpos[:, 2]) - ground > 0.3)  # standing on the platform, in a pit or on a pyramid
 
 
 def test_every_restart_spawns_on_its_level():
     env = LocomotionEnv(dataclasses.replace(PLANE, curriculum=Curriculum(levels=4, initial_levels=4)),
                         backend="mujoco")
-    spawns = np.asarray(env._spawns[0])
     for state in _rollout(env, n_envs=4, n_steps=2 * env.cfg.episode_ticks):
         for xy, level in zip(np.asarray(state.info["spawn_xy"]), np.asarray(state.info["level"])):
-            assert np.linalg.norm(spawns[np.asarray(env.spawn_levels[level])] - xy, axis=1).min() < 1e-5
+            assert np.linalg.norm(np.asarray(env.level_xy[level]) - xy, axis=1).min() < 1e-5
 
 
 def test_an_episode_moves_its_env_up_down_or_round_the_curriculum():

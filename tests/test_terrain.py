@@ -8,11 +8,13 @@ import pytest
 from fdm_jax.terrain import (
     SEGMENTS,
     WORLD_NAMES,
+    CurriculumTerrain,
     ObstacleRanges,
     SpawnConfig,
     WorldConfig,
     build_nav_world,
     build_world,
+    curriculum_spawns,
     sample_spawns,
     train_segment_map,
 )
@@ -21,7 +23,7 @@ from fdm_jax.terrain.worlds import BORDER_LABEL
 
 # Small worlds at a coarse grid keep every test well under a second.
 SMALL = WorldConfig(resolution_m=0.1, train_size_m=20.0, test_size_m=12.0, border_m=3.0, nav_tiles_per_side=3,
-                    spawn=SpawnConfig(edge_margin_m=3.0))
+                    spawn=SpawnConfig(edge_margin_m=3.0), curriculum=CurriculumTerrain(levels=4))
 RANGES = ObstacleRanges()
 
 
@@ -272,6 +274,55 @@ def test_nav3d_obstacles_span_the_benchmark_ranges():
 def test_nav2d_has_each_obstacle_kind():
     _, tiles = build_nav_world("nav2d", 0, SMALL)
     assert set(tiles.kind) == {"pillars", "box", "cylinder", "wall", "cross"}
+
+
+# --- the locomotion world ----------------------------------------------------------------------------
+
+def _patch(world, config, level, column):
+    """Heights [n, n] of the curriculum patch at (level, column)."""
+    res, n = config.resolution_m, round(config.curriculum.patch_m / config.resolution_m)
+    r0, c0 = round(config.border_m / res) + level * n, round(config.border_m / res) + column * n
+    return world.heights[r0:r0 + n, c0:c0 + n]
+
+
+def test_the_locomotion_world_rises_in_difficulty_row_by_row_its_slopes_and_stairs_level_at_the_edge(worlds):
+    world, c = worlds["locomotion"], SMALL.curriculum
+    stairs_up, stairs_down = c.kinds.index("stairs_up"), c.kinds.index("stairs_down")
+    risers = []
+    for level in range(c.levels):
+        up, down = _patch(world, SMALL, level, stairs_up), _patch(world, SMALL, level, stairs_down)
+        profile = up[len(up) // 2, : len(up) // 2]  # edge to centre along the patch's middle row
+        steps = -np.diff(profile)
+        risers.append(steps[steps > 1e-6])
+        np.testing.assert_allclose(risers[-1], c.step_height(level), atol=1e-5)  # every riser the level's
+        np.testing.assert_allclose(down.max(), -up.min(), atol=1e-5)  # a pyramid as high as the pit is deep
+        for kind in ("slope", "stairs_up", "stairs_down"):
+            patch = _patch(world, SMALL, level, c.kinds.index(kind))
+            assert np.all(np.abs(patch[0]) < 1e-6) and np.all(np.abs(patch[:, 0]) < 1e-6)  # height 0 on the edge
+    assert [len(r) for r in risers] == [len(risers[0])] * c.levels  # as many steps, each level higher
+    assert c.step_height(0) == pytest.approx(0.05) and c.step_height(c.levels - 1) == pytest.approx(0.23)
+    slope = _patch(world, SMALL, c.levels - 1, c.kinds.index("slope"))
+    row = slope[len(slope) // 2]
+    angle = np.degrees(np.arctan(np.abs(np.diff(row)).max() / SMALL.resolution_m))
+    assert angle == pytest.approx(c.max_slope_deg, abs=0.5)
+
+
+def test_curriculum_spawns_lie_on_the_flat_platform_of_a_patch_of_their_level(worlds):
+    world, c = worlds["locomotion"], SMALL.curriculum
+    xy, yaw = curriculum_spawns(world, 0, 50, SMALL)
+    assert xy.shape == (c.levels, 50, 2) and yaw.shape == (c.levels, 50)
+    for level in range(c.levels):
+        rows, cols = _cells(world, xy[level])
+        assert world.traversable[rows, cols].all()
+        border = round(SMALL.border_m / SMALL.resolution_m)
+        assert np.all((rows - border) // round(c.patch_m / SMALL.resolution_m) == level)
+        half = round(SMALL.spawn.footprint_half_m / SMALL.resolution_m)
+        for r, col in zip(rows, cols):
+            footprint = world.heights[r - half:r + half + 1, col - half:col + half + 1]
+            assert footprint.max() - footprint.min() < 1e-6
+    np.testing.assert_array_equal(curriculum_spawns(world, 0, 50, SMALL)[0], xy)
+    with pytest.raises(ValueError, match="has no curriculum levels"):
+        curriculum_spawns(worlds["train"], 0, 50, SMALL)
 
 
 # --- bad input ----------------------------------------------------------------------------------------

@@ -14,7 +14,8 @@ Everything but the physics is pure JAX on one env (brax's `VmapWrapper` vmaps it
 
 Rewards are legged_gym's rough-terrain set (``RewardScales``), each scaled by the control period.
 Observations are `learned.policy_observation`'s. Spawns follow legged_gym's terrain curriculum
-(``Curriculum``): each env climbs or drops a level of terrain roughness at each episode's end.
+(``Curriculum``) on its terrain grid (the ``locomotion`` world): each env climbs or drops a level of
+difficulty at each episode's end.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from fdm_jax.sim.rollout import COMMAND_HOLD_TICKS
 from fdm_jax.sim.scene import build_model
 from fdm_jax.terrain import sample_spawns
 from fdm_jax.terrain.grid import height_at
-from fdm_jax.terrain.worlds import build_world
+from fdm_jax.terrain.worlds import WorldConfig, build_world, curriculum_spawns
 
 
 # What the env does beyond its config's fields; a change of its semantics changes this name, so that
@@ -77,9 +78,10 @@ class RewardScales:
 
 @dataclasses.dataclass(frozen=True)
 class Curriculum:
-    """legged_gym's terrain curriculum on our world. The spawn points are ranked by the terrain's roughness
-    around them (the largest height difference from the spawn's own within `roughness_radius_m`) into
-    `levels` bins of equal size, level 0 the smoothest. An env starts at a level below `initial_levels`;
+    """legged_gym's terrain curriculum. On the ``locomotion`` world a level is a row of its patches
+    (`fdm_jax.terrain.worlds.CurriculumTerrain`); on any other world the spawn points are ranked by the
+    terrain's roughness around them (the largest height difference from the spawn's own within
+    `roughness_radius_m`) into `levels` bins of equal size, level 0 the smoothest. An env starts at a level below `initial_levels`;
     at each episode's end it moves up a level if it walked at least `promote_m` from its spawn, down one if
     it walked less than `demote_fraction` of the distance its commands asked for; an env that passes the
     top level restarts at a random one, as legged_gym's do. levels = 1: every spawn point at every
@@ -106,6 +108,27 @@ def spawn_roughness(grid, xy: np.ndarray, radius_m: float, samples: int = 9) -> 
     around = np.asarray(height_at(grid, jnp.asarray(xy[:, None, :] + disk[None], jnp.float32)))
     here = np.asarray(height_at(grid, jnp.asarray(xy, jnp.float32)))
     return np.abs(around - here[:, None]).max(axis=1)
+
+
+def level_spawns(world, cfg: "LocomotionConfig") -> tuple[np.ndarray, np.ndarray]:
+    """Spawn poses by curriculum level: xy [levels, spawn_points // levels, 2] world m and yaw [levels, ...]
+    rad. On the ``locomotion`` world its rows are the levels (`curriculum_spawns`); on any other world
+    the spawn points are ranked by `spawn_roughness` into levels of equal size, smoothest first."""
+    levels = cfg.curriculum.levels
+    if world.name == "locomotion":
+        world_levels = WorldConfig().curriculum.levels
+        if levels != world_levels:
+            raise ValueError(f"LocomotionConfig.curriculum.levels = {levels}, but the locomotion world has "
+                             f"{world_levels} rows of difficulty: set levels = {world_levels}")
+        return curriculum_spawns(world, cfg.world_seed, cfg.spawn_points // levels)
+    xy, yaw = sample_spawns(world, cfg.world_seed, cfg.spawn_points)
+    per_level = len(xy) // levels
+    if per_level < 1:
+        raise ValueError(f"LocomotionConfig: {cfg.spawn_points} spawn points cannot fill {levels} curriculum "
+                         "levels: raise spawn_points or lower levels")
+    order = np.argsort(spawn_roughness(world.grid(), xy, cfg.curriculum.roughness_radius_m), kind="stable")
+    ranked = order[:per_level * levels].reshape(levels, per_level)
+    return xy[ranked], yaw[ranked]
 
 
 def next_level(cfg: Curriculum, level: jnp.ndarray, walked_m: jnp.ndarray, commanded_m: jnp.ndarray,
@@ -147,11 +170,13 @@ def randomised_models(model: mujoco.MjModel, cfg: Randomisation) -> tuple[mujoco
 class LocomotionConfig:
     """platform: the body and its trot (`quadruped`: perceptive; `quadruped_quiet`: blind). residual: the
     action scale and whether the policy observes the height scan. world/world_seed: the terrain
-    (`build_world`). push_*: a random base velocity change (m/s, horizontal) every
+    (`build_world`); ``locomotion``, legged_gym's grid of terrain that can all be walked, by default: on
+    the FDM's training world, with walls, pits and 0.4 m steps no robot crosses, policies learned to
+    stop at every edge, stairs included. push_*: a random base velocity change (m/s, horizontal) every
     push_interval_s, legged_gym's disturbance. randomisation: friction and base mass."""
 
     platform: str = "quadruped"
-    world: str = "train"
+    world: str = "locomotion"
     world_seed: int = 0
     spawn_points: int = 4096
     episode_s: float = 20.0
@@ -197,15 +222,9 @@ class LocomotionEnv(Env):
             self.physics = MjxBackend(self.model)
         else:
             self.physics = HostTick(self.model, variants=randomised_models(self.model, cfg.randomisation))
-        xy, yaw = sample_spawns(self.world, cfg.world_seed, cfg.spawn_points)
-        self._spawns = (jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32))
-        # Row l: the spawn indices of curriculum level l, smoothest first (`Curriculum`).
-        order = np.argsort(spawn_roughness(self.grid, xy, cfg.curriculum.roughness_radius_m), kind="stable")
-        per_level = len(order) // cfg.curriculum.levels
-        if per_level < 1:
-            raise ValueError(f"LocomotionConfig: {cfg.spawn_points} spawn points cannot fill "
-                             f"{cfg.curriculum.levels} curriculum levels: raise spawn_points or lower levels")
-        self.spawn_levels = jnp.asarray(order[:per_level * cfg.curriculum.levels].reshape(cfg.curriculum.levels, -1))
+        xy, yaw = level_spawns(self.world, cfg)
+        # [levels, per level, ...]: where an episode of each curriculum level may start (`Curriculum`).
+        self.level_xy, self.level_yaw = jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32)
 
     # brax's Env interface -----------------------------------------------------------------------------
 
@@ -231,8 +250,8 @@ class LocomotionEnv(Env):
     def _start(self, rng: jax.Array, level: jnp.ndarray) -> State:
         """A new episode at a random spawn point of curriculum `level` []."""
         k_spawn, k_cmd, k_next = jax.random.split(jax.random.wrap_key_data(rng), 3)
-        i = self.spawn_levels[level, jax.random.randint(k_spawn, (), 0, self.spawn_levels.shape[1])]
-        qpos = env_lib.spawn_qpos(self.platform, self.grid, self._spawns[0][i], self._spawns[1][i])
+        i = jax.random.randint(k_spawn, (), 0, self.level_xy.shape[1])
+        qpos = env_lib.spawn_qpos(self.platform, self.grid, self.level_xy[level, i], self.level_yaw[level, i])
         qvel = jnp.zeros(self.model.nv)
         physics = self.physics.init_one(qpos, qvel)
         qpos, qvel = self.physics.qpos_qvel(physics)

@@ -218,7 +218,7 @@ POLICY_PLATFORMS = ("quadruped", "quadruped_quiet")
 
 def platform_config(platform: str) -> PolicyTrainConfig:
     """The training config of a learned platform: `quadruped` perceptive (height scan observed) on the
-    training world; `quadruped_quiet` blind over the low-clearance trot, with ten times the torque penalty,
+    locomotion world; `quadruped_quiet` blind over the low-clearance trot, with ten times the torque penalty,
     as the paper's "quiet" Barry policy."""
     if platform == "quadruped":
         return PolicyTrainConfig()

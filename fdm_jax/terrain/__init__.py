@@ -9,14 +9,17 @@ from fdm_jax.terrain.tiles import ObstacleRanges
 from fdm_jax.terrain.worlds import (
     SEGMENTS,
     WORLD_NAMES,
+    CurriculumTerrain,
     NavTiles,
     WorldConfig,
     build_nav_world,
     build_world,
+    curriculum_spawns,
     train_segment_map,
 )
 
 __all__ = [
     "HeightGrid", "World", "height_at", "SpawnConfig", "sample_spawns", "traversable_mask", "ObstacleRanges",
-    "SEGMENTS", "WORLD_NAMES", "NavTiles", "WorldConfig", "build_nav_world", "build_world", "train_segment_map",
+    "SEGMENTS", "WORLD_NAMES", "CurriculumTerrain", "NavTiles", "WorldConfig", "build_nav_world", "build_world", "curriculum_spawns",
+    "train_segment_map",
 ]

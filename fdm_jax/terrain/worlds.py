@@ -4,7 +4,9 @@
   structured patterns 22 %, pillars on varied surfaces 12 %, a maze with stair flights 22 %);
 - ``plane``, ``2d`` (walls, doors, pillars, maze pieces), ``3d`` (stairs, ramps), ``2d3d`` (both): test worlds;
 - ``nav2d`` (pillars, single box / cylinder / wall, crosses) and ``nav3d`` (ramps, stairs): one planning
-  episode per tile; see :func:`build_nav_world` for the starts and goals.
+  episode per tile; see :func:`build_nav_world` for the starts and goals;
+- ``locomotion``: legged_gym's terrain-curriculum grid, rows of rising difficulty, where locomotion
+  policies learn (:class:`CurriculumTerrain`, :func:`curriculum_spawns`).
 
 Every world is a pure function of (config, seed), surrounded by a flat border, with its traversable
 vertices (:func:`fdm_jax.terrain.spawn.traversable_mask`) computed from the heights.
@@ -20,6 +22,47 @@ import numpy as np
 from fdm_jax.terrain import tiles as T
 from fdm_jax.terrain.grid import World
 from fdm_jax.terrain.spawn import SpawnConfig, traversable_mask
+
+
+@dataclasses.dataclass(frozen=True)
+class CurriculumTerrain:
+    """legged_gym's terrain-curriculum grid (its `Terrain.curiculum`), with ANYmal's sizes, which our
+    quadruped shares: `levels` rows of square patches of `patch_m`, row l of difficulty
+    d = l / (levels - 1), one column per entry of `kinds`, in legged_gym's proportions:
+
+    - ``slope`` (a pit), ``rough_slope`` (a pyramid, with noise of `rough_amplitude_m` on a
+      `rough_wavelength_m` lattice): slopes of d * max_slope_deg;
+    - ``stairs_up`` (a pit, climbed out of), ``stairs_down`` (a pyramid, walked down from): risers of
+      step_height_m[0] + d * (step_height_m[1] - step_height_m[0]) and treads of `tread_m`;
+    - ``discrete``: `discrete_rects` rectangles of sides in `discrete_size_m`, each raised or sunk by the
+      level's height in `discrete_height_m` or half of it.
+
+    Unlike the other worlds nothing here is impassable: every level is terrain a policy should learn to
+    walk. Each patch is flat on a `platform_m` square at its centre, where robots spawn (within
+    `spawn_half_m` of the centre); slopes and stairs are at height 0 on their edge, so that they join
+    their neighbours with no step but the rough and discrete patches' own.
+    """
+
+    levels: int = 10
+    patch_m: float = 8.0
+    kinds: tuple[str, ...] = ("slope", "rough_slope", "stairs_up", "stairs_up", "stairs_up", "stairs_up",
+                              "stairs_down", "stairs_down", "discrete", "discrete")
+    platform_m: float = 3.0
+    spawn_half_m: float = 1.0
+    max_slope_deg: float = 22.9  # legged_gym's 0.4 rad
+    rough_amplitude_m: float = 0.05
+    rough_wavelength_m: float = 0.2
+    step_height_m: tuple[float, float] = (0.05, 0.23)
+    tread_m: float = 0.31
+    discrete_height_m: tuple[float, float] = (0.05, 0.25)
+    discrete_size_m: tuple[float, float] = (1.0, 2.0)
+    discrete_rects: int = 20
+
+    def difficulty(self, level: int) -> float:
+        return level / max(self.levels - 1, 1)
+
+    def step_height(self, level: int) -> float:
+        return _at(self.step_height_m, self.difficulty(level))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +91,7 @@ class WorldConfig:
     nav_ramp_angle_deg: tuple[float, float] = (15.0, 45.0)
     obstacles: T.ObstacleRanges = dataclasses.field(default_factory=T.ObstacleRanges)
     spawn: SpawnConfig = dataclasses.field(default_factory=SpawnConfig)
+    curriculum: CurriculumTerrain = dataclasses.field(default_factory=CurriculumTerrain)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,7 +131,7 @@ TEST_WORLD_TILES: dict[str, tuple[str, ...]] = {
 NAV_KINDS: dict[str, tuple[str, ...]] = {
     "nav2d": ("pillars", "box", "cylinder", "wall", "cross"), "nav3d": ("stairs", "ramp"),
 }
-WORLD_NAMES: tuple[str, ...] = ("train",) + tuple(TEST_WORLD_TILES) + tuple(NAV_KINDS)
+WORLD_NAMES: tuple[str, ...] = ("train",) + tuple(TEST_WORLD_TILES) + tuple(NAV_KINDS) + ("locomotion",)
 
 
 # --- validation ---------------------------------------------------------------------------------------
@@ -108,6 +152,13 @@ def _check_config(config: WorldConfig) -> None:
     if 2 * config.tile_rim_m >= config.tile_m:
         raise ValueError(f"WorldConfig.tile_rim_m ({config.tile_rim_m}) leaves no room inside tiles of "
                          f"tile_m = {config.tile_m}; make it smaller than tile_m / 2")
+    terrain = config.curriculum
+    if terrain.levels < 1 or not terrain.kinds or set(terrain.kinds) - set(CURRICULUM_PATCHES):
+        raise ValueError(f"WorldConfig.curriculum: levels = {terrain.levels} must be >= 1 and kinds "
+                         f"{terrain.kinds!r} a non-empty choice of {', '.join(CURRICULUM_PATCHES)}")
+    if not 2 * terrain.spawn_half_m < terrain.platform_m < terrain.patch_m:
+        raise ValueError(f"WorldConfig.curriculum: need 2 * spawn_half_m ({terrain.spawn_half_m}) < platform_m "
+                         f"({terrain.platform_m}) < patch_m ({terrain.patch_m}), so robots spawn on the flat")
     if config.nav_goal_distance_m >= config.nav_tile_m:
         raise ValueError(f"WorldConfig.nav_goal_distance_m ({config.nav_goal_distance_m}) must be shorter "
                          f"than nav_tile_m ({config.nav_tile_m}) so start and goal lie in one tile")
@@ -335,6 +386,97 @@ def build_nav_world(name: str, seed: int, config: WorldConfig | None = None) -> 
     return world, tiles
 
 
+# --- the locomotion-training world -------------------------------------------------------------------
+
+def _patch_slope(rng, f, d, c: CurriculumTerrain, sign: float, noise: bool) -> np.ndarray:
+    run = f.half_x - c.platform_m / 2
+    heights = sign * T.slope(T.square_distance(f.x, f.y), np.deg2rad(d * c.max_slope_deg), run, c.platform_m / 2)
+    if noise:
+        off_platform = T.square_distance(f.x, f.y) > c.platform_m / 2
+        heights = heights + off_platform * T.rough(f, rng, c.rough_amplitude_m, c.rough_wavelength_m)
+    return heights
+
+
+def _patch_stairs(rng, f, d, c: CurriculumTerrain, sign: float) -> np.ndarray:
+    n_steps = int((f.half_x - c.platform_m / 2) // c.tread_m)
+    step = _at(c.step_height_m, d)
+    return sign * T.staircase(T.square_distance(f.x, f.y), step, c.tread_m, n_steps, c.platform_m / 2)
+
+
+def _patch_discrete(rng, f, d, c: CurriculumTerrain) -> np.ndarray:
+    height = _at(c.discrete_height_m, d)
+    heights = np.zeros(f.shape)
+    for _ in range(c.discrete_rects):
+        size = rng.uniform(*c.discrete_size_m, 2)
+        centre = rng.uniform([-f.half_x, -f.half_y], [f.half_x, f.half_y])
+        x, y = T.local(f, centre)
+        rect = (np.abs(x) <= size[0] / 2) & (np.abs(y) <= size[1] / 2)
+        heights = np.where(rect, rng.choice([-height, -height / 2, height / 2, height]), heights)
+    return np.where(T.square_distance(f.x, f.y) <= c.platform_m / 2, 0.0, heights)
+
+
+# kind -> (rng, patch frame, difficulty in [0, 1], CurriculumTerrain) -> heights [ny, nx]
+CURRICULUM_PATCHES = {
+    "slope": functools.partial(_patch_slope, sign=-1.0, noise=False),
+    "rough_slope": functools.partial(_patch_slope, sign=1.0, noise=True),
+    "stairs_up": functools.partial(_patch_stairs, sign=-1.0),
+    "stairs_down": functools.partial(_patch_stairs, sign=1.0),
+    "discrete": _patch_discrete,
+}
+
+
+def _curriculum_centres(world: World, config: WorldConfig) -> np.ndarray:
+    """World xy [levels, len(kinds), 2] of every patch's centre, row l = level l."""
+    c, res = config.curriculum, config.resolution_m
+    n_patch = int(round(c.patch_m / res))
+    border = int(round(config.border_m / res))
+    rows, cols = np.meshgrid(np.arange(c.levels), np.arange(len(c.kinds)), indexing="ij")
+    vertex = np.stack([cols, rows], -1) * n_patch + (n_patch - 1) / 2 + border
+    return np.asarray(world.origin) + res * vertex
+
+
+def _build_curriculum_world(seed: int, config: WorldConfig) -> World:
+    c, res = config.curriculum, config.resolution_m
+    rng = np.random.default_rng(seed)
+    n_patch = int(round(c.patch_m / res))
+    f = T.frame((n_patch, n_patch), res)
+    content = np.zeros((c.levels * n_patch + 1, len(c.kinds) * n_patch + 1))
+    for level in range(c.levels):
+        for column, kind in enumerate(c.kinds):
+            patch = CURRICULUM_PATCHES[kind](rng, f, c.difficulty(level), c)
+            content[level * n_patch:(level + 1) * n_patch, column * n_patch:(column + 1) * n_patch] = patch
+    heights = np.pad(content, int(round(config.border_m / res))).astype(np.float32)
+    world = World.from_heights(heights, res, name="locomotion", seed=seed)
+    # Robots spawn on the patches' central platforms only: the pits and pyramids put them off height 0,
+    # where the other worlds' traversable mask would refuse them.
+    xx, yy = np.meshgrid(world.origin[0] + res * np.arange(heights.shape[1]),
+                         world.origin[1] + res * np.arange(heights.shape[0]))
+    centres = _curriculum_centres(world, config).reshape(-1, 2)
+    near = np.zeros(heights.shape, bool)
+    for cx, cy in centres:
+        near |= np.maximum(np.abs(xx - cx), np.abs(yy - cy)) <= c.spawn_half_m
+    return dataclasses.replace(world, traversable=near)
+
+
+def curriculum_spawns(world: World, seed: int, per_level: int,
+                      config: WorldConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Spawn poses of the ``locomotion`` world by level: xy [levels, per_level, 2] world m, on a random
+    patch of the level within ``spawn_half_m`` of its centre, and yaw [levels, per_level] rad, uniform
+    (legged_gym's env origins with their 1 m random offset)."""
+    config = config or WorldConfig()
+    if world.name != "locomotion":
+        raise ValueError(f"curriculum_spawns: world {world.name!r} has no curriculum levels; build "
+                         "build_world('locomotion', seed)")
+    c = config.curriculum
+    rng = np.random.default_rng(seed)
+    centres = _curriculum_centres(world, config)
+    columns = rng.integers(0, len(c.kinds), (c.levels, per_level))
+    xy = centres[np.arange(c.levels)[:, None], columns] + rng.uniform(-c.spawn_half_m, c.spawn_half_m,
+                                                                      (c.levels, per_level, 2))
+    yaw = rng.uniform(-np.pi, np.pi, (c.levels, per_level))
+    return xy.astype(np.float32), yaw.astype(np.float32)
+
+
 # --- entry point --------------------------------------------------------------------------------------
 
 def build_world(name: str, seed: int, config: WorldConfig | None = None) -> World:
@@ -347,6 +489,8 @@ def build_world(name: str, seed: int, config: WorldConfig | None = None) -> Worl
     config = config or WorldConfig()
     _check_config(config)
     _check_seed(seed)
+    if name == "locomotion":
+        return _build_curriculum_world(seed, config)
     rng = np.random.default_rng(seed)
     content = _train_content(rng, config) if name == "train" else _test_content(name, rng, config)
     return _finish(name, seed, content, config)
