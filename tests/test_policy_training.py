@@ -59,6 +59,9 @@ def test_an_ended_episode_restarts_at_a_fresh_spawn_with_its_counters_at_zero():
         assert bool(jnp.all(spawn < 1e-5)) and bool(jnp.all(qvel == 0.0))  # standing at a spawn point
     first, second = (env.physics.qpos_qvel(states[k].pipeline_state)[0][:, :2] for k in ends)
     assert not bool(jnp.allclose(first, second))  # not the first spawn again, as brax's AutoReset would
+    for k, state in enumerate(states[1:], start=1):  # the curriculum's metrics count on an episode's last tick
+        assert bool(jnp.all((state.metrics["walked_m"] > 0) == (k in ends)))
+        assert bool(jnp.all(state.metrics["curriculum_level"] == 0))  # one level
 
 
 def test_curriculum_levels_off_the_locomotion_world_rank_the_spawn_points_by_roughness():
@@ -187,6 +190,10 @@ def test_two_ppo_chunks_train_resume_and_save_a_loadable_policy(tiny_policy):
     totals = [json.loads(p.read_text())["total_steps"] for p in sorted(out.glob("chunks/*/done.json"))]
     assert len(totals) == 2 and 0 < totals[0] < totals[1] == meta["total_steps"]
     assert all(np.isfinite(point["eval/episode_reward"]) for point in meta["curve"])
+    lines = [json.loads(line) for line in (out / "progress.jsonl").read_text().splitlines()]
+    episodes = [line for line in lines if "episode/curriculum_level" in line]
+    assert episodes and all(line["episode/curriculum_level"] == 0 and line["episode/walked_m"] > 0
+                            for line in episodes)  # the training episodes' curriculum, logged
     act, loaded = load_policy(out)
     assert loaded["observation_size"] == LocomotionEnv(PLANE, backend="mujoco").observation_size
     action = act(jnp.zeros((3, loaded["observation_size"])))

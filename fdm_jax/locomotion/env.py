@@ -76,6 +76,11 @@ class RewardScales:
     knee_clearance: float = 0.05
 
 
+# Metrics beside the reward terms: an ended episode's curriculum level and the metres it walked from its
+# spawn (train-policy logs their means over the training episodes, `episode/curriculum_level`).
+CURRICULUM_METRICS = ("curriculum_level", "walked_m")
+
+
 @dataclasses.dataclass(frozen=True)
 class Curriculum:
     """legged_gym's terrain curriculum. On the ``locomotion`` world a level is a row of its patches
@@ -263,7 +268,7 @@ class LocomotionEnv(Env):
                 "level": level.astype(jnp.int32), "spawn_xy": qpos[:2], "commanded_m": jnp.zeros(()),
                 "ref_yaw": sensors.base_kinematics(qpos, qvel).yaw}
         obs = self._observe(qpos, qvel, sampler.command, info["action"], controller, info["ref_yaw"])
-        metrics = {name: jnp.zeros(()) for name in self._reward_names()}
+        metrics = {name: jnp.zeros(()) for name in self._reward_names() + CURRICULUM_METRICS}
         return State(physics, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -330,8 +335,13 @@ class LocomotionEnv(Env):
                 "level": info["level"], "spawn_xy": info["spawn_xy"], "commanded_m": commanded_m, "ref_yaw": ref_yaw}
         obs = self._observe(qpos, qvel, command, action, controller, ref_yaw)
         obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, 0.0)
+        # Nonzero on an episode's last tick only, so that brax's episode sums are the episode's level and
+        # the distance it walked (`CURRICULUM_METRICS`).
+        walked_m = jnp.where(finite, jnp.linalg.norm(qpos[:2] - info["spawn_xy"]), 0.0)
+        ended = {"curriculum_level": jnp.where(done, info["level"], 0).astype(jnp.float32),
+                 "walked_m": jnp.where(done, walked_m, 0.0)}
         return state.replace(pipeline_state=physics, obs=obs, reward=reward, done=done.astype(jnp.float32),
-                             metrics={**state.metrics, **terms}, info={**info, **mine})
+                             metrics={**state.metrics, **terms, **ended}, info={**info, **mine})
 
     def _maybe_push(self, physics, tick, key):
         every = int(round(self.cfg.push_interval_s / env_lib.CONTROL_DT))

@@ -4,7 +4,9 @@
 the last chunk's parameters and observation statistics from its orbax checkpoint, so a killed run resumes
 at its last finished chunk (Adam's moments start afresh each chunk: brax restores parameters only).
 Progress goes to `out/progress.jsonl` (one line per eval: total steps, eval reward, episode length, the
-reward terms) and to TensorBoard under `out/tb`. The finished policy is `out/policy.msgpack` (flax's
+reward terms; and one per tenth of a chunk with the means over the training episodes that ended in it,
+`episode/`: their length, reward terms, curriculum level and metres walked) and to TensorBoard under
+`out/tb`. The finished policy is `out/policy.msgpack` (flax's
 msgpack of the normaliser and policy parameters: data only, never a pickle) beside `out/policy.json` (its
 configs, steps trained and commit); `fdm_jax.robots.policy.load_policy` loads it.
 """
@@ -144,8 +146,12 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
                 with open(out / "progress.jsonl", "a") as f:
                     f.write(json.dumps(line) + "\n")
                 for key, value in line.items():
-                    if key.startswith("eval/") and writer is not None:
+                    if key.startswith(("eval/", "episode/")) and writer is not None:
                         writer.add_scalar(key, value, line["total_steps"])
+                if progress and "episode/curriculum_level" in line:
+                    print(f"steps {line['total_steps']:>11,}  training episodes: level "
+                          f"{line['episode/curriculum_level']:.2f}, walked {line['episode/walked_m']:.1f} m, "
+                          f"length {line['episode/length']:.0f}", flush=True)
                 if progress and "eval/episode_reward" in line:
                     print(f"steps {line['total_steps']:>11,}  eval reward {line['eval/episode_reward']:8.2f}  "
                           f"length {line.get('eval/avg_episode_length', float('nan')):6.0f}  "
@@ -161,6 +167,7 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
                 entropy_cost=p.entropy_cost, discounting=p.discounting,
                 gae_lambda=p.gae_lambda, max_grad_norm=p.max_grad_norm, normalize_observations=True,
                 num_evals=p.evals_per_chunk + 1, num_eval_envs=p.num_eval_envs, deterministic_eval=True,
+                log_training_metrics=True, training_metrics_steps=max(p.chunk_steps // 10, 1),
                 seed=p.seed + chunk,
                 network_factory=network_factory, progress_fn=log, wrap_env_fn=wrap_for_training,
                 max_devices_per_host=devices,
