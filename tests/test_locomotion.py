@@ -208,7 +208,7 @@ def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
     from fdm_jax.eval.locomotion import LocomotionEvalConfig, evaluate_platform, render_page
 
     cfg = LocomotionEvalConfig(seeds=(5,), flat_envs=4, flat_seconds=12.0, rises=(0.15,), stair_tries=2,
-                               failing_worlds=("3d",), test_envs=4, test_seconds=12.0, floor_envs=4)
+                               failing_worlds=("3d",), test_envs=4, test_seconds=12.0, floor_envs=4, nav_tiles=1)
     figures = evaluate_platform("quadruped", cfg)
     assert figures["falls"] >= 0 and figures["flat_ground"]["5"]["windows"] > 0
     assert 0.0 < figures["const_vel_final_error_m"] < 3.0
@@ -227,3 +227,7 @@ def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
     share = sum(failing["failing"]) / sum(failing["windows"])
     quiet_share = sum(quiet["failing_windows"]["3d"]["5"]["failing"]) / sum(quiet["failing_windows"]["3d"]["5"]["windows"])
     assert f"{share:.2f} | {quiet_share:.2f} ({quiet_share - share:+.2f} " in page
+    oracle = figures["oracle_nav3d"]["5"]
+    assert oracle["kind"][0] in ("stairs", "ramp") and oracle["success"][0] + oracle["failed"][0] + \
+        oracle["timed_out"][0] == 1  # each tile ends one way
+    assert "{} / {} / {}".format(oracle["success"][0], oracle["failed"][0], oracle["timed_out"][0]) in page

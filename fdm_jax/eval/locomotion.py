@@ -11,7 +11,11 @@ learned policy (`fdm_jax.robots.platforms.learned_platform`) are measured the sa
   and 3d test worlds that end in a failure, per env slot (the same spawns and commands for every platform,
   so two platforms are compared env by env);
 - the predictability floor of the 3d world (`fdm_jax.eval.floor`: twins sharing the full state at each
-  window's start, one pushed by 1e-3 m/s), the twins' mean final distance, per env slot.
+  window's start, one pushed by 1e-3 m/s), the twins' mean final distance, per env slot;
+- the oracle on nav3d (`fdm_jax.plan.oracle`: MPPI over the simulator itself): what share of the
+  planning tiles (stairs of 0.15-0.40 m, ramps of 15-45 deg) the robot reaches, fails on or times out on
+  when the planner knows exactly what it will do; a time-out is a tile the robot cannot cross, so no
+  model of it could plan there.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ from fdm_jax.data.commands import random_command_rollout
 from fdm_jax.eval.floor import FloorConfig, simulate_twin_windows
 from fdm_jax.geometry import integrate_velocities
 from fdm_jax.models.integrate import PREDICTION_DT_S
+from fdm_jax.plan.episodes import BenchmarkConfig
+from fdm_jax.plan.navigate import NavigateArgs, setup_benchmark
 from fdm_jax.sim.env import CONTROL_DT
 from fdm_jax.sim.rollout import Simulator
 from fdm_jax.stats import bootstrap_interval
@@ -131,6 +137,8 @@ class LocomotionEvalConfig:
     test_envs: int = 64
     test_seconds: float = 20.0
     floor_envs: int = 64
+    nav_tiles: int = 16
+    oracle_path_weight: float = 1.0  # the per-step goal term, the pipeline's setting for the oracle
 
 
 def flat_ground(platform, seed: int, cfg: LocomotionEvalConfig) -> dict:
@@ -164,6 +172,19 @@ def floor_3d(platform, seed: int, cfg: LocomotionEvalConfig) -> dict:
             "distance_m": np.bincount(floor.env_id, floor.twin_distance, minlength=cfg.floor_envs).tolist()}
 
 
+def oracle_nav3d(platform, seed: int, cfg: LocomotionEvalConfig) -> dict:
+    """Per tile of the nav3d tile set `seed`: its kind and size (stairs: riser m; ramp: deg) and whether the
+    oracle's episode succeeded, failed or timed out."""
+    args = NavigateArgs(world="nav3d", planner="oracle", out=None, episodes=cfg.nav_tiles,
+                        batch_envs=cfg.nav_tiles, backend="mujoco", seed=seed, path_weight=cfg.oracle_path_weight)
+    bench = setup_benchmark(args, BenchmarkConfig(), platform=platform)
+    results, _ = bench.run(bench.loop("oracle"), "oracle", 0, cfg.nav_tiles, BenchmarkConfig())
+    return {"kind": list(bench.tiles.kind[:cfg.nav_tiles]),
+            "param": [round(float(p), 3) for p in bench.tiles.param[:cfg.nav_tiles]],
+            "success": results.success.astype(int).tolist(), "failed": results.failed.astype(int).tolist(),
+            "timed_out": (~results.success & ~results.failed).astype(int).tolist()}
+
+
 def _per_env(per_seed: dict, key: str, seeds) -> np.ndarray:
     """The per-env-slot counts of every seed, seed after seed: [seeds x envs]."""
     return np.concatenate([np.asarray(per_seed[str(s)][key], np.float64) for s in seeds])
@@ -189,6 +210,7 @@ def evaluate_platform(platform, cfg: LocomotionEvalConfig = LocomotionEvalConfig
     failing = {world: {str(seed): failing_windows(platform, world, seed, cfg) for seed in cfg.seeds}
                for world in cfg.failing_worlds}
     floor = {str(seed): floor_3d(platform, seed, cfg) for seed in cfg.seeds}
+    oracle = {str(seed): oracle_nav3d(platform, seed, cfg) for seed in cfg.seeds}
     stairs = {}
     for rise in cfg.rises:
         world, far_end = stairs_course(rise)
@@ -203,6 +225,7 @@ def evaluate_platform(platform, cfg: LocomotionEvalConfig = LocomotionEvalConfig
         "stairs_tries_per_seed": cfg.stair_tries,
         "failing_windows": failing,
         "floor_3d": floor,
+        "oracle_nav3d": oracle,
     }
 
 
@@ -274,4 +297,17 @@ def _failing_and_floor_rows(cfg: dict, platforms: dict, names: list[str]) -> lis
     rows.append(f"| predictability floor, 3d: twins' mean final distance after 5 s (m; {cfg['floor_envs']} robots per "
                 f"seed; a policy's ratio to `{first}` - 1, paired over env slots) | "
                 + " | ".join(cells(series, lambda a, b: a / b - 1.0, 2)) + " | at most half the trot's |")
+    tiles = f"{cfg['nav_tiles']} tiles per seed"
+    rows.append(f"| the oracle on nav3d: tiles reached / failed on / timed out on ({tiles}, summed) | "
+                + " | ".join("{} / {} / {}".format(*_oracle_counts(platforms[n]["oracle_nav3d"], seeds)) for n in names)
+                + " | time-outs below 5 % |")
+    series = lambda n: (_per_env(platforms[n]["oracle_nav3d"], "timed_out", seeds),
+                        np.ones(len(seeds) * cfg["nav_tiles"]))
+    rows.append(f"| share of nav3d tiles the oracle times out on ({tiles}; a policy's difference from `{first}`, "
+                "paired over tiles) | " + " | ".join(cells(series, difference, 2)) + " | below 0.05 |")
     return rows
+
+
+def _oracle_counts(per_seed: dict, seeds) -> tuple[int, int, int]:
+    """(reached, failed on, timed out on) over the tiles of every seed."""
+    return tuple(int(sum(sum(per_seed[str(s)][key]) for s in seeds)) for key in ("success", "failed", "timed_out"))

@@ -34,7 +34,7 @@ from fdm_jax.plan.episodes import BenchmarkConfig, EpisodeResults, benchmark_met
 from fdm_jax.plan.figures import plot_episode
 from fdm_jax.plan.planners import (LEARNED, PLANNERS, BenchmarkPlanner, load_planner, planner_platform,
                                    planning_config, without_risk)
-from fdm_jax.robots import PLATFORM_NAMES
+from fdm_jax.robots import PLATFORM_NAMES, Platform
 from fdm_jax.sim import rollout
 from fdm_jax.sim.backends import BACKEND_NAMES
 from fdm_jax.terrain import WorldConfig, build_nav_world
@@ -287,10 +287,17 @@ def sampling_seed(args: NavigateArgs) -> int:
     return args.seed if args.sampling_seed is None else args.sampling_seed
 
 
-def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig()) -> Benchmark:
-    """Builds the world, goals, simulator and planner of a navigate call (the same for every caller)."""
+def setup_benchmark(args: NavigateArgs, cfg: BenchmarkConfig = BenchmarkConfig(),
+                    platform: Platform | None = None) -> Benchmark:
+    """Builds the world, goals, simulator and planner of a navigate call (the same for every caller).
+    platform: a platform object to drive instead of args.platform's (a learned one, which has no name of
+    its own among the CLI's); the heuristic and the oracle only."""
     check_args(args)
-    platform = planner_platform(args.planner, args.run, args.platform)
+    if platform is None:
+        platform = planner_platform(args.planner, args.run, args.platform)
+    elif args.planner in LEARNED:
+        raise ValueError(f"setup_benchmark: planner {args.planner!r} drives its run's own platform; pass no "
+                         "platform object")
     world, tiles = benchmark_world(args.world, args.seed, args.episodes)
     goals = jittered_goals(tiles.goal_xy[:args.episodes], np.random.default_rng(args.seed), cfg)
     sim = rollout.Simulator(platform, world, args.backend)
