@@ -153,7 +153,8 @@ USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError, NotADirectoryErro
 
 def usage() -> str:
     lines = [f"usage: {PROG} [--debug] COMMAND [--help | ARGS]", f"       {PROG} --version", "", "commands:"]
-    lines += [f"  {name:<10}{text}" for name, (_, _, text) in COMMANDS.items()]
+    width = max(map(len, COMMANDS)) + 2
+    lines += [f"  {name:<{width}}{text}" for name, (_, _, text) in COMMANDS.items()]
     return "\n".join(lines)
 
 

@@ -35,11 +35,13 @@ def test_a_user_error_is_one_message_and_exit_code_2(tmp_path, args, phrase):
     assert debug.returncode == 1 and "Traceback" in debug.stderr
 
 
-def test_usage_lists_the_commands():
+def test_usage_lists_every_command_apart_from_its_description():
+    from fdm_jax.__main__ import COMMANDS
+
     result = cli()
     assert result.returncode == 2
-    for command in ("collect", "train", "eval", "navigate", "bench"):
-        assert command in result.stderr
+    for command, (_, _, text) in COMMANDS.items():
+        assert f"  {command}  " in result.stderr and text in result.stderr  # the longest name too
 
 
 def test_a_parse_error_is_one_line_naming_the_flag_the_value_and_the_type(tmp_path):
