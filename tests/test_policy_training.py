@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from fdm_jax.locomotion import brax_compat
-from fdm_jax.locomotion.env import (Curriculum, LocomotionConfig, LocomotionEnv, next_level, spawn_roughness,
-                                    wrap_for_training)
+from fdm_jax.locomotion.env import (Curriculum, LocomotionConfig, LocomotionEnv, next_commanded_xy, next_level,
+                                    spawn_roughness, wrap_for_training)
+from fdm_jax.robots.learned import next_reference_yaw
 from fdm_jax.robots.policy import load_policy
 from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, platform_config, train_policy
 from fdm_jax.sim.backends import HostTick, MujocoBackend
@@ -99,6 +100,18 @@ def test_every_restart_spawns_on_its_level():
     for state in _rollout(env, n_envs=4, n_steps=2 * env.cfg.episode_ticks):
         for xy, level in zip(np.asarray(state.info["spawn_xy"]), np.asarray(state.info["level"])):
             assert np.linalg.norm(np.asarray(env.level_xy[level]) - xy, axis=1).min() < 1e-5
+
+
+def test_the_commanded_displacement_of_a_full_circle_is_back_at_the_start():
+    xy, yaw = jnp.zeros(2), jnp.asarray(0.3)
+    command, dt = jnp.array([0.5, 0.0, 0.5]), 0.02  # 1 m radius, 4 pi s round
+    ticks = int(round(4 * np.pi / dt))
+    for _ in range(ticks // 2):
+        xy, yaw = next_commanded_xy(xy, yaw, command, dt), next_reference_yaw(yaw, command, dt)
+    assert float(jnp.linalg.norm(xy)) == pytest.approx(2.0, abs=0.02)  # half way: across the circle
+    for _ in range(ticks - ticks // 2):
+        xy, yaw = next_commanded_xy(xy, yaw, command, dt), next_reference_yaw(yaw, command, dt)
+    assert float(jnp.linalg.norm(xy)) < 0.02  # a path of 2 pi m, and back where it began
 
 
 def test_an_episode_moves_its_env_up_down_or_round_the_curriculum():

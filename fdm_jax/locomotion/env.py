@@ -46,7 +46,8 @@ from fdm_jax.terrain.worlds import WorldConfig, build_world, curriculum_spawns
 
 # What the env does beyond its config's fields; a change of its semantics changes this name, so that
 # train-policy refuses to resume a run made under others.
-ENV_REVISION = "fresh-spawn restarts, terrain curriculum, heading-referenced velocity tracking, observed"
+ENV_REVISION = ("fresh-spawn restarts, terrain curriculum demoting by the commanded displacement, "
+                "heading-referenced velocity tracking, observed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,10 +137,17 @@ def level_spawns(world, cfg: "LocomotionConfig") -> tuple[np.ndarray, np.ndarray
     return xy[ranked], yaw[ranked]
 
 
+def next_commanded_xy(commanded_xy: jnp.ndarray, ref_yaw: jnp.ndarray, command: jnp.ndarray,
+                      dt: float) -> jnp.ndarray:
+    """Where [2] (world m, from the spawn) the commands held so far would have taken a robot that tracked
+    them exactly, one tick of `command` [3] (vx, vy, yaw rate) on in the reference heading `ref_yaw` []."""
+    return commanded_xy + dt * rotate_2d(command[:2], ref_yaw)
+
+
 def next_level(cfg: Curriculum, level: jnp.ndarray, walked_m: jnp.ndarray, commanded_m: jnp.ndarray,
                key: jax.Array) -> jnp.ndarray:
-    """The level [] int32 an env restarts at after an episode at `level` in which it walked `walked_m` from
-    its spawn while its commands asked for `commanded_m` (`Curriculum`)."""
+    """The level [] int32 an env restarts at after an episode at `level` that ended `walked_m` from its
+    spawn where its commands would have taken it `commanded_m` from there (`Curriculum`)."""
     up = walked_m >= cfg.promote_m
     down = (walked_m < cfg.demote_fraction * commanded_m) & ~up
     level = jnp.maximum(level + up.astype(jnp.int32) - down.astype(jnp.int32), 0)
@@ -265,7 +273,7 @@ class LocomotionEnv(Env):
         info = {"controller": controller, "failure": failure_lib.FailureState.initial(),
                 "action": jnp.zeros(self.action_size), "air_time": jnp.zeros(4), "sampler": sampler,
                 "command": sampler.command, "tick": jnp.zeros((), jnp.int32), "rng": jax.random.key_data(k_next),
-                "level": level.astype(jnp.int32), "spawn_xy": qpos[:2], "commanded_m": jnp.zeros(()),
+                "level": level.astype(jnp.int32), "spawn_xy": qpos[:2], "commanded_xy": jnp.zeros(2),
                 "ref_yaw": sensors.base_kinematics(qpos, qvel).yaw}
         obs = self._observe(qpos, qvel, sampler.command, info["action"], controller, info["ref_yaw"])
         metrics = {name: jnp.zeros(()) for name in self._reward_names() + CURRICULUM_METRICS}
@@ -283,7 +291,8 @@ class LocomotionEnv(Env):
         k_restart, k_level = jax.random.split(jax.random.fold_in(jax.random.wrap_key_data(info["rng"]), 1))
         walked_m = jnp.where(finite, jnp.linalg.norm(qpos[:2] - info["spawn_xy"]), 0.0)
         fresh = self._start(jax.random.key_data(k_restart),
-                            next_level(self.cfg.curriculum, info["level"], walked_m, info["commanded_m"], k_level))
+                            next_level(self.cfg.curriculum, info["level"], walked_m,
+                                       jnp.linalg.norm(info["commanded_xy"]), k_level))
         mine = {k: fresh.info[k] for k in fresh.info}
         restarted = jax.tree.map(lambda new, old: jnp.where(state.done > 0, new, old),
                                  (fresh.pipeline_state, fresh.obs, mine),
@@ -329,10 +338,10 @@ class LocomotionEnv(Env):
         command = jnp.where(redraw, next_command, command)
         physics = self._maybe_push(physics, tick, k_push)
 
-        commanded_m = info["commanded_m"] + jnp.linalg.norm(info["command"][:2]) * env_lib.CONTROL_DT
+        commanded_xy = next_commanded_xy(info["commanded_xy"], info["ref_yaw"], info["command"], env_lib.CONTROL_DT)
         mine = {"controller": controller, "failure": failure, "action": action, "air_time": air_time,
                 "sampler": sampler, "command": command, "tick": tick, "rng": jax.random.key_data(rng),
-                "level": info["level"], "spawn_xy": info["spawn_xy"], "commanded_m": commanded_m, "ref_yaw": ref_yaw}
+                "level": info["level"], "spawn_xy": info["spawn_xy"], "commanded_xy": commanded_xy, "ref_yaw": ref_yaw}
         obs = self._observe(qpos, qvel, command, action, controller, ref_yaw)
         obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, 0.0)
         # Nonzero on an episode's last tick only, so that brax's episode sums are the episode's level and
