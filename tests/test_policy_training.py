@@ -102,6 +102,17 @@ def test_every_restart_spawns_on_its_level():
             assert np.linalg.norm(np.asarray(env.level_xy[level]) - xy, axis=1).min() < 1e-5
 
 
+def test_an_action_past_the_clip_costs_its_squared_excess_and_acts_as_the_clip():
+    env = LocomotionEnv(PLANE, backend="mujoco")
+    state = jax.jit(env.reset)(jax.random.key_data(jax.random.key(0)))
+    advance = jax.jit(env.advance)
+    inside, past = advance(state, jnp.full(12, 0.9)), advance(state, jnp.full(12, 0.9).at[0].set(3.0))
+    assert float(inside.metrics["action_overshoot"]) == 0.0
+    assert float(past.metrics["action_overshoot"]) == pytest.approx(4.0)  # (3 - 1)^2
+    clipped = advance(state, jnp.full(12, 0.9).at[0].set(1.0))
+    np.testing.assert_array_equal(np.asarray(past.obs), np.asarray(clipped.obs))  # beyond 1 it does nothing
+
+
 def test_the_commanded_displacement_of_a_full_circle_is_back_at_the_start():
     xy, yaw = jnp.zeros(2), jnp.asarray(0.3)
     command, dt = jnp.array([0.5, 0.0, 0.5]), 0.02  # 1 m radius, 4 pi s round
