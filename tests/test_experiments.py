@@ -314,3 +314,20 @@ def test_candidate_training_fine_tunes_on_the_planners_candidates_and_navigates(
             candidate_training.ROW} <= set(stages)
     candidate_training.run_candidate_training(args, BenchmarkConfig(timeout_s=2.0))  # complete: nothing is redone
     assert json.loads((tmp_path / "report" / "stages.json").read_text()) == stages
+
+
+def test_policy_tuning_snapshots_the_published_policy_once_under_its_steps(tmp_path):
+    import shutil
+
+    policy_tuning = load_experiment("policy_tuning")
+    committed = ROOT / "experiments" / "results" / "locomotion" / "policy_quadruped"
+    run = tmp_path / "run"
+    shutil.copytree(committed, run)
+    snap = policy_tuning.snapshot(run)
+    steps = json.loads((committed / "policy.json").read_text())["total_steps"]
+    assert snap == run / "snapshots" / f"{steps:012d}"
+    assert (snap / "policy.msgpack").read_bytes() == (committed / "policy.msgpack").read_bytes()
+    (run / "policy.msgpack").write_bytes(b"changed")  # a second call at the same steps keeps the first copy
+    assert policy_tuning.snapshot(run) == snap
+    assert (snap / "policy.msgpack").read_bytes() == (committed / "policy.msgpack").read_bytes()
+    assert not list((run / "snapshots").glob("*.partial"))
