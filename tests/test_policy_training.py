@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 
 from fdm_jax.locomotion import brax_compat
-from fdm_jax.locomotion.env import (Curriculum, LocomotionConfig, LocomotionEnv, next_commanded_xy, next_level,
-                                    spawn_roughness, wrap_for_training)
+from fdm_jax.locomotion.env import (Curriculum, LocomotionConfig, LocomotionEnv, RewardScales, next_commanded_xy,
+                                    next_level, spawn_roughness, wrap_for_training)
+from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, platform_config, train_policy
 from fdm_jax.robots.learned import next_reference_yaw
 from fdm_jax.robots.policy import load_policy
-from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, platform_config, train_policy
 from fdm_jax.sim.backends import HostTick, MujocoBackend
+from fdm_jax.sim.env import CONTROL_DT
 from fdm_jax.terrain.grid import height_at
 from fdm_jax.terrain.worlds import WorldConfig
 
@@ -102,6 +103,20 @@ def test_every_restart_spawns_on_its_level():
             assert np.linalg.norm(np.asarray(env.level_xy[level]) - xy, axis=1).min() < 1e-5
 
 
+def test_the_networks_read_observations_standardised_with_a_guarded_std_and_clipped():
+    from brax.training.acme import running_statistics, specs
+
+    from fdm_jax.robots.policy import PolicyNetwork
+
+    stats = running_statistics.init_state(specs.Array((3,), jnp.dtype("float32")))
+    stats = stats.replace(mean=jnp.array([0.0, 1.0, 0.0]), std=jnp.array([1e-6, 2.0, 1e-6]))
+    obs = jnp.array([0.5, 5.0, 0.001])
+    guarded = PolicyNetwork().normalize(obs, stats)
+    np.testing.assert_allclose(guarded, [10.0, 4.0 / 2.01, 0.001 / 0.010001], rtol=1e-4)  # a flat cell moved 0.5
+    plain = PolicyNetwork(obs_std_guard=0.0, obs_clip=None)  # brax's own normaliser
+    np.testing.assert_allclose(plain.normalize(obs, stats), running_statistics.normalize(obs, stats), rtol=1e-6)
+
+
 def test_an_action_past_the_clip_costs_its_squared_excess_and_acts_as_the_clip():
     env = LocomotionEnv(PLANE, backend="mujoco")
     state = jax.jit(env.reset)(jax.random.key_data(jax.random.key(0)))
@@ -111,6 +126,9 @@ def test_an_action_past_the_clip_costs_its_squared_excess_and_acts_as_the_clip()
     assert float(past.metrics["action_overshoot"]) == pytest.approx(4.0)  # (3 - 1)^2
     clipped = advance(state, jnp.full(12, 0.9).at[0].set(1.0))
     np.testing.assert_array_equal(np.asarray(past.obs), np.asarray(clipped.obs))  # beyond 1 it does nothing
+    # ... but costs, also where legged_gym's clip of the total at 0 would have hidden it
+    charge = RewardScales().action_overshoot * 4.0 * CONTROL_DT
+    assert float(past.reward) == pytest.approx(float(clipped.reward) + charge, abs=1e-6)
 
 
 def test_the_commanded_displacement_of_a_full_circle_is_back_at_the_start():

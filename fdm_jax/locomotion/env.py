@@ -47,7 +47,7 @@ from fdm_jax.terrain.worlds import WorldConfig, build_world, curriculum_spawns
 # What the env does beyond its config's fields; a change of its semantics changes this name, so that
 # train-policy refuses to resume a run made under others.
 ENV_REVISION = ("fresh-spawn restarts, terrain curriculum demoting by the commanded displacement, "
-                "heading-referenced velocity tracking, observed; actions past the clip cost")
+                "heading-referenced velocity tracking, observed; actions past the clip cost, after the positive clip")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +62,9 @@ class RewardScales:
     commanded to move; action_overshoot (not legged_gym's, which does not clip its actions): the squared
     excess of the policy's action over the [-1, 1] clip. Beyond the clip an action does nothing, so PPO's
     Gaussian mean drifts outward unopposed wherever the clipped action pays, and the policy's sensitivity
-    with it: on the locomotion world a mean reached 47 and the KL step 50 within 2.5M steps. collision: knees within `knee_clearance` of the terrain (legged_gym penalises thigh
+    with it: on the locomotion world a mean reached 47 and the KL step 50 within 2.5M steps. It is charged
+    outside legged_gym's clip of the total at 0, which otherwise hid it (means of +-25 after 0.5M steps with
+    it inside). collision: knees within `knee_clearance` of the terrain (legged_gym penalises thigh
     and shank contact forces, which the physics state the env keeps does not hold, so the knees'
     kinematics stand in for them).
     """
@@ -330,9 +332,11 @@ class LocomotionEnv(Env):
         ref_yaw = learned.next_reference_yaw(info["ref_yaw"], command, env_lib.CONTROL_DT)
         terms = self._reward_terms(base, qpos, qvel, ctrl, raw_action, action, info["action"], command, ref_yaw,
                                    air_time, touchdown, failed)
-        reward = sum(getattr(cfg.rewards, name) * value for name, value in terms.items()) * env_lib.CONTROL_DT
-        # legged_gym's only_positive_rewards: a clipped total keeps early episodes from learning to fall.
-        reward = jnp.where(failed, reward, jnp.maximum(reward, 0.0))
+        weighted = {name: getattr(cfg.rewards, name) * value * env_lib.CONTROL_DT for name, value in terms.items()}
+        reward = sum(value for name, value in weighted.items() if name != "action_overshoot")
+        # legged_gym's only_positive_rewards: a clipped total keeps early episodes from learning to fall. The
+        # overshoot is charged after the clip, which would hide it wherever the rest pays little.
+        reward = jnp.where(failed, reward, jnp.maximum(reward, 0.0)) + weighted["action_overshoot"]
         air_time = jnp.where(contact, 0.0, air_time)
 
         # A new command every COMMAND_HOLD_TICKS, as in collection; a push every push_interval_s.

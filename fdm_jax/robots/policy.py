@@ -9,7 +9,6 @@ arrays and never runs code (brax's own `save_params` pickles).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import pathlib
 from typing import Callable
@@ -36,22 +35,39 @@ class PolicyNetwork:
     gait, so quieter than rsl_rl's 1.0. mean_init_scale: the variance scale of the mean head's initial
     weights (lecun's is 1), so that the first policy acts close to 0, which is the scripted trot. On a CPU
     PPO's updates, not the env, bound the training rate, so the value network is two layers (legged_gym:
-    three of 512-256-128 on a GPU)."""
+    three of 512-256-128 on a GPU).
+
+    Both networks read the observation standardised by brax's running statistics as
+    (obs - mean) / (std + obs_std_guard), clipped to +-obs_clip (rsl_rl's empirical normalisation; brax's
+    own divides by the std alone). Without the guard, height-scan cells that every first batch saw flat
+    (robots spawn on the locomotion world's flat platforms) were divided by a std near 1e-6, and the
+    policy's means reached +-40 within 0.5M steps."""
 
     policy_hidden: tuple[int, ...] = (128, 128, 128)
     value_hidden: tuple[int, ...] = (256, 256)
     init_noise_std: float = 0.5
     mean_init_scale: float = 1e-4
+    obs_std_guard: float = 0.01
+    obs_clip: float | None = 10.0
+
+    def normalize(self, obs: jnp.ndarray, stats) -> jnp.ndarray:
+        """obs [..., observation_size] standardised by brax's `RunningStatisticsState` `stats`."""
+        z = (obs - stats.mean) / (stats.std + self.obs_std_guard)
+        return z if self.obs_clip is None else jnp.clip(z, -self.obs_clip, self.obs_clip)
 
     def factory(self):
+        """brax's `network_factory`: the networks read the observation through `normalize`, whatever
+        preprocessing `ppo.train` offers (it offers its running-statistics normaliser, as it is asked to)."""
         from brax.training.agents.ppo import networks as ppo_networks
 
-        return functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=self.policy_hidden,
-                                 value_hidden_layer_sizes=self.value_hidden, distribution_type="normal",
-                                 noise_std_type="log", init_noise_std=self.init_noise_std,
-                                 mean_kernel_init_fn=jax.nn.initializers.variance_scaling,
-                                 mean_kernel_init_kwargs={"scale": self.mean_init_scale, "mode": "fan_in",
-                                                          "distribution": "uniform"})
+        def networks(observation_size: int, action_size: int, preprocess_observations_fn=None):
+            return ppo_networks.make_ppo_networks(
+                observation_size, action_size, preprocess_observations_fn=self.normalize,
+                policy_hidden_layer_sizes=self.policy_hidden, value_hidden_layer_sizes=self.value_hidden,
+                distribution_type="normal", noise_std_type="log", init_noise_std=self.init_noise_std,
+                mean_kernel_init_fn=jax.nn.initializers.variance_scaling,
+                mean_kernel_init_kwargs={"scale": self.mean_init_scale, "mode": "fan_in", "distribution": "uniform"})
+        return networks
 
 
 def save_policy(out: pathlib.Path, normalizer, policy_params, meta: dict) -> None:
@@ -67,8 +83,7 @@ def _templates(network: PolicyNetwork, observation_size: int, action_size: int):
     from brax.training.acme import running_statistics, specs
     from brax.training.agents.ppo import networks as ppo_networks
 
-    networks = network.factory()(observation_size, action_size,
-                                 preprocess_observations_fn=running_statistics.normalize)
+    networks = network.factory()(observation_size, action_size)
     normalizer = running_statistics.init_state(specs.Array((observation_size,), jnp.dtype("float32")))
     policy = networks.policy_network.init(jax.random.PRNGKey(0))
     return networks, ppo_networks.make_inference_fn(networks), normalizer, policy
