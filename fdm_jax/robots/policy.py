@@ -39,9 +39,10 @@ class PolicyNetwork:
 
     Both networks read the observation standardised by brax's running statistics as
     (obs - mean) / (std + obs_std_guard), clipped to +-obs_clip (rsl_rl's empirical normalisation; brax's
-    own divides by the std alone). Without the guard, height-scan cells that every first batch saw flat
-    (robots spawn on the locomotion world's flat platforms) were divided by a std near 1e-6, and the
-    policy's means reached +-40 within 0.5M steps."""
+    own divides by the std alone). Without the guard, the first batches on the locomotion world, whose
+    robots spawn on flat platforms, set every height-scan cell's std to about 0.004 m (the base's bob), a
+    0.35 m pit wall read as 90 standard deviations, and the policy's means reached +-40 within 0.5M steps
+    (on the FDM's training world the cells' median std is 0.07 m)."""
 
     policy_hidden: tuple[int, ...] = (128, 128, 128)
     value_hidden: tuple[int, ...] = (256, 256)
