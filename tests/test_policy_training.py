@@ -11,13 +11,12 @@ import numpy as np
 import pytest
 
 from fdm_jax.locomotion import brax_compat
-from fdm_jax.locomotion.env import (Curriculum, LocomotionConfig, LocomotionEnv, RewardScales, next_commanded_xy,
-                                    next_level, spawn_roughness, wrap_for_training)
+from fdm_jax.locomotion.env import (Curriculum, LocomotionConfig, LocomotionEnv, next_commanded_xy, next_level,
+                                    spawn_roughness, wrap_for_training)
 from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, platform_config, train_policy
 from fdm_jax.robots.learned import next_reference_yaw
 from fdm_jax.robots.policy import load_policy
 from fdm_jax.sim.backends import HostTick, MujocoBackend
-from fdm_jax.sim.env import CONTROL_DT
 from fdm_jax.terrain.grid import height_at
 from fdm_jax.terrain.worlds import WorldConfig
 
@@ -115,20 +114,6 @@ def test_the_networks_read_observations_standardised_with_a_guarded_std_and_clip
     np.testing.assert_allclose(guarded, [10.0, 4.0 / 2.01, 0.001 / 0.010001], rtol=1e-4)  # a flat cell moved 0.5
     plain = PolicyNetwork(obs_std_guard=0.0, obs_clip=None)  # brax's own normaliser
     np.testing.assert_allclose(plain.normalize(obs, stats), running_statistics.normalize(obs, stats), rtol=1e-6)
-
-
-def test_an_action_past_the_clip_costs_its_squared_excess_and_acts_as_the_clip():
-    env = LocomotionEnv(PLANE, backend="mujoco")
-    state = jax.jit(env.reset)(jax.random.key_data(jax.random.key(0)))
-    advance = jax.jit(env.advance)
-    inside, past = advance(state, jnp.full(12, 0.9)), advance(state, jnp.full(12, 0.9).at[0].set(3.0))
-    assert float(inside.metrics["action_overshoot"]) == 0.0
-    assert float(past.metrics["action_overshoot"]) == pytest.approx(4.0)  # (3 - 1)^2
-    clipped = advance(state, jnp.full(12, 0.9).at[0].set(1.0))
-    np.testing.assert_array_equal(np.asarray(past.obs), np.asarray(clipped.obs))  # beyond 1 it does nothing
-    # ... but costs, also where legged_gym's clip of the total at 0 would have hidden it
-    charge = RewardScales().action_overshoot * 4.0 * CONTROL_DT
-    assert float(past.reward) == pytest.approx(float(clipped.reward) + charge, abs=1e-6)
 
 
 def test_the_commanded_displacement_of_a_full_circle_is_back_at_the_start():
@@ -360,6 +345,18 @@ def test_an_untrained_policy_acts_near_zero_with_the_configured_noise():
     np.testing.assert_allclose(std, network.init_noise_std, rtol=1e-6)
 
 
+def test_the_policys_mean_stays_inside_the_action_clip_however_large_its_weights():
+    from fdm_jax.robots.policy import PolicyNetwork, _templates
+
+    obs = 3.0 * jax.random.normal(jax.random.PRNGKey(1), (64, 50))
+    means = {}
+    for bound in (1.0, None):
+        _, make_policy, normalizer, policy = _templates(PolicyNetwork(mean_init_scale=1e6, mean_bound=bound), 50, 12)
+        means[bound] = np.abs(np.asarray(make_policy((normalizer, policy), deterministic=True)(obs, jax.random.PRNGKey(0))[0]))
+    assert means[1.0].max() < 1.0 and np.median(means[1.0]) > 0.9  # squashed against the clip, not past it
+    assert means[None].max() > 10.0  # what the bound prevents
+
+
 def test_the_learned_controller_clips_the_policys_action(tmp_path, tiny_policy):
     """However large the policy's mean, the joint targets stay within action_scale of the trot's."""
     from flax import serialization
@@ -372,6 +369,9 @@ def test_the_learned_controller_clips_the_policys_action(tmp_path, tiny_policy):
     state = serialization.msgpack_restore((out / POLICY_FILE).read_bytes())
     state["policy"]["params"]["Dense_0"]["bias"] = np.full(12, 7.0, np.float32)
     (out / POLICY_FILE).write_bytes(serialization.msgpack_serialize(state))
+    meta = json.loads((out / "policy.json").read_text())
+    meta["train_config"]["network"]["mean_bound"] = None  # a mean of 7, which only the clip bounds
+    (out / "policy.json").write_text(json.dumps(meta))
     robot = get_platform("quadruped").robot
     grid = build_world("plane", 0).grid()
     qpos = robot.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(()))

@@ -47,7 +47,7 @@ from fdm_jax.terrain.worlds import WorldConfig, build_world, curriculum_spawns
 # What the env does beyond its config's fields; a change of its semantics changes this name, so that
 # train-policy refuses to resume a run made under others.
 ENV_REVISION = ("fresh-spawn restarts, terrain curriculum demoting by the commanded displacement, "
-                "heading-referenced velocity tracking, observed; actions past the clip cost, after the positive clip")
+                "heading-referenced velocity tracking, observed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,12 +59,7 @@ class RewardScales:
     policy observes its error), not in the base frame: in the base frame a robot that turns away from a
     step and walks on along it tracks its command perfectly, and policies learned to do so (legged_gym
     tracks a commanded heading for the same reason); feet_air_time: (air time - 0.5 s) at each touchdown while
-    commanded to move; action_overshoot (not legged_gym's, which does not clip its actions): the squared
-    excess of the policy's action over the [-1, 1] clip. Beyond the clip an action does nothing, so PPO's
-    Gaussian mean drifts outward unopposed wherever the clipped action pays, and the policy's sensitivity
-    with it: on the locomotion world a mean reached 47 and the KL step 50 within 2.5M steps. It is charged
-    outside legged_gym's clip of the total at 0, which otherwise hid it (means of +-25 after 0.5M steps with
-    it inside). collision: knees within `knee_clearance` of the terrain (legged_gym penalises thigh
+    commanded to move; collision: knees within `knee_clearance` of the terrain (legged_gym penalises thigh
     and shank contact forces, which the physics state the env keeps does not hold, so the knees'
     kinematics stand in for them).
     """
@@ -75,7 +70,6 @@ class RewardScales:
     ang_vel_xy: float = -0.05
     torques: float = -1e-5
     action_rate: float = -0.01
-    action_overshoot: float = -1.0
     feet_air_time: float = 1.0
     collision: float = -1.0
     termination: float = -1.0 / env_lib.CONTROL_DT  # -1 per failure, whatever the tick
@@ -308,7 +302,7 @@ class LocomotionEnv(Env):
     def advance(self, state: State, action: jax.Array) -> State:
         """One tick, without restarting an ended episode (`restart` does)."""
         cfg, info = self.cfg, state.info
-        raw_action, action = action, learned.clip_action(action)
+        action = learned.clip_action(action)
         qpos0, qvel0 = self.physics.qpos_qvel(state.pipeline_state)
         command = info["command"]
         controller, trot_ctrl = self.platform.controller_step(info["controller"], qpos0, qvel0, command, self.grid)
@@ -330,13 +324,11 @@ class LocomotionEnv(Env):
         air_time = info["air_time"] + env_lib.CONTROL_DT
         touchdown = contact & (air_time > env_lib.CONTROL_DT)
         ref_yaw = learned.next_reference_yaw(info["ref_yaw"], command, env_lib.CONTROL_DT)
-        terms = self._reward_terms(base, qpos, qvel, ctrl, raw_action, action, info["action"], command, ref_yaw,
-                                   air_time, touchdown, failed)
-        weighted = {name: getattr(cfg.rewards, name) * value * env_lib.CONTROL_DT for name, value in terms.items()}
-        reward = sum(value for name, value in weighted.items() if name != "action_overshoot")
-        # legged_gym's only_positive_rewards: a clipped total keeps early episodes from learning to fall. The
-        # overshoot is charged after the clip, which would hide it wherever the rest pays little.
-        reward = jnp.where(failed, reward, jnp.maximum(reward, 0.0)) + weighted["action_overshoot"]
+        terms = self._reward_terms(base, qpos, qvel, ctrl, action, info["action"], command, ref_yaw, air_time,
+                                   touchdown, failed)
+        reward = sum(getattr(cfg.rewards, name) * value for name, value in terms.items()) * env_lib.CONTROL_DT
+        # legged_gym's only_positive_rewards: a clipped total keeps early episodes from learning to fall.
+        reward = jnp.where(failed, reward, jnp.maximum(reward, 0.0))
         air_time = jnp.where(contact, 0.0, air_time)
 
         # A new command every COMMAND_HOLD_TICKS, as in collection; a push every push_interval_s.
@@ -383,10 +375,10 @@ class LocomotionEnv(Env):
     @staticmethod
     def _reward_names() -> tuple[str, ...]:
         return ("tracking_lin_vel", "tracking_ang_vel", "lin_vel_z", "ang_vel_xy", "torques", "action_rate",
-                "action_overshoot", "feet_air_time", "collision", "termination")
+                "feet_air_time", "collision", "termination")
 
-    def _reward_terms(self, base, qpos, qvel, ctrl, raw_action, action, last_action, command, ref_yaw, air_time,
-                      touchdown, failed):
+    def _reward_terms(self, base, qpos, qvel, ctrl, action, last_action, command, ref_yaw, air_time, touchdown,
+                      failed):
         sigma = self.cfg.rewards.tracking_sigma
         lin_vel_ref = rotate_2d(qvel[:2], -ref_yaw)  # world velocity in the reference heading (RewardScales)
         lin_error = jnp.sum(jnp.square(command[:2] - lin_vel_ref))
@@ -400,7 +392,6 @@ class LocomotionEnv(Env):
             "ang_vel_xy": jnp.sum(jnp.square(base.ang_vel_base[:2])),
             "torques": jnp.sum(jnp.square(torque)),
             "action_rate": jnp.sum(jnp.square(action - last_action)),
-            "action_overshoot": jnp.sum(jnp.square(jnp.maximum(jnp.abs(raw_action) - 1.0, 0.0))),
             "feet_air_time": jnp.sum((air_time - 0.5) * touchdown) * moving,
             "collision": self._knee_penetration(qpos).astype(jnp.float32),
             "termination": failed.astype(jnp.float32),

@@ -42,7 +42,12 @@ class PolicyNetwork:
     own divides by the std alone). Without the guard, the first batches on the locomotion world, whose
     robots spawn on flat platforms, set every height-scan cell's std to about 0.004 m (the base's bob), a
     0.35 m pit wall read as 90 standard deviations, and the policy's means reached +-40 within 0.5M steps
-    (on the FDM's training world the cells' median std is 0.07 m)."""
+    (on the FDM's training world the cells' median std is 0.07 m).
+
+    mean_bound: brax's `mean_clip_scale`, the action mean squashed to +-mean_bound by m / (1 + |m|). The env
+    clips actions to [-1, 1], so a mean beyond the clip acts as the clip, and PPO pushes it outward unopposed
+    wherever the clipped action pays: unbounded, means reached +-47 and the KL step 50 on the locomotion
+    world within 2.5M steps, and a penalty on the excess did not bring them back. None: unbounded."""
 
     policy_hidden: tuple[int, ...] = (128, 128, 128)
     value_hidden: tuple[int, ...] = (256, 256)
@@ -50,6 +55,7 @@ class PolicyNetwork:
     mean_init_scale: float = 1e-4
     obs_std_guard: float = 0.01
     obs_clip: float | None = 10.0
+    mean_bound: float | None = 1.0
 
     def normalize(self, obs: jnp.ndarray, stats) -> jnp.ndarray:
         """obs [..., observation_size] standardised by brax's `RunningStatisticsState` `stats`."""
@@ -66,6 +72,7 @@ class PolicyNetwork:
                 observation_size, action_size, preprocess_observations_fn=self.normalize,
                 policy_hidden_layer_sizes=self.policy_hidden, value_hidden_layer_sizes=self.value_hidden,
                 distribution_type="normal", noise_std_type="log", init_noise_std=self.init_noise_std,
+                mean_clip_scale=self.mean_bound,
                 mean_kernel_init_fn=jax.nn.initializers.variance_scaling,
                 mean_kernel_init_kwargs={"scale": self.mean_init_scale, "mode": "fan_in", "distribution": "uniform"})
         return networks
