@@ -315,15 +315,16 @@ def test_randomised_variants_differ_in_friction_and_mass_and_step_per_row():
     assert np.array_equal(state[0], state[2]) and not np.array_equal(state[0], state[1])
 
 
-COMMITTED_POLICY = pathlib.Path(__file__).resolve().parents[1] / "experiments/results/locomotion/policy_quadruped"
+COMMITTED = pathlib.Path(__file__).resolve().parents[1] / "experiments/results/locomotion"
 
 
-def test_the_committed_policy_loads_and_walks_10_s_on_a_plane():
+@pytest.mark.parametrize("policy", ["policy_quadruped", "policy_quadruped_terrain"])
+def test_a_committed_policy_loads_and_walks_10_s_on_a_plane(policy):
     from fdm_jax.robots.platforms import learned_platform
     from fdm_jax.sim.rollout import Simulator
     from fdm_jax.terrain.worlds import build_world
 
-    sim = Simulator(learned_platform("quadruped", COMMITTED_POLICY), build_world("plane", 4), backend="mujoco")
+    sim = Simulator(learned_platform("quadruped", COMMITTED / policy), build_world("plane", 4), backend="mujoco")
     qpos, qvel = sim.standing(np.array([[0.0, 0.0], [1.0, 1.0], [-1.0, 2.0], [2.0, -1.0]]), np.zeros(4))
     records = sim.run(qpos, qvel, lambda t: np.tile(np.array([[0.6, 0.0, 0.2]], np.float32), (4, 1)), 500)
     assert not records["failed"].any() and records["valid"][:, -1].all()
