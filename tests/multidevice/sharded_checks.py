@@ -81,7 +81,7 @@ def test_mujoco_c_called_back_from_two_devices_steps_as_on_one():
     env = LocomotionEnv(PLANE, backend="mujoco")
     tick = HostTick(env.model, nthread=2)
     spawn = jax.vmap(lambda xy: env.platform.initial_qpos(xy, jnp.zeros(()), jnp.zeros(())))(
-        jnp.asarray(env._spawns[0][:8]))
+        jnp.asarray(env.level_xy.reshape(-1, 2)[:8]))
     state = jax.vmap(tick.init_one)(spawn, jnp.zeros((8, env.model.nv)))
     ctrl = jnp.asarray(np.random.default_rng(0).uniform(-0.3, 0.3, (8, env.model.nu)), jnp.float32)
     one = jax.jit(jax.vmap(tick.advance_one))(state, ctrl)
