@@ -87,9 +87,12 @@ class Curriculum:
     """legged_gym's terrain curriculum. On the ``locomotion`` world a level is a row of its patches
     (`fdm_jax.terrain.worlds.CurriculumTerrain`); on any other world the spawn points are ranked by the
     terrain's roughness around them (the largest height difference from the spawn's own within
-    `roughness_radius_m`) into `levels` bins of equal size, level 0 the smoothest. An env starts at a level below `initial_levels`;
-    at each episode's end it moves up a level if it walked at least `promote_m` from its spawn, down one if
-    it walked less than `demote_fraction` of the distance its commands asked for; an env that passes the
+    `roughness_radius_m`) into `levels` bins of equal size, level 0 the smoothest. An env starts at a level
+    below `initial_levels`; at each episode's end it moves up a level if it ended at least `promote_m` from
+    its spawn, down one if it ended less than `demote_fraction` as far from it as its commands would have
+    taken it (`next_commanded_xy`: legged_gym's commands hold a heading, so there that distance is speed x
+    time; ours turn, and 42 % of the collection's 20 s command sequences end less than half their path's
+    length from where they began, so that rule demoted robots that tracked exactly); an env that passes the
     top level restarts at a random one, as legged_gym's do. levels = 1: every spawn point at every
     restart, no curriculum."""
 
@@ -286,12 +289,10 @@ class LocomotionEnv(Env):
         """`state` where it is not `done`; else a new episode at a fresh spawn point of the curriculum level
         the ended one earns (`next_level`)."""
         info = state.info
-        qpos, qvel = self.physics.qpos_qvel(state.pipeline_state)
-        finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))
         k_restart, k_level = jax.random.split(jax.random.fold_in(jax.random.wrap_key_data(info["rng"]), 1))
-        walked_m = jnp.where(finite, jnp.linalg.norm(qpos[:2] - info["spawn_xy"]), 0.0)
+        # `advance` measured the distance walked on the episode's last tick, the one that ends it.
         fresh = self._start(jax.random.key_data(k_restart),
-                            next_level(self.cfg.curriculum, info["level"], walked_m,
+                            next_level(self.cfg.curriculum, info["level"], state.metrics["walked_m"],
                                        jnp.linalg.norm(info["commanded_xy"]), k_level))
         mine = {k: fresh.info[k] for k in fresh.info}
         restarted = jax.tree.map(lambda new, old: jnp.where(state.done > 0, new, old),

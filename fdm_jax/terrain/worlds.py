@@ -445,17 +445,13 @@ def _build_curriculum_world(seed: int, config: WorldConfig) -> World:
         for column, kind in enumerate(c.kinds):
             patch = CURRICULUM_PATCHES[kind](rng, f, c.difficulty(level), c)
             content[level * n_patch:(level + 1) * n_patch, column * n_patch:(column + 1) * n_patch] = patch
-    heights = np.pad(content, int(round(config.border_m / res))).astype(np.float32)
-    world = World.from_heights(heights, res, name="locomotion", seed=seed)
     # Robots spawn on the patches' central platforms only: the pits and pyramids put them off height 0,
     # where the other worlds' traversable mask would refuse them.
-    xx, yy = np.meshgrid(world.origin[0] + res * np.arange(heights.shape[1]),
-                         world.origin[1] + res * np.arange(heights.shape[0]))
-    centres = _curriculum_centres(world, config).reshape(-1, 2)
-    near = np.zeros(heights.shape, bool)
-    for cx, cy in centres:
-        near |= np.maximum(np.abs(xx - cx), np.abs(yy - cy)) <= c.spawn_half_m
-    return dataclasses.replace(world, traversable=near)
+    platforms = np.zeros(content.shape, bool)
+    platforms[:-1, :-1] = np.tile(T.square_distance(f.x, f.y) <= c.spawn_half_m, (c.levels, len(c.kinds)))
+    border = int(round(config.border_m / res))
+    return World.from_heights(np.pad(content, border).astype(np.float32), res, name="locomotion", seed=seed,
+                              traversable=np.pad(platforms, border))
 
 
 def curriculum_spawns(world: World, seed: int, per_level: int,
