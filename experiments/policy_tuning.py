@@ -1,12 +1,12 @@
-"""Score a training policy's latest published checkpoint on the tuning seeds, never the page's.
+"""Score a training policy's chunk checkpoints on the tuning seeds, never the page's.
 
     python experiments/policy_tuning.py RUN [--log TUNING.jsonl]
 
-copies RUN/policy.{json,msgpack} (what `train-policy` publishes after every chunk) to
-RUN/snapshots/<steps>/, so that the checkpoint scored stays loadable after the run moves on, and appends one
-line to the log (default RUN/tuning.jsonl): 0.15 and 0.20 m stair flights crossed of 10 at seeds 0, 1 and 2,
-falls and constant velocity's 5 s error on one plane (32 robots x 30 s, seed 0). The locomotion page
-(`experiments/locomotion.py`) reports at seeds 7000-7002; the checkpoint it shows is the one chosen here.
+appends one line to the log (default RUN/tuning.jsonl) for every checkpoint of the run
+(RUN/chunks/NNN/, which `train-policy` writes after every chunk) that has none yet: 0.15 and 0.20 m stair
+flights crossed of 10 at seeds 0, 1 and 2, falls and constant velocity's 5 s error on one plane (32 robots x
+30 s, seed 0). The locomotion page (`experiments/locomotion.py`) reports at seeds 7000-7002; the checkpoint
+it shows is the one chosen here.
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
-import shutil
 import time
 
 import tyro
@@ -22,7 +21,7 @@ import tyro
 from fdm_jax import configure_runtime
 from fdm_jax.eval.locomotion import LocomotionEvalConfig, crossings, flat_ground, stairs_course
 from fdm_jax.robots.platforms import learned_platform
-from fdm_jax.robots.policy import META_FILE, POLICY_FILE
+from fdm_jax.robots.policy import META_FILE
 
 TUNING_SEEDS = (0, 1, 2)
 RISES = (0.15, 0.20)
@@ -36,24 +35,21 @@ class PolicyTuningArgs:
     """Where the line is appended (default RUN/tuning.jsonl)."""
 
 
-def snapshot(run: pathlib.Path) -> pathlib.Path:
-    """RUN/snapshots/<steps>: a copy of the run's published policy (kept if it is there)."""
-    meta = json.loads((run / META_FILE).read_text())
-    snap = run / "snapshots" / f"{meta['total_steps']:012d}"
-    if not snap.exists():
-        partial = snap.with_name(snap.name + ".partial")
-        shutil.rmtree(partial, ignore_errors=True)
-        partial.mkdir(parents=True)
-        for name in (META_FILE, POLICY_FILE):
-            shutil.copy(run / name, partial / name)
-        partial.rename(snap)
-    return snap
+def unscored(run: pathlib.Path, log: pathlib.Path) -> list[pathlib.Path]:
+    """The run's finished chunk checkpoints whose steps `log` holds no line of, oldest first (by steps, not
+    path: a run directory may move)."""
+    scored = {json.loads(line)["steps"] for line in log.read_text().splitlines() if line.strip()} \
+        if log.exists() else set()
+    done = [chunk for chunk in sorted((run / "chunks").glob("[0-9][0-9][0-9]")) if (chunk / "done.json").exists()]
+    return [chunk for chunk in done if json.loads((chunk / "done.json").read_text())["total_steps"] not in scored]
 
 
 def score(policy_dir: pathlib.Path) -> dict:
+    """The tuning figures of the policy in `policy_dir` (its steps and the directory's name with them)."""
     platform = learned_platform("quadruped", policy_dir)
     started = time.time()
-    line = {"steps": json.loads((policy_dir / META_FILE).read_text())["total_steps"], "policy": str(policy_dir)}
+    line = {"steps": json.loads((policy_dir / META_FILE).read_text())["total_steps"],
+            "policy": f"{policy_dir.parent.name}/{policy_dir.name}"}
     for rise in RISES:
         world, far_end = stairs_course(rise)
         line[f"stairs_{rise:.2f}"] = [crossings(platform, world, far_end, seed=seed) for seed in TUNING_SEEDS]
@@ -63,13 +59,15 @@ def score(policy_dir: pathlib.Path) -> dict:
     return line
 
 
-def main(args: PolicyTuningArgs) -> dict:
-    line = score(snapshot(args.run))
+def main(args: PolicyTuningArgs) -> list[dict]:
     log = args.log or args.run / "tuning.jsonl"
-    with open(log, "a") as f:
-        f.write(json.dumps(line) + "\n")
-    print(json.dumps(line))
-    return line
+    lines = []
+    for chunk in unscored(args.run, log):
+        lines.append(score(chunk))
+        with open(log, "a") as f:
+            f.write(json.dumps(lines[-1]) + "\n")
+        print(json.dumps(lines[-1]), flush=True)
+    return lines
 
 
 if __name__ == "__main__":

@@ -316,18 +316,14 @@ def test_candidate_training_fine_tunes_on_the_planners_candidates_and_navigates(
     assert json.loads((tmp_path / "report" / "stages.json").read_text()) == stages
 
 
-def test_policy_tuning_snapshots_the_published_policy_once_under_its_steps(tmp_path):
-    import shutil
-
+def test_policy_tuning_scores_each_finished_chunk_once_by_its_steps(tmp_path):
     policy_tuning = load_experiment("policy_tuning")
-    committed = ROOT / "experiments" / "results" / "locomotion" / "policy_quadruped"
     run = tmp_path / "run"
-    shutil.copytree(committed, run)
-    snap = policy_tuning.snapshot(run)
-    steps = json.loads((committed / "policy.json").read_text())["total_steps"]
-    assert snap == run / "snapshots" / f"{steps:012d}"
-    assert (snap / "policy.msgpack").read_bytes() == (committed / "policy.msgpack").read_bytes()
-    (run / "policy.msgpack").write_bytes(b"changed")  # a second call at the same steps keeps the first copy
-    assert policy_tuning.snapshot(run) == snap
-    assert (snap / "policy.msgpack").read_bytes() == (committed / "policy.msgpack").read_bytes()
-    assert not list((run / "snapshots").glob("*.partial"))
+    for chunk, steps in (("000", 5), ("001", 10), ("002", None)):  # chunk 002 still training
+        (run / "chunks" / chunk).mkdir(parents=True)
+        if steps is not None:
+            (run / "chunks" / chunk / "done.json").write_text(json.dumps({"total_steps": steps}))
+    log = tmp_path / "tuning.jsonl"
+    assert policy_tuning.unscored(run, log) == [run / "chunks" / "000", run / "chunks" / "001"]
+    log.write_text(json.dumps({"steps": 5, "policy": "elsewhere/000"}) + "\n")  # scored before the run moved
+    assert policy_tuning.unscored(run, log) == [run / "chunks" / "001"]

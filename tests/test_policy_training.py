@@ -15,7 +15,7 @@ from fdm_jax.locomotion.env import (Curriculum, LocomotionConfig, LocomotionEnv,
                                     spawn_roughness, wrap_for_training)
 from fdm_jax.locomotion.train import PolicyTrainConfig, PPOConfig, platform_config, train_policy
 from fdm_jax.robots.learned import next_reference_yaw
-from fdm_jax.robots.policy import load_policy
+from fdm_jax.robots.policy import load_policy, load_training_params
 from fdm_jax.sim.backends import HostTick, MujocoBackend
 from fdm_jax.terrain.grid import height_at
 from fdm_jax.terrain.worlds import WorldConfig
@@ -222,6 +222,13 @@ def test_two_ppo_chunks_train_resume_and_save_a_loadable_policy(tiny_policy):
     assert episodes and all(line["episode/curriculum_level"] == 0 and line["episode/walked_m"] > 0
                             for line in episodes)  # the training episodes' curriculum, logged
     act, loaded = load_policy(out)
+    # Each chunk's checkpoint is a policy directory that also holds the value network PPO goes on from.
+    normalizer, policy, value = load_training_params(out / "chunks" / "000")
+    assert value and jax.tree.structure(policy) == jax.tree.structure(
+        load_training_params(out / "chunks" / "001")[1])
+    assert json.loads((out / "chunks" / "001" / "policy.json").read_text()) == loaded
+    with pytest.raises(ValueError, match="value"):
+        load_training_params(out)  # the published policy is for acting only
     assert loaded["observation_size"] == LocomotionEnv(PLANE, backend="mujoco").observation_size
     action = act(jnp.zeros((3, loaded["observation_size"])))
     assert action.shape == (3, 12) and bool(jnp.all(jnp.isfinite(action)))

@@ -1,8 +1,12 @@
 """Locomotion policies trained with brax's PPO (`brax.training.agents.ppo.train`) on `LocomotionEnv`.
 
 `train_policy(cfg, out)` trains in chunks of `chunk_steps` env steps, each one `ppo.train` call restoring
-the last chunk's parameters and observation statistics from its orbax checkpoint, so a killed run resumes
-at its last finished chunk (Adam's moments start afresh each chunk: brax restores parameters only).
+the last chunk's parameters and observation statistics (`restore_params`), so a killed run resumes at its
+last finished chunk (Adam's moments start afresh each chunk: brax restores parameters only). A finished
+chunk's checkpoint is `out/chunks/NNN/policy.{msgpack,json}`: the published policy's files, with the value
+network's parameters too, so each one is a loadable policy (a checkpoint to choose among) and the state
+that training goes on from, data only and about 0.8 MB: a run directory moves to another machine and
+resumes there.
 Progress goes to `out/progress.jsonl` (one line per eval: total steps, eval reward, episode length, the
 reward terms; and one per tenth of a chunk with the means over the training episodes that ended in it,
 `episode/`: their length, reward terms, curriculum level and metres walked) and to TensorBoard under
@@ -27,7 +31,7 @@ from fdm_jax.locomotion import brax_compat
 from fdm_jax.locomotion.env import ENV_REVISION, LocomotionConfig, LocomotionEnv, RewardScales, wrap_for_training
 from fdm_jax.provenance import checkout_commit
 from fdm_jax.robots.learned import ResidualConfig
-from fdm_jax.robots.policy import META_FILE, PolicyNetwork, save_policy
+from fdm_jax.robots.policy import META_FILE, PolicyNetwork, load_training_params, save_policy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,16 +99,11 @@ def _config_json(cfg: PolicyTrainConfig) -> dict:
     return {**json.loads(json.dumps(dataclasses.asdict(cfg))), "env_revision": ENV_REVISION}
 
 
-def _last_checkpoint(chunk_dir: pathlib.Path) -> pathlib.Path | None:
-    steps = sorted(p for p in chunk_dir.iterdir() if p.is_dir() and p.name.isdigit()) if chunk_dir.exists() else []
-    return steps[-1] if steps else None
-
-
 def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto", commit: str | None = None,
                  progress: bool = True, devices: int = 1) -> dict:
     """Train (or resume) into `out`; returns policy.json's content. A chunk is done when
-    `out/chunks/NNN/done.json` exists; the policy so far is published after each (policy.json's "complete"
-    says whether every chunk ran).
+    `out/chunks/NNN/done.json` exists, beside its checkpoint; the policy so far is published as
+    `out/policy.{msgpack,json}` after each (policy.json's "complete" says whether every chunk ran).
 
     devices: this process's devices brax's PPO runs on, data-parallel as brax does it (`pmap`: the envs
     split, gradients averaged); num_envs, num_eval_envs and batch_size must be multiples of it. Not part of
@@ -126,7 +125,7 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
     n_chunks = -(-p.num_timesteps // p.chunk_steps)
     network_factory = cfg.network.factory()
     writer = _tensorboard(out / "tb")
-    params, done_steps = None, 0
+    done_steps = 0
     try:
         for chunk in range(n_chunks):
             chunk_dir = out / "chunks" / f"{chunk:03d}"
@@ -134,7 +133,7 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
             if marker.exists():
                 done_steps = json.loads(marker.read_text())["total_steps"]
                 continue
-            previous = _last_checkpoint(out / "chunks" / f"{chunk - 1:03d}") if chunk else None
+            restore = load_training_params(out / "chunks" / f"{chunk - 1:03d}") if chunk else None
             _drop_progress_of(out, chunk)  # an interrupted chunk runs again from its start
             offset, started = done_steps, time.time()
 
@@ -158,7 +157,7 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
                           f"({line['seconds']:.0f} s into chunk {chunk})", flush=True)
 
             steps = min(p.chunk_steps, p.num_timesteps - chunk * p.chunk_steps)
-            make_policy, params, _ = ppo.train(
+            _, params, _ = ppo.train(
                 environment=env, num_timesteps=steps, episode_length=cfg.env.episode_ticks,
                 num_envs=p.num_envs, unroll_length=p.unroll_length, batch_size=p.batch_size,
                 num_minibatches=p.num_minibatches, num_updates_per_batch=p.num_updates_per_batch,
@@ -170,31 +169,27 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
                 log_training_metrics=True, training_metrics_steps=max(p.chunk_steps // 10, 1),
                 seed=p.seed + chunk,
                 network_factory=network_factory, progress_fn=log, wrap_env_fn=wrap_for_training,
-                max_devices_per_host=devices,
-                save_checkpoint_path=str(chunk_dir.resolve()),
-                restore_checkpoint_path=None if previous is None else str(previous.resolve()))
+                max_devices_per_host=devices, restore_params=restore)
             done_steps += _trained_steps(out, chunk, offset)
+            meta = _meta(out, cfg, env, done_steps, commit, complete=chunk == n_chunks - 1)
+            save_policy(chunk_dir, *params[:2], meta, value_params=params[2])
             # The policy so far, after every chunk: a long run can be evaluated while it trains.
-            _publish(out, cfg, env, params, done_steps, commit, complete=chunk == n_chunks - 1)
+            save_policy(out, *params[:2], meta)
             write_json_atomic(marker, {"total_steps": done_steps})
     finally:
         if writer is not None:
             writer.close()
-    if params is None:  # every chunk was already done: the policy is the last chunk's checkpoint
-        params = _restore(_last_checkpoint(out / "chunks" / f"{n_chunks - 1:03d}"))
-        _publish(out, cfg, env, params, done_steps, commit, complete=True)
     return json.loads((out / META_FILE).read_text())
 
 
-def _publish(out: pathlib.Path, cfg: PolicyTrainConfig, env: LocomotionEnv, params, total_steps: int,
-             commit: str | None, complete: bool) -> None:
-    """policy.msgpack and policy.json of `params` (normaliser, policy, value) after `total_steps`."""
-    meta = {"train_config": _config_json(cfg), "total_steps": total_steps, "complete": complete, "commit": commit,
+def _meta(out: pathlib.Path, cfg: PolicyTrainConfig, env: LocomotionEnv, total_steps: int, commit: str | None,
+          complete: bool) -> dict:
+    """policy.json's content after `total_steps`: configs, sizes, the commit and the eval curve so far."""
+    return {"train_config": _config_json(cfg), "total_steps": total_steps, "complete": complete, "commit": commit,
             "observation_size": env.observation_size, "action_size": env.action_size,
             "curve": [{k: v for k, v in line.items() if k in ("total_steps", "eval/episode_reward",
                                                              "eval/avg_episode_length")}
                       for line in _progress(out) if "eval/episode_reward" in line]}
-    save_policy(out, params[0], params[1], meta)
 
 
 def _drop_progress_of(out: pathlib.Path, chunk: int) -> None:
@@ -206,12 +201,6 @@ def _trained_steps(out: pathlib.Path, chunk: int, offset: int) -> int:
     """Env steps the chunk ran (brax rounds up to whole iterations): its last progress line's."""
     lines = [line for line in _progress(out) if line["chunk"] == chunk]
     return lines[-1]["total_steps"] - offset if lines else 0
-
-
-def _restore(checkpoint: pathlib.Path):
-    from brax.training.agents.ppo import checkpoint as ppo_checkpoint
-
-    return ppo_checkpoint.load(str(checkpoint.resolve()))
 
 
 def _tensorboard(logdir: pathlib.Path):

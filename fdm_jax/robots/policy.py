@@ -1,9 +1,10 @@
 """A trained locomotion policy as data: its networks' shape, its parameters, and deterministic inference.
 
 `policy.msgpack` holds flax's msgpack of {"normalizer", "policy"} (brax's running observation statistics and
-the policy network's parameters); `policy.json` the sizes and configs needed to rebuild the networks. Loading
-builds brax's PPO networks from the JSON and restores the arrays into them, so a checkpoint is read as
-arrays and never runs code (brax's own `save_params` pickles).
+the policy network's parameters), and "value" (the value network's) where training goes on from it;
+`policy.json` the sizes and configs needed to rebuild the networks. Loading builds brax's PPO networks from
+the JSON and restores the arrays into them, so a checkpoint is read as arrays and never runs code (brax's
+own `save_params` pickles).
 """
 
 from __future__ import annotations
@@ -78,40 +79,81 @@ class PolicyNetwork:
         return networks
 
 
-def save_policy(out: pathlib.Path, normalizer, policy_params, meta: dict) -> None:
-    """Write policy.msgpack and policy.json into `out` (meta: sizes, configs, steps; see `load_policy`)."""
+def save_policy(out: pathlib.Path, normalizer, policy_params, meta: dict, value_params=None) -> None:
+    """Write policy.msgpack and policy.json into `out` (meta: sizes, configs, steps; see `load_policy`);
+    value_params too where PPO is to go on from it (`load_training_params`)."""
+    out.mkdir(parents=True, exist_ok=True)
     state = {"normalizer": serialization.to_state_dict(normalizer),
              "policy": serialization.to_state_dict(policy_params)}
+    if value_params is not None:
+        state["value"] = serialization.to_state_dict(value_params)
     write_bytes_atomic(out / POLICY_FILE, serialization.msgpack_serialize(jax.device_get(state)))
     write_json_atomic(out / META_FILE, meta)
 
 
-def _templates(network: PolicyNetwork, observation_size: int, action_size: int):
+def _networks(network: PolicyNetwork, observation_size: int, action_size: int):
     from brax.training import acting  # noqa: F401  (brax's module initialisation order)
+
+    return network.factory()(observation_size, action_size)
+
+
+def _initial(networks, observation_size: int, key: str):
+    """The untrained "normalizer", "policy" or "value" parameters of `networks`: what a checkpoint's arrays
+    are restored into."""
     from brax.training.acme import running_statistics, specs
+
+    if key == "normalizer":
+        return running_statistics.init_state(specs.Array((observation_size,), jnp.dtype("float32")))
+    return getattr(networks, f"{key}_network").init(jax.random.PRNGKey(0))
+
+
+def _templates(network: PolicyNetwork, observation_size: int, action_size: int):
+    """(networks, make_inference_fn, normaliser, policy parameters) of an untrained policy."""
     from brax.training.agents.ppo import networks as ppo_networks
 
-    networks = network.factory()(observation_size, action_size)
-    normalizer = running_statistics.init_state(specs.Array((observation_size,), jnp.dtype("float32")))
-    policy = networks.policy_network.init(jax.random.PRNGKey(0))
-    return networks, ppo_networks.make_inference_fn(networks), normalizer, policy
+    networks = _networks(network, observation_size, action_size)
+    return (networks, ppo_networks.make_inference_fn(networks), _initial(networks, observation_size, "normalizer"),
+            _initial(networks, observation_size, "policy"))
+
+
+def _restored(run: pathlib.Path, networks, observation_size: int, keys: tuple[str, ...]) -> tuple:
+    """The arrays of policy.msgpack's `keys` ("normalizer", "policy", "value") restored into `networks`'
+    structure."""
+    state = serialization.msgpack_restore((run / POLICY_FILE).read_bytes())
+    missing = [key for key in keys if key not in state]
+    if missing:
+        raise ValueError(f"{run / POLICY_FILE} holds no {', '.join(missing)} parameters: PPO goes on only from "
+                         "a chunk's checkpoint (RUN/chunks/NNN/), which keeps the value network")
+    return tuple(serialization.from_state_dict(_initial(networks, observation_size, key), state[key]) for key in keys)
+
+
+def _meta(run: pathlib.Path) -> dict:
+    for path in (run / META_FILE, run / POLICY_FILE):
+        if not path.exists():
+            raise FileNotFoundError(f"{path} does not exist: pass a directory written by "
+                                    "`python -m fdm_jax train-policy --out DIR`")
+    return json.loads((run / META_FILE).read_text())
+
+
+def load_training_params(run: pathlib.Path) -> tuple:
+    """(normaliser, policy, value) parameters of a checkpoint in `run`, as brax's `ppo.train` takes them
+    (`restore_params`)."""
+    meta = _meta(run)
+    network = config_from_dict(PolicyNetwork, meta["train_config"]["network"])
+    networks = _networks(network, meta["observation_size"], meta["action_size"])
+    return _restored(run, networks, meta["observation_size"], ("normalizer", "policy", "value"))
 
 
 def load_policy(run: pathlib.Path) -> tuple[Callable[[jnp.ndarray], jnp.ndarray], dict]:
     """(act, meta) of the policy in `run`: act(obs [..., observation_size]) -> action [..., action_size],
     deterministic (the distribution's mean, unclipped: `learned.clip_action` bounds it), pure JAX."""
-    meta_path, params_path = run / META_FILE, run / POLICY_FILE
-    for path in (meta_path, params_path):
-        if not path.exists():
-            raise FileNotFoundError(f"{path} does not exist: pass a directory written by "
-                                    "`python -m fdm_jax train-policy --out DIR`")
-    meta = json.loads(meta_path.read_text())
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    meta = _meta(run)
     network = config_from_dict(PolicyNetwork, meta["train_config"]["network"])
-    _, make_policy, normalizer, policy = _templates(network, meta["observation_size"], meta["action_size"])
-    state = serialization.msgpack_restore(params_path.read_bytes())
-    normalizer = serialization.from_state_dict(normalizer, state["normalizer"])
-    policy = serialization.from_state_dict(policy, state["policy"])
-    inference = make_policy((normalizer, policy), deterministic=True)
+    networks = _networks(network, meta["observation_size"], meta["action_size"])
+    params = _restored(run, networks, meta["observation_size"], ("normalizer", "policy"))
+    inference = ppo_networks.make_inference_fn(networks)(params, deterministic=True)
 
     def act(obs: jnp.ndarray) -> jnp.ndarray:
         return inference(obs, jax.random.PRNGKey(0))[0]
