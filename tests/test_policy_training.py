@@ -318,8 +318,48 @@ def test_randomised_variants_differ_in_friction_and_mass_and_step_per_row():
     state = np.tile(np.asarray(tick.init_one(jnp.asarray(qpos), jnp.zeros(env.model.nv))), (3, 1))
     ctrl = np.tile(np.asarray(standing_joints(env.platform.robot)) + 0.3, (3, 1)).astype(np.float32)
     for _ in range(10):
-        state = tick._host(state, ctrl)
+        state = tick._host(state, ctrl, np.array([0, 1, 0]))
     assert np.array_equal(state[0], state[2]) and not np.array_equal(state[0], state[1])
+    # A training batch spreads its envs over the variants, and each env keeps its variant across restarts.
+    wrapped = wrap_for_training(env, 10)
+    batch = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 20))
+    np.testing.assert_array_equal(batch.info["variant"], np.arange(20) % env.cfg.randomisation.variants)
+    restarted = jax.jit(jax.vmap(env.restart))(batch.replace(done=jnp.ones(20)))
+    np.testing.assert_array_equal(restarted.info["variant"], batch.info["variant"])
+
+
+SLIDING_BOX = """<mujoco><option timestep="0.005"/><worldbody><geom type="plane" size="5 5 .1"/>
+<body pos="0 0 .1"><freejoint name="free"/><geom type="box" size=".1 .1 .1" mass="1"/></body></worldbody>
+<actuator><motor joint="free" gear="1 0 0 0 0 0"/></actuator></mujoco>"""
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
+def test_each_physics_path_steps_an_env_on_its_own_variant(backend):
+    """A box sliding along the ground stops sooner on the variant with more friction, on both paths; an env
+    given no variant steps the model itself."""
+    from fdm_jax.locomotion.env import Randomisation, randomised_models
+    from fdm_jax.sim.backends import MjxBackend
+
+    def physics_of(model, variants=()):
+        return MjxBackend(model, variants=variants) if backend == "mjx" else HostTick(model, nthread=1, variants=variants)
+
+    model = mujoco.MjModel.from_xml_string(SLIDING_BOX)
+    variants = randomised_models(model, Randomisation(variants=2, friction_scale=(0.2, 1.0), seed=0))
+    frictions = [float(v.geom_friction[0, 0]) for v in variants]
+    physics = physics_of(model, variants)
+    qpos = jnp.tile(jnp.asarray(model.qpos0, jnp.float32), (3, 1))
+    qvel = jnp.zeros((3, model.nv), jnp.float32).at[:, 0].set(2.0)
+    ctrl = jnp.zeros((3, model.nu), jnp.float32)
+    state = jax.vmap(physics.init_one)(qpos, qvel)
+    step = jax.jit(jax.vmap(physics.advance_one))
+    for _ in range(15):
+        state = step(state, ctrl, jnp.array([0, 1, 0]))
+    x = np.asarray(physics.qpos_qvel(state)[0][:, 0])
+    assert x[0] == x[2] and x[0] != x[1] and (x[0] > x[1]) == (frictions[0] < frictions[1])
+    plain, unrandomised = physics_of(model, variants), physics_of(model)
+    stepped = [np.asarray(p.qpos_qvel(jax.vmap(p.advance_one)(jax.vmap(p.init_one)(qpos, qvel), ctrl))[0])
+               for p in (plain, unrandomised)]
+    np.testing.assert_array_equal(stepped[0], stepped[1])
 
 
 COMMITTED = pathlib.Path(__file__).resolve().parents[1] / "experiments/results/locomotion"

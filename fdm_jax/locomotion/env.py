@@ -159,9 +159,10 @@ def next_level(cfg: Curriculum, level: jnp.ndarray, walked_m: jnp.ndarray, comma
 
 @dataclasses.dataclass(frozen=True)
 class Randomisation:
-    """legged_gym's domain randomisation on the MuJoCo C path: `variants` models, each with every geom's
-    sliding friction scaled by a draw from `friction_scale` and `added_base_mass_kg` added to the base, env
-    i of a batch on variant i % variants (variants = 0: none). The MJX path is not randomised."""
+    """legged_gym's domain randomisation, on both physics paths: `variants` models, each with every geom's
+    sliding friction scaled by a draw from `friction_scale` and `added_base_mass_kg` added to the base
+    (`fdm_jax.sim.backends.RANDOMISED_FIELDS`), env i of a training batch on variant i % variants for all its episodes
+    (variants = 0: none)."""
 
     variants: int = 16
     friction_scale: tuple[float, float] = (0.5, 1.25)
@@ -234,10 +235,11 @@ class LocomotionEnv(Env):
         self.model = build_model(self.platform.mjcf_path, self.world)
         self.env_cfg = env_lib.default_config(self.model)
         self.colliders = failure_lib.BoxColliders.from_model(self.model, "base")
+        variants = randomised_models(self.model, cfg.randomisation)
         if resolve_backend(backend) == "mjx":
-            self.physics = MjxBackend(self.model)
+            self.physics = MjxBackend(self.model, variants=variants)
         else:
-            self.physics = HostTick(self.model, variants=randomised_models(self.model, cfg.randomisation))
+            self.physics = HostTick(self.model, variants=variants)
         xy, yaw = level_spawns(self.world, cfg)
         # [levels, per level, ...]: where an episode of each curriculum level may start (`Curriculum`).
         self.level_xy, self.level_yaw = jnp.asarray(xy, jnp.float32), jnp.asarray(yaw, jnp.float32)
@@ -261,7 +263,11 @@ class LocomotionEnv(Env):
         starts at a random curriculum level below `Curriculum.initial_levels`."""
         k_level, k_start = jax.random.split(jax.random.wrap_key_data(rng))
         level = jax.random.randint(k_level, (), 0, self.cfg.curriculum.initial_levels)
-        return self._start(jax.random.key_data(k_start), level)
+        state = self._start(jax.random.key_data(k_start), level)
+        # The physics variant stays the env's across restarts (`_start` leaves it alone); a training batch
+        # spreads its envs over the variants (`wrap_for_training`).
+        state.info["variant"] = jnp.zeros((), jnp.int32)
+        return state
 
     def _start(self, rng: jax.Array, level: jnp.ndarray) -> State:
         """A new episode at a random spawn point of curriculum `level` []."""
@@ -309,7 +315,7 @@ class LocomotionEnv(Env):
         controller, trot_ctrl = self.platform.controller_step(info["controller"], qpos0, qvel0, command, self.grid)
         ctrl = learned.residual_ctrl(cfg.residual, trot_ctrl, action)
         rng, k_push, k_cmd = jax.random.split(jax.random.wrap_key_data(info["rng"]), 3)
-        physics = self.physics.advance_one(state.pipeline_state, ctrl)
+        physics = self.physics.advance_one(state.pipeline_state, ctrl, info["variant"])
         qpos, qvel = self.physics.qpos_qvel(physics)
 
         base = sensors.base_kinematics(qpos, qvel)
@@ -422,9 +428,23 @@ class _RestartOnDone(Wrapper):
         return jax.lax.cond(jnp.any(state.done > 0), self._restart, lambda s: s, state)
 
 
+class _SpreadVariants(Wrapper):
+    """Row i of a batch (of each device's, under pmap) on physics variant i % variants (`Randomisation`)."""
+
+    def __init__(self, env: Wrapper, variants: int):
+        super().__init__(env)
+        self._variants = max(variants, 1)
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        state.info["variant"] = jnp.arange(len(rng), dtype=jnp.int32) % self._variants
+        return state
+
+
 def wrap_for_training(env: LocomotionEnv, episode_length: int, action_repeat: int = 1, randomization_fn=None):
     """brax's training wrappers (`ppo.train(wrap_env_fn=...)`) for an env that restarts its own episodes."""
     if randomization_fn is not None:
         raise ValueError("LocomotionEnv randomises its physics itself (LocomotionConfig.randomisation): pass no "
                          "randomization_fn")
-    return _RestartOnDone(EpisodeWrapper(VmapWrapper(_Advancing(env)), episode_length, action_repeat), env)
+    batched = _SpreadVariants(VmapWrapper(_Advancing(env)), env.cfg.randomisation.variants)
+    return _RestartOnDone(EpisodeWrapper(batched, episode_length, action_repeat), env)

@@ -43,6 +43,9 @@ def _import_mjx():
 mjx = _import_mjx()
 
 BACKEND_NAMES = ("auto", "mjx", "mujoco")
+# The model fields domain randomisation draws (`fdm_jax.locomotion.env.randomised_models`); on MJX a
+# variant is the shared model with these replaced.
+RANDOMISED_FIELDS = ("geom_friction", "body_mass")
 
 
 def resolve_backend(name: str) -> str:
@@ -60,9 +63,15 @@ class MjxBackend:
     name = "mjx"
     steps_frozen_envs = True  # a jitted batch steps every env; the env masks frozen ones afterwards
 
-    def __init__(self, model: mujoco.MjModel):
+    def __init__(self, model: mujoco.MjModel, variants: tuple[mujoco.MjModel, ...] = ()):
+        """variants: models that differ from `model` in geom friction and body masses only (domain
+        randomisation); `advance_one(..., variant=v)` steps with variants[v]."""
         self.mj_model = model
         self.model = mjx.put_model(model)
+        # [V, ...] the randomised fields of every variant; the rest of the model (the height field
+        # included) is shared, so variants cost no copies of it.
+        self._variant_fields = {name: jnp.stack([jnp.asarray(getattr(v, name), jnp.float32) for v in variants])
+                                for name in RANDOMISED_FIELDS} if variants else None
 
         self._init = jax.jit(jax.vmap(self.init_one))
 
@@ -74,10 +83,14 @@ class MjxBackend:
         """qpos [N, nq], qvel [N, nv] -> batched mjx.Data with kinematics computed."""
         return self._init(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
 
-    def advance_one(self, data: mjx.Data, ctrl: jnp.ndarray) -> mjx.Data:
-        """One env: ctrl [nu] held for PHYSICS_STEPS_PER_TICK steps."""
+    def advance_one(self, data: mjx.Data, ctrl: jnp.ndarray, variant: jnp.ndarray | None = None) -> mjx.Data:
+        """One env: ctrl [nu] held for PHYSICS_STEPS_PER_TICK steps, on the model variant [] int (None: the
+        model itself; so also when no variants were given)."""
+        model = self.model
+        if variant is not None and self._variant_fields is not None:
+            model = model.replace(**{name: field[variant] for name, field in self._variant_fields.items()})
         data = data.replace(ctrl=ctrl)
-        return jax.lax.fori_loop(0, PHYSICS_STEPS_PER_TICK, lambda _, x: mjx.step(self.model, x), data)
+        return jax.lax.fori_loop(0, PHYSICS_STEPS_PER_TICK, lambda _, x: mjx.step(model, x), data)
 
     def advance(self, data: mjx.Data, ctrl: jnp.ndarray) -> mjx.Data:
         """ctrl [N, nu] held for PHYSICS_STEPS_PER_TICK steps."""
@@ -190,8 +203,8 @@ class HostTick:
 
     def __init__(self, model: mujoco.MjModel, nthread: int | None = None,
                  variants: tuple[mujoco.MjModel, ...] = ()):
-        """variants: models that differ from `model` in parameters only (friction, masses); row i of a batch
-        steps with variants[i % len(variants)], so env i of a fixed-size batch keeps its variant."""
+        """variants: models that differ from `model` in parameters only (friction, masses); an env steps with
+        the variant `advance_one` is given."""
         self.mj_model = model
         self._variants = tuple(variants)
         nthread = nthread or host_threads()
@@ -219,20 +232,25 @@ class HostTick:
         start = 1 + self.mj_model.nq
         return state.at[start:start + 2].add(lin_vel_xy)
 
-    def _host(self, state: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
+    def _host(self, state: np.ndarray, ctrl: np.ndarray, variant: np.ndarray | None = None) -> np.ndarray:
         batch = state.shape[:-1]
         flat = np.asarray(state, np.float64).reshape(-1, self.nstate)
         control = np.asarray(ctrl, np.float64).reshape(len(flat), 1, -1)
-        models = ([self._variants[i % len(self._variants)] for i in range(len(flat))] if self._variants
-                  else self.mj_model)
+        models = self.mj_model
+        if variant is not None:
+            models = [self._variants[v] for v in np.broadcast_to(np.asarray(variant), batch).ravel()]
         with self._lock:
             out, _ = self._runner.rollout(models, self._datas, flat, control, nstep=PHYSICS_STEPS_PER_TICK)
         return out[:, -1].reshape(batch + (self.nstate,)).astype(np.float32)
 
-    def advance_one(self, state: jnp.ndarray, ctrl: jnp.ndarray) -> jnp.ndarray:
-        """One env (callers vmap): state [nstate], ctrl [nu] held for PHYSICS_STEPS_PER_TICK steps."""
+    def advance_one(self, state: jnp.ndarray, ctrl: jnp.ndarray, variant: jnp.ndarray | None = None) -> jnp.ndarray:
+        """One env (callers vmap): state [nstate], ctrl [nu] held for PHYSICS_STEPS_PER_TICK steps, on the
+        model variant [] int (None: the model itself; so also when no variants were given)."""
         shape = jax.ShapeDtypeStruct(state.shape, jnp.float32)
-        return jax.pure_callback(self._host, shape, state, ctrl.astype(jnp.float32), vmap_method="broadcast_all")
+        if variant is None or not self._variants:
+            return jax.pure_callback(self._host, shape, state, ctrl.astype(jnp.float32), vmap_method="broadcast_all")
+        return jax.pure_callback(self._host, shape, state, ctrl.astype(jnp.float32),
+                                 jnp.asarray(variant, jnp.int32), vmap_method="broadcast_all")
 
 
 def make_backend(name: str, model: mujoco.MjModel):
