@@ -36,11 +36,12 @@ class PolicyTuningArgs:
 
 
 def unscored(run: pathlib.Path, log: pathlib.Path) -> list[pathlib.Path]:
-    """The run's finished chunk checkpoints whose steps `log` holds no line of, oldest first (by steps, not
-    path: a run directory may move)."""
+    """The run's finished chunk checkpoints (in chunk order) that `log` holds no line of; lines are matched
+    by the checkpoint's steps, not its path, as a run directory may move."""
     scored = {json.loads(line)["steps"] for line in log.read_text().splitlines() if line.strip()} \
         if log.exists() else set()
-    done = [chunk for chunk in sorted((run / "chunks").glob("[0-9][0-9][0-9]")) if (chunk / "done.json").exists()]
+    chunks = sorted((p for p in (run / "chunks").glob("*") if p.name.isdigit()), key=lambda p: int(p.name))
+    done = [chunk for chunk in chunks if (chunk / "done.json").exists()]
     return [chunk for chunk in done if json.loads((chunk / "done.json").read_text())["total_steps"] not in scored]
 
 

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import pathlib
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -224,8 +225,10 @@ def test_two_ppo_chunks_train_resume_and_save_a_loadable_policy(tiny_policy):
     act, loaded = load_policy(out)
     # Each chunk's checkpoint is a policy directory that also holds the value network PPO goes on from.
     normalizer, policy, value = load_training_params(out / "chunks" / "000")
-    assert value and jax.tree.structure(policy) == jax.tree.structure(
-        load_training_params(out / "chunks" / "001")[1])
+    later = load_training_params(out / "chunks" / "001")
+    assert value and jax.tree.structure(policy) == jax.tree.structure(later[1])
+    # Chunk 001 went on from chunk 000: its observation statistics count both chunks' samples.
+    assert int(later[0].count) > int(normalizer.count) > 0
     assert json.loads((out / "chunks" / "001" / "policy.json").read_text()) == loaded
     with pytest.raises(ValueError, match="value"):
         load_training_params(out)  # the published policy is for acting only
@@ -251,6 +254,17 @@ def test_a_finished_run_resumes_without_training_and_refuses_other_settings(tiny
     (older / "train_config.json").write_text(json.dumps(saved))
     with pytest.raises(ValueError, match="another training config"):
         train_policy(TINY_PPO, older, backend="mujoco", progress=False)
+    # A finished run copied without its published policy publishes it again from its last chunk.
+    copied = tmp_path / "copied"
+    shutil.copytree(out, copied)
+    (copied / "policy.json").unlink()
+    (copied / "policy.msgpack").unlink()
+    assert train_policy(TINY_PPO, copied, backend="mujoco", commit="abc1234", progress=False) == meta
+    # A finished chunk without its checkpoint (a run of brax's orbax step directories) is refused by name.
+    shutil.rmtree(copied / "chunks" / "001")
+    (copied / "chunks" / "000" / "policy.msgpack").unlink()
+    with pytest.raises(FileNotFoundError, match="without its checkpoint"):
+        train_policy(TINY_PPO, copied, backend="mujoco", progress=False)
 
 
 def test_configs_name_what_is_wrong(tmp_path):
@@ -379,12 +393,21 @@ def test_a_committed_policy_loads_and_walks_10_s_on_a_plane(policy):
     assert np.all(travelled > 2.0)
 
 
+def _untrained(network, observation_size: int, action_size: int):
+    """(networks, make_inference_fn, normaliser, policy parameters) of an untrained policy of `network`."""
+    from fdm_jax.robots.policy import _initial, _ppo_networks
+
+    networks = network.factory()(observation_size, action_size)
+    return (networks, _ppo_networks().make_inference_fn(networks), _initial(networks, observation_size, "normalizer"),
+            _initial(networks, observation_size, "policy"))
+
+
 def test_an_untrained_policy_acts_near_zero_with_the_configured_noise():
     """PPO starts from the scripted trot: the fresh mean head acts close to 0, the noise is init_noise_std."""
-    from fdm_jax.robots.policy import PolicyNetwork, _templates
+    from fdm_jax.robots.policy import PolicyNetwork
 
     network = PolicyNetwork()
-    networks, make_policy, normalizer, policy = _templates(network, 50, 12)
+    networks, make_policy, normalizer, policy = _untrained(network, 50, 12)
     obs = 3.0 * jax.random.normal(jax.random.PRNGKey(1), (64, 50))
     mean = make_policy((normalizer, policy), deterministic=True)(obs, jax.random.PRNGKey(0))[0]
     assert float(jnp.abs(mean).max()) < 0.05
@@ -394,12 +417,12 @@ def test_an_untrained_policy_acts_near_zero_with_the_configured_noise():
 
 
 def test_the_policys_mean_stays_inside_the_action_clip_however_large_its_weights():
-    from fdm_jax.robots.policy import PolicyNetwork, _templates
+    from fdm_jax.robots.policy import PolicyNetwork
 
     obs = 3.0 * jax.random.normal(jax.random.PRNGKey(1), (64, 50))
     means = {}
     for bound in (1.0, None):
-        _, make_policy, normalizer, policy = _templates(PolicyNetwork(mean_init_scale=1e6, mean_bound=bound), 50, 12)
+        _, make_policy, normalizer, policy = _untrained(PolicyNetwork(mean_init_scale=1e6, mean_bound=bound), 50, 12)
         means[bound] = np.abs(np.asarray(make_policy((normalizer, policy), deterministic=True)(obs, jax.random.PRNGKey(0))[0]))
     assert means[1.0].max() < 1.0 and np.median(means[1.0]) > 0.9  # squashed against the clip, not past it
     assert means[None].max() > 10.0  # what the bound prevents

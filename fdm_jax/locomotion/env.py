@@ -264,8 +264,8 @@ class LocomotionEnv(Env):
         k_level, k_start = jax.random.split(jax.random.wrap_key_data(rng))
         level = jax.random.randint(k_level, (), 0, self.cfg.curriculum.initial_levels)
         state = self._start(jax.random.key_data(k_start), level)
-        # The physics variant stays the env's across restarts (`_start` leaves it alone); a training batch
-        # spreads its envs over the variants (`wrap_for_training`).
+        # The physics variant stays the env's across restarts (`_start` leaves it alone). An env on its own
+        # runs variant 0; a training batch spreads its envs over the variants (`wrap_for_training`).
         state.info["variant"] = jnp.zeros((), jnp.int32)
         return state
 

@@ -31,7 +31,7 @@ from fdm_jax.locomotion import brax_compat
 from fdm_jax.locomotion.env import ENV_REVISION, LocomotionConfig, LocomotionEnv, RewardScales, wrap_for_training
 from fdm_jax.provenance import checkout_commit
 from fdm_jax.robots.learned import ResidualConfig
-from fdm_jax.robots.policy import META_FILE, PolicyNetwork, load_training_params, save_policy
+from fdm_jax.robots.policy import META_FILE, POLICY_FILE, PolicyNetwork, load_training_params, save_policy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,7 +133,7 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
             if marker.exists():
                 done_steps = json.loads(marker.read_text())["total_steps"]
                 continue
-            restore = load_training_params(out / "chunks" / f"{chunk - 1:03d}") if chunk else None
+            restore = _checkpoint(out / "chunks" / f"{chunk - 1:03d}") if chunk else None
             _drop_progress_of(out, chunk)  # an interrupted chunk runs again from its start
             offset, started = done_steps, time.time()
 
@@ -179,7 +179,20 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
     finally:
         if writer is not None:
             writer.close()
+    if not (out / META_FILE).exists():  # a run directory copied without its published policy
+        last = out / "chunks" / f"{n_chunks - 1:03d}"
+        normalizer, policy, _ = _checkpoint(last)
+        save_policy(out, normalizer, policy, json.loads((last / META_FILE).read_text()))
     return json.loads((out / META_FILE).read_text())
+
+
+def _checkpoint(chunk_dir: pathlib.Path) -> tuple:
+    """(normaliser, policy, value) parameters a finished chunk left (`load_training_params`)."""
+    if not (chunk_dir / POLICY_FILE).exists():
+        raise FileNotFoundError(f"{chunk_dir} is a finished chunk without its checkpoint {POLICY_FILE}: a run "
+                                "written before chunks kept their checkpoints as policy directories (brax's "
+                                "orbax step directories there) cannot go on; train into a new --out directory")
+    return load_training_params(chunk_dir)
 
 
 def _meta(out: pathlib.Path, cfg: PolicyTrainConfig, env: LocomotionEnv, total_steps: int, commit: str | None,

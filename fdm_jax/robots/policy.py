@@ -66,7 +66,7 @@ class PolicyNetwork:
     def factory(self):
         """brax's `network_factory`: the networks read the observation through `normalize`, whatever
         preprocessing `ppo.train` offers (it offers its running-statistics normaliser, as it is asked to)."""
-        from brax.training.agents.ppo import networks as ppo_networks
+        ppo_networks = _ppo_networks()
 
         def networks(observation_size: int, action_size: int, preprocess_observations_fn=None):
             return ppo_networks.make_ppo_networks(
@@ -91,10 +91,12 @@ def save_policy(out: pathlib.Path, normalizer, policy_params, meta: dict, value_
     write_json_atomic(out / META_FILE, meta)
 
 
-def _networks(network: PolicyNetwork, observation_size: int, action_size: int):
-    from brax.training import acting  # noqa: F401  (brax's module initialisation order)
+def _ppo_networks():
+    """brax's PPO networks module, imported after `brax.training.acting` (brax's module initialisation order)."""
+    from brax.training import acting  # noqa: F401
+    from brax.training.agents.ppo import networks
 
-    return network.factory()(observation_size, action_size)
+    return networks
 
 
 def _initial(networks, observation_size: int, key: str):
@@ -107,53 +109,37 @@ def _initial(networks, observation_size: int, key: str):
     return getattr(networks, f"{key}_network").init(jax.random.PRNGKey(0))
 
 
-def _templates(network: PolicyNetwork, observation_size: int, action_size: int):
-    """(networks, make_inference_fn, normaliser, policy parameters) of an untrained policy."""
-    from brax.training.agents.ppo import networks as ppo_networks
-
-    networks = _networks(network, observation_size, action_size)
-    return (networks, ppo_networks.make_inference_fn(networks), _initial(networks, observation_size, "normalizer"),
-            _initial(networks, observation_size, "policy"))
-
-
-def _restored(run: pathlib.Path, networks, observation_size: int, keys: tuple[str, ...]) -> tuple:
-    """The arrays of policy.msgpack's `keys` ("normalizer", "policy", "value") restored into `networks`'
-    structure."""
+def _load(run: pathlib.Path, keys: tuple[str, ...]):
+    """(brax PPO networks, the arrays of policy.msgpack's `keys` ("normalizer", "policy", "value") restored
+    into their structure, policy.json's content) of the policy in `run`."""
+    for path in (run / META_FILE, run / POLICY_FILE):
+        if not path.exists():
+            raise FileNotFoundError(f"{path} does not exist: pass a directory written by "
+                                    "`python -m fdm_jax train-policy --out DIR`")
+    meta = json.loads((run / META_FILE).read_text())
+    network = config_from_dict(PolicyNetwork, meta["train_config"]["network"])
+    networks = network.factory()(meta["observation_size"], meta["action_size"])
     state = serialization.msgpack_restore((run / POLICY_FILE).read_bytes())
     missing = [key for key in keys if key not in state]
     if missing:
         raise ValueError(f"{run / POLICY_FILE} holds no {', '.join(missing)} parameters: PPO goes on only from "
                          "a chunk's checkpoint (RUN/chunks/NNN/), which keeps the value network")
-    return tuple(serialization.from_state_dict(_initial(networks, observation_size, key), state[key]) for key in keys)
-
-
-def _meta(run: pathlib.Path) -> dict:
-    for path in (run / META_FILE, run / POLICY_FILE):
-        if not path.exists():
-            raise FileNotFoundError(f"{path} does not exist: pass a directory written by "
-                                    "`python -m fdm_jax train-policy --out DIR`")
-    return json.loads((run / META_FILE).read_text())
+    params = tuple(serialization.from_state_dict(_initial(networks, meta["observation_size"], key), state[key])
+                   for key in keys)
+    return networks, params, meta
 
 
 def load_training_params(run: pathlib.Path) -> tuple:
     """(normaliser, policy, value) parameters of a checkpoint in `run`, as brax's `ppo.train` takes them
     (`restore_params`)."""
-    meta = _meta(run)
-    network = config_from_dict(PolicyNetwork, meta["train_config"]["network"])
-    networks = _networks(network, meta["observation_size"], meta["action_size"])
-    return _restored(run, networks, meta["observation_size"], ("normalizer", "policy", "value"))
+    return _load(run, ("normalizer", "policy", "value"))[1]
 
 
 def load_policy(run: pathlib.Path) -> tuple[Callable[[jnp.ndarray], jnp.ndarray], dict]:
     """(act, meta) of the policy in `run`: act(obs [..., observation_size]) -> action [..., action_size],
     deterministic (the distribution's mean, unclipped: `learned.clip_action` bounds it), pure JAX."""
-    from brax.training.agents.ppo import networks as ppo_networks
-
-    meta = _meta(run)
-    network = config_from_dict(PolicyNetwork, meta["train_config"]["network"])
-    networks = _networks(network, meta["observation_size"], meta["action_size"])
-    params = _restored(run, networks, meta["observation_size"], ("normalizer", "policy"))
-    inference = ppo_networks.make_inference_fn(networks)(params, deterministic=True)
+    networks, params, meta = _load(run, ("normalizer", "policy"))
+    inference = _ppo_networks().make_inference_fn(networks)(params, deterministic=True)
 
     def act(obs: jnp.ndarray) -> jnp.ndarray:
         return inference(obs, jax.random.PRNGKey(0))[0]

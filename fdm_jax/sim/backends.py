@@ -70,7 +70,8 @@ class MjxBackend:
         self.model = mjx.put_model(model)
         # [V, ...] the randomised fields of every variant; the rest of the model (the height field
         # included) is shared, so variants cost no copies of it.
-        self._variant_fields = {name: jnp.stack([jnp.asarray(getattr(v, name), jnp.float32) for v in variants])
+        self._variant_fields = {name: jnp.stack([jnp.asarray(getattr(v, name), getattr(self.model, name).dtype)
+                                                 for v in variants])
                                 for name in RANDOMISED_FIELDS} if variants else None
 
         self._init = jax.jit(jax.vmap(self.init_one))
