@@ -33,6 +33,9 @@ DEVIATIONS = (
      "difference tuned - paper is in the navigation table"),
     ("Kim et al. for planning", "trained on the 2D world only, population 256, a tenth of the risk weight and a "
      "longer time-out, as the paper; the paper gives no time-out value, this one is in the setup table"),
+    ("Wheeled platform", "a skid-steer robot (`wheeled`: four driven wheels, no legs) with the quadruped's height "
+     "scan and command ranges, not ANYmal-on-Wheels with a wider scan: the paper widens AoW's scan for its wider "
+     "movement range, which a skid-steer driven by the same commands does not have"),
 )
 
 
