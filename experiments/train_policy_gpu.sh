@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The perceptive quadruped's PPO on one GPU (MJX physics), stopped before 9 minutes: every finished 10M-step
-# chunk is kept, and rerunning the script resumes from the last one (it is `train-policy`, resumable).
+# chunk's checkpoint is kept, and rerunning the script resumes from the last one (it is `train-policy`, resumable).
 # Needs fdm_jax with a CUDA jax (`pip install -e '.[gpu]'`). OUT and STEPS override the defaults.
 # brax's Go1 joystick layout: 8192 envs, 32 minibatches of 1024, each iteration 8192 x 20 x 4 env steps.
-# The MJX path is not domain-randomised (LocomotionConfig.randomisation applies to MuJoCo C only).
+# The MJX path is domain-randomised as MuJoCo C's (LocomotionConfig.randomisation).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 exec timeout 530 "${PYTHON:-python3}" -m fdm_jax train-policy --platform quadruped --backend mjx \

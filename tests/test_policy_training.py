@@ -212,7 +212,7 @@ def tiny_policy(tmp_path_factory):
     return out, train_policy(TINY_PPO, out, backend="mujoco", commit="abc1234", progress=False)
 
 
-def test_two_ppo_chunks_train_resume_and_save_a_loadable_policy(tiny_policy):
+def test_two_ppo_chunks_train_checkpoint_and_save_a_loadable_policy(tiny_policy):
     out, meta = tiny_policy
     assert meta["total_steps"] >= TINY_PPO.ppo.num_timesteps and meta["commit"] == "abc1234" and meta["complete"]
     totals = [json.loads(p.read_text())["total_steps"] for p in sorted(out.glob("chunks/*/done.json"))]
@@ -260,6 +260,16 @@ def test_a_finished_run_resumes_without_training_and_refuses_other_settings(tiny
     (copied / "policy.json").unlink()
     (copied / "policy.msgpack").unlink()
     assert train_policy(TINY_PPO, copied, backend="mujoco", commit="abc1234", progress=False) == meta
+    # Killed before its last chunk was done, a run goes on from the chunk before, with what the killed call
+    # logged after that chunk trained again and logged once.
+    interrupted = tmp_path / "interrupted"
+    shutil.copytree(out, interrupted)
+    (interrupted / "chunks" / "001" / "done.json").unlink()
+    resumed = train_policy(TINY_PPO, interrupted, backend="mujoco", commit="abc1234", progress=False)
+    assert resumed["total_steps"] == meta["total_steps"] and resumed["complete"]
+    evals = [line["total_steps"] for line in map(json.loads, (interrupted / "progress.jsonl").read_text().splitlines())
+             if "eval/episode_reward" in line]
+    assert evals == [point["total_steps"] for point in meta["curve"]] == [0, 320, 640]
     # A finished chunk without its checkpoint (a run of brax's orbax step directories) is refused by name.
     shutil.rmtree(copied / "chunks" / "001")
     (copied / "chunks" / "000" / "policy.msgpack").unlink()

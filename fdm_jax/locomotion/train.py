@@ -1,18 +1,20 @@
 """Locomotion policies trained with brax's PPO (`brax.training.agents.ppo.train`) on `LocomotionEnv`.
 
-`train_policy(cfg, out)` trains in chunks of `chunk_steps` env steps, each one `ppo.train` call restoring
-the last chunk's parameters and observation statistics (`restore_params`), so a killed run resumes at its
-last finished chunk (Adam's moments start afresh each chunk: brax restores parameters only). A finished
-chunk's checkpoint is `out/chunks/NNN/policy.{msgpack,json}`: the published policy's files, with the value
-network's parameters too, so each one is a loadable policy (a checkpoint to choose among) and the state
-that training goes on from, data only and about 0.8 MB: a run directory moves to another machine and
-resumes there.
+`train_policy(cfg, out)` runs one `ppo.train` call for the whole run, checkpointing every `chunk_steps` env
+steps: a chunk's checkpoint is `out/chunks/NNN/policy.{msgpack,json}` (the published policy's files with the
+value network's parameters too) beside `done.json`, so each one is a loadable policy (a checkpoint to choose
+among) and the state training goes on from: data only, about 0.8 MB, and a run directory moves to another
+machine and resumes there. A killed run resumes at its last checkpoint with a new call that restores the
+parameters and observation statistics (`restore_params`); its envs start new episodes at the curriculum's
+initial levels and Adam's moments and the adapted learning rate start afresh, as brax restores parameters
+only. Within a call nothing restarts: envs keep their curriculum levels from chunk to chunk (restarting them
+at every chunk spent about half of each 5M-step chunk climbing back to the level the last one had reached).
 Progress goes to `out/progress.jsonl` (one line per eval: total steps, eval reward, episode length, the
 reward terms; and one per tenth of a chunk with the means over the training episodes that ended in it,
 `episode/`: their length, reward terms, curriculum level and metres walked) and to TensorBoard under
-`out/tb`. The finished policy is `out/policy.msgpack` (flax's
-msgpack of the normaliser and policy parameters: data only, never a pickle) beside `out/policy.json` (its
-configs, steps trained and commit); `fdm_jax.robots.policy.load_policy` loads it.
+`out/tb`. The policy so far is `out/policy.msgpack` (flax's msgpack of the normaliser and policy
+parameters: data only, never a pickle) beside `out/policy.json` (its configs, steps trained and commit);
+`fdm_jax.robots.policy.load_policy` loads it.
 """
 
 from __future__ import annotations
@@ -39,8 +41,9 @@ class PPOConfig:
     """brax PPO's settings (names as `ppo.train`'s), legged_gym's (rsl_rl) where they differ from brax's
     defaults: the learning rate adapted to keep the policy's KL step near desired_kl. The entropy bonus is a
     tenth of legged_gym's: a residual over a gait that already walks needs little exploration. One iteration
-    collects num_envs x unroll_length x (batch_size * num_minibatches / num_envs) env steps; evals run
-    every num_timesteps / num_evals, deterministic (the policy's mean, which the learned platform runs)."""
+    collects num_envs x unroll_length x (batch_size * num_minibatches / num_envs) env steps. A checkpoint
+    is written every chunk_steps (`train_policy`), with evals_per_chunk evals in between, deterministic (the
+    policy's mean, which the learned platform runs), from num_eval_envs fresh episodes."""
 
     num_timesteps: int = 50_000_000
     chunk_steps: int = 5_000_000
@@ -103,7 +106,7 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
                  progress: bool = True, devices: int = 1) -> dict:
     """Train (or resume) into `out`; returns policy.json's content. A chunk is done when
     `out/chunks/NNN/done.json` exists, beside its checkpoint; the policy so far is published as
-    `out/policy.{msgpack,json}` after each (policy.json's "complete" says whether every chunk ran).
+    `out/policy.{msgpack,json}` at each (policy.json's "complete" says whether the run is).
 
     devices: this process's devices brax's PPO runs on, data-parallel as brax does it (`pmap`: the envs
     split, gradients averaged); num_envs, num_eval_envs and batch_size must be multiples of it. Not part of
@@ -120,70 +123,102 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
     brax_compat.install()
     out.mkdir(parents=True, exist_ok=True)
     _check_resumable(out, cfg)
-    env = LocomotionEnv(cfg.env, backend=backend)
     p = cfg.ppo
-    n_chunks = -(-p.num_timesteps // p.chunk_steps)
-    network_factory = cfg.network.factory()
-    writer = _tensorboard(out / "tb")
-    done_steps = 0
-    try:
-        for chunk in range(n_chunks):
-            chunk_dir = out / "chunks" / f"{chunk:03d}"
-            marker = chunk_dir / "done.json"
-            if marker.exists():
-                done_steps = json.loads(marker.read_text())["total_steps"]
-                continue
-            restore = _checkpoint(out / "chunks" / f"{chunk - 1:03d}") if chunk else None
-            _drop_progress_of(out, chunk)  # an interrupted chunk runs again from its start
-            offset, started = done_steps, time.time()
-
-            def log(step, metrics, offset=offset, started=started, chunk=chunk):
-                if chunk and step == 0:
-                    return  # the previous chunk's last eval, of the same parameters
-                line = {"total_steps": offset + int(step), "chunk": chunk, "seconds": time.time() - started,
-                        **{k: float(v) for k, v in metrics.items() if jax.numpy.ndim(v) == 0}}
-                with open(out / "progress.jsonl", "a") as f:
-                    f.write(json.dumps(line) + "\n")
-                for key, value in line.items():
-                    if key.startswith(("eval/", "episode/")) and writer is not None:
-                        writer.add_scalar(key, value, line["total_steps"])
-                if progress and "episode/curriculum_level" in line:
-                    print(f"steps {line['total_steps']:>11,}  training episodes: level "
-                          f"{line['episode/curriculum_level']:.2f}, walked {line['episode/walked_m']:.1f} m, "
-                          f"length {line['episode/length']:.0f}", flush=True)
-                if progress and "eval/episode_reward" in line:
-                    print(f"steps {line['total_steps']:>11,}  eval reward {line['eval/episode_reward']:8.2f}  "
-                          f"length {line.get('eval/avg_episode_length', float('nan')):6.0f}  "
-                          f"({line['seconds']:.0f} s into chunk {chunk})", flush=True)
-
-            steps = min(p.chunk_steps, p.num_timesteps - chunk * p.chunk_steps)
-            _, params, _ = ppo.train(
-                environment=env, num_timesteps=steps, episode_length=cfg.env.episode_ticks,
-                num_envs=p.num_envs, unroll_length=p.unroll_length, batch_size=p.batch_size,
-                num_minibatches=p.num_minibatches, num_updates_per_batch=p.num_updates_per_batch,
-                learning_rate=p.learning_rate, learning_rate_schedule=p.learning_rate_schedule,
-                desired_kl=p.desired_kl, clipping_epsilon=p.clipping_epsilon,
-                entropy_cost=p.entropy_cost, discounting=p.discounting,
-                gae_lambda=p.gae_lambda, max_grad_norm=p.max_grad_norm, normalize_observations=True,
-                num_evals=p.evals_per_chunk + 1, num_eval_envs=p.num_eval_envs, deterministic_eval=True,
-                log_training_metrics=True, training_metrics_steps=max(p.chunk_steps // 10, 1),
-                seed=p.seed + chunk,
-                network_factory=network_factory, progress_fn=log, wrap_env_fn=wrap_for_training,
-                max_devices_per_host=devices, restore_params=restore)
-            done_steps += _trained_steps(out, chunk, offset)
-            meta = _meta(out, cfg, env, done_steps, commit, complete=chunk == n_chunks - 1)
-            save_policy(chunk_dir, *params[:2], meta, value_params=params[2])
-            # The policy so far, after every chunk: a long run can be evaluated while it trains.
-            save_policy(out, *params[:2], meta)
-            write_json_atomic(marker, {"total_steps": done_steps})
-    finally:
-        if writer is not None:
-            writer.close()
+    eval_every, n_evals = _eval_grid(p)
+    finished = _finished_chunks(out)
+    done_steps = json.loads((finished[-1] / "done.json").read_text())["total_steps"] if finished else 0
+    evals_left = n_evals - len(finished) * p.evals_per_chunk
+    env = LocomotionEnv(cfg.env, backend=backend)
+    if evals_left > 0:
+        _train_call(ppo, cfg, env, out, finished, done_steps, evals_left * eval_every, commit, progress, devices)
     if not (out / META_FILE).exists():  # a run directory copied without its published policy
-        last = out / "chunks" / f"{n_chunks - 1:03d}"
+        last = _finished_chunks(out)[-1]
         normalizer, policy, _ = _checkpoint(last)
         save_policy(out, normalizer, policy, json.loads((last / META_FILE).read_text()))
     return json.loads((out / META_FILE).read_text())
+
+
+def _eval_grid(p: PPOConfig) -> tuple[int, int]:
+    """(env steps between evals, evals in the run): brax trains whole iterations of batch_size x
+    num_minibatches x unroll_length env steps, so an eval comes every chunk_steps / evals_per_chunk rounded
+    up to whole iterations, and the run ends at the first chunk boundary at or past num_timesteps."""
+    iteration = p.batch_size * p.num_minibatches * p.unroll_length
+    eval_every = -(-p.chunk_steps // (p.evals_per_chunk * iteration)) * iteration
+    chunks = -(-p.num_timesteps // (eval_every * p.evals_per_chunk))
+    return eval_every, chunks * p.evals_per_chunk
+
+
+def _finished_chunks(out: pathlib.Path) -> list[pathlib.Path]:
+    chunks = sorted((d for d in (out / "chunks").glob("*") if d.name.isdigit()), key=lambda d: int(d.name)) \
+        if (out / "chunks").exists() else []
+    return [d for d in chunks if (d / "done.json").exists()]
+
+
+def _train_call(ppo, cfg: PolicyTrainConfig, env: LocomotionEnv, out: pathlib.Path, finished: list[pathlib.Path],
+                offset: int, steps: int, commit: str | None, progress: bool, devices: int) -> None:
+    """One `ppo.train` call of `steps` env steps from the last finished chunk (none: from scratch),
+    checkpointing a chunk every evals_per_chunk evals."""
+    p = cfg.ppo
+    restore = _checkpoint(finished[-1]) if finished else None
+    # What an interrupted call logged after its last checkpoint is trained again.
+    _drop_progress_after(out, offset)
+    writer, started, latest, evals = _tensorboard(out / "tb"), time.time(), {}, [0]
+
+    def keep_params(step, make_policy, params):
+        latest["params"] = params  # brax calls this just before the eval's progress_fn
+
+    def log(step, metrics):
+        if offset and step == 0:
+            return  # the last checkpoint's eval, logged by the call that wrote it
+        line = {"total_steps": offset + int(step), "seconds": time.time() - started,
+                **{k: float(v) for k, v in metrics.items() if jax.numpy.ndim(v) == 0}}
+        with open(out / "progress.jsonl", "a") as f:
+            f.write(json.dumps(line) + "\n")
+        for key, value in line.items():
+            if key.startswith(("eval/", "episode/")):
+                writer.add_scalar(key, value, line["total_steps"])
+        if progress and "episode/curriculum_level" in line:
+            print(f"steps {line['total_steps']:>11,}  training episodes: level "
+                  f"{line['episode/curriculum_level']:.2f}, walked {line['episode/walked_m']:.1f} m, "
+                  f"length {line['episode/length']:.0f}", flush=True)
+        if "eval/episode_reward" not in line:
+            return
+        if progress:
+            print(f"steps {line['total_steps']:>11,}  eval reward {line['eval/episode_reward']:8.2f}  "
+                  f"length {line.get('eval/avg_episode_length', float('nan')):6.0f}  "
+                  f"({line['seconds']:.0f} s into this call)", flush=True)
+        if step > 0:
+            evals[0] += 1
+            if evals[0] % p.evals_per_chunk == 0:
+                _save_chunk(out, cfg, env, out / "chunks" / f"{len(finished) + evals[0] // p.evals_per_chunk - 1:03d}",
+                            latest["params"], line["total_steps"], commit)
+
+    try:
+        ppo.train(
+            environment=env, num_timesteps=steps, episode_length=cfg.env.episode_ticks,
+            num_envs=p.num_envs, unroll_length=p.unroll_length, batch_size=p.batch_size,
+            num_minibatches=p.num_minibatches, num_updates_per_batch=p.num_updates_per_batch,
+            learning_rate=p.learning_rate, learning_rate_schedule=p.learning_rate_schedule,
+            desired_kl=p.desired_kl, clipping_epsilon=p.clipping_epsilon,
+            entropy_cost=p.entropy_cost, discounting=p.discounting,
+            gae_lambda=p.gae_lambda, max_grad_norm=p.max_grad_norm, normalize_observations=True,
+            num_evals=steps // _eval_grid(p)[0] + 1, num_eval_envs=p.num_eval_envs, deterministic_eval=True,
+            log_training_metrics=True, training_metrics_steps=max(p.chunk_steps // 10, 1),
+            seed=p.seed + len(finished), network_factory=cfg.network.factory(), progress_fn=log,
+            policy_params_fn=keep_params, wrap_env_fn=wrap_for_training, max_devices_per_host=devices,
+            restore_params=restore)
+    finally:
+        writer.close()
+
+
+def _save_chunk(out: pathlib.Path, cfg: PolicyTrainConfig, env: LocomotionEnv, chunk_dir: pathlib.Path, params,
+                total_steps: int, commit: str | None) -> None:
+    """The chunk's checkpoint, the published policy, then done.json (a chunk without it is trained again)."""
+    meta = _meta(out, cfg, env, total_steps, commit, complete=total_steps >= cfg.ppo.num_timesteps)
+    save_policy(chunk_dir, *params[:2], meta, value_params=params[2])
+    # The policy so far, after every chunk: a long run can be evaluated while it trains.
+    save_policy(out, *params[:2], meta)
+    write_json_atomic(chunk_dir / "done.json", {"total_steps": total_steps})
 
 
 def _checkpoint(chunk_dir: pathlib.Path) -> tuple:
@@ -205,15 +240,9 @@ def _meta(out: pathlib.Path, cfg: PolicyTrainConfig, env: LocomotionEnv, total_s
                       for line in _progress(out) if "eval/episode_reward" in line]}
 
 
-def _drop_progress_of(out: pathlib.Path, chunk: int) -> None:
-    kept = [line for line in _progress(out) if line["chunk"] != chunk]
+def _drop_progress_after(out: pathlib.Path, total_steps: int) -> None:
+    kept = [line for line in _progress(out) if line["total_steps"] <= total_steps]
     write_bytes_atomic(out / "progress.jsonl", "".join(json.dumps(line) + "\n" for line in kept).encode())
-
-
-def _trained_steps(out: pathlib.Path, chunk: int, offset: int) -> int:
-    """Env steps the chunk ran (brax rounds up to whole iterations): its last progress line's."""
-    lines = [line for line in _progress(out) if line["chunk"] == chunk]
-    return lines[-1]["total_steps"] - offset if lines else 0
 
 
 def _tensorboard(logdir: pathlib.Path):
