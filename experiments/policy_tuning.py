@@ -20,6 +20,7 @@ import tyro
 
 from fdm_jax import configure_runtime
 from fdm_jax.eval.locomotion import LocomotionEvalConfig, crossings, flat_ground, stairs_course
+from fdm_jax.locomotion.train import finished_chunks
 from fdm_jax.robots.platforms import learned_platform
 from fdm_jax.robots.policy import META_FILE
 
@@ -40,9 +41,8 @@ def unscored(run: pathlib.Path, log: pathlib.Path) -> list[pathlib.Path]:
     by the checkpoint's steps, not its path, as a run directory may move."""
     scored = {json.loads(line)["steps"] for line in log.read_text().splitlines() if line.strip()} \
         if log.exists() else set()
-    chunks = sorted((p for p in (run / "chunks").glob("*") if p.name.isdigit()), key=lambda p: int(p.name))
-    done = [chunk for chunk in chunks if (chunk / "done.json").exists()]
-    return [chunk for chunk in done if json.loads((chunk / "done.json").read_text())["total_steps"] not in scored]
+    return [chunk for chunk in finished_chunks(run)
+            if json.loads((chunk / "done.json").read_text())["total_steps"] not in scored]
 
 
 def score(policy_dir: pathlib.Path) -> dict:

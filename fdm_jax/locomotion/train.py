@@ -111,8 +111,6 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
     devices: this process's devices brax's PPO runs on, data-parallel as brax does it (`pmap`: the envs
     split, gradients averaged); num_envs, num_eval_envs and batch_size must be multiples of it. Not part of
     the run: a run resumes on any count."""
-    from brax.training.agents.ppo import train as ppo
-
     if not 1 <= devices <= jax.local_device_count():
         raise ValueError(f"--devices {devices}: this process has {jax.local_device_count()} device(s) (on a CPU, "
                          f"XLA_FLAGS=--xla_force_host_platform_device_count={max(devices, 1)} makes more)")
@@ -125,14 +123,14 @@ def train_policy(cfg: PolicyTrainConfig, out: pathlib.Path, backend: str = "auto
     _check_resumable(out, cfg)
     p = cfg.ppo
     eval_every, n_evals = _eval_grid(p)
-    finished = _finished_chunks(out)
+    finished = finished_chunks(out)
     done_steps = json.loads((finished[-1] / "done.json").read_text())["total_steps"] if finished else 0
     evals_left = n_evals - len(finished) * p.evals_per_chunk
-    env = LocomotionEnv(cfg.env, backend=backend)
     if evals_left > 0:
-        _train_call(ppo, cfg, env, out, finished, done_steps, evals_left * eval_every, commit, progress, devices)
+        _train_call(cfg, LocomotionEnv(cfg.env, backend=backend), out, finished, done_steps, evals_left,
+                    eval_every, commit, progress, devices)
     if not (out / META_FILE).exists():  # a run directory copied without its published policy
-        last = _finished_chunks(out)[-1]
+        last = finished_chunks(out)[-1]
         normalizer, policy, _ = _checkpoint(last)
         save_policy(out, normalizer, policy, json.loads((last / META_FILE).read_text()))
     return json.loads((out / META_FILE).read_text())
@@ -148,16 +146,19 @@ def _eval_grid(p: PPOConfig) -> tuple[int, int]:
     return eval_every, chunks * p.evals_per_chunk
 
 
-def _finished_chunks(out: pathlib.Path) -> list[pathlib.Path]:
+def finished_chunks(out: pathlib.Path) -> list[pathlib.Path]:
+    """The run's chunk directories that hold a finished checkpoint (`done.json`), in chunk order."""
     chunks = sorted((d for d in (out / "chunks").glob("*") if d.name.isdigit()), key=lambda d: int(d.name)) \
         if (out / "chunks").exists() else []
     return [d for d in chunks if (d / "done.json").exists()]
 
 
-def _train_call(ppo, cfg: PolicyTrainConfig, env: LocomotionEnv, out: pathlib.Path, finished: list[pathlib.Path],
-                offset: int, steps: int, commit: str | None, progress: bool, devices: int) -> None:
-    """One `ppo.train` call of `steps` env steps from the last finished chunk (none: from scratch),
-    checkpointing a chunk every evals_per_chunk evals."""
+def _train_call(cfg: PolicyTrainConfig, env: LocomotionEnv, out: pathlib.Path, finished: list[pathlib.Path],
+                offset: int, n_evals: int, eval_every: int, commit: str | None, progress: bool, devices: int) -> None:
+    """One `ppo.train` call of n_evals x eval_every env steps from the last finished chunk (none: from
+    scratch), checkpointing a chunk every evals_per_chunk evals."""
+    from brax.training.agents.ppo import train as ppo
+
     p = cfg.ppo
     restore = _checkpoint(finished[-1]) if finished else None
     # What an interrupted call logged after its last checkpoint is trained again.
@@ -195,14 +196,14 @@ def _train_call(ppo, cfg: PolicyTrainConfig, env: LocomotionEnv, out: pathlib.Pa
 
     try:
         ppo.train(
-            environment=env, num_timesteps=steps, episode_length=cfg.env.episode_ticks,
+            environment=env, num_timesteps=n_evals * eval_every, episode_length=cfg.env.episode_ticks,
             num_envs=p.num_envs, unroll_length=p.unroll_length, batch_size=p.batch_size,
             num_minibatches=p.num_minibatches, num_updates_per_batch=p.num_updates_per_batch,
             learning_rate=p.learning_rate, learning_rate_schedule=p.learning_rate_schedule,
             desired_kl=p.desired_kl, clipping_epsilon=p.clipping_epsilon,
             entropy_cost=p.entropy_cost, discounting=p.discounting,
             gae_lambda=p.gae_lambda, max_grad_norm=p.max_grad_norm, normalize_observations=True,
-            num_evals=steps // _eval_grid(p)[0] + 1, num_eval_envs=p.num_eval_envs, deterministic_eval=True,
+            num_evals=n_evals + 1, num_eval_envs=p.num_eval_envs, deterministic_eval=True,
             log_training_metrics=True, training_metrics_steps=max(p.chunk_steps // 10, 1),
             seed=p.seed + len(finished), network_factory=cfg.network.factory(), progress_fn=log,
             policy_params_fn=keep_params, wrap_env_fn=wrap_for_training, max_devices_per_host=devices,
