@@ -124,7 +124,7 @@ def run_candidate_training(args: CandidateTrainingArgs, cfg: BenchmarkConfig = B
     stages = Stages(args.out / "report" / "stages.json", args.allow_dirty)
     nav3d_val = args.out / "data" / "nav3d_val"
     stages.run("collect nav3d_val", (nav3d_val / "metadata.json").exists(), lambda: collect_main(CollectArgs(
-        platform="quadruped", world="nav3d", out=nav3d_val, envs=scale.val_envs, seconds=scale.val_seconds,
+        platform="quadruped_scripted", world="nav3d", out=nav3d_val, envs=scale.val_envs, seconds=scale.val_seconds,
         windows_per_env_s=scale.val_windows_per_env_s, backend=args.backend, seed=NAV3D_VALIDATION_SEED,
         planner_share=0.4, planner_run=base, resume=nav3d_val.exists(), progress=False),
         rollout_for=collection_rollout))

@@ -55,7 +55,7 @@ QUICK = Sizes(world="plane", collect_envs=(16, 32), collect_seconds=0.1, train_b
 
 def collection(sizes: Sizes) -> list[dict]:
     world = build_world(sizes.world, 0)
-    sim = Simulator("quadruped", world, "mjx")
+    sim = Simulator("quadruped_scripted", world, "mjx")
     rows = []
     for envs in sizes.collect_envs:
         qpos, qvel = sim.spawn(0, envs)

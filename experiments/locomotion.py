@@ -56,7 +56,7 @@ def main(args: LocomotionPageArgs) -> dict:
         platforms[name] = kept if kept is not None and kept.get("policy") == policies[name] else None
     for name, entry in platforms.items():
         if entry is None:
-            platform = "quadruped" if name not in policies else learned_platform("quadruped", policies[name]["path"])
+            platform = "quadruped_scripted" if name not in policies else learned_platform("quadruped", policies[name]["path"])
             platforms[name] = {**evaluate_platform(platform, cfg), "measured_at": commit,
                                **({"policy": policies[name]} if name in policies else {})}
     results = {"config": config, "platforms": platforms, "policies": policies}

@@ -43,7 +43,7 @@ class PredictabilityArgs:
     push_mps: float = FloorConfig.push_mps
     """The perturbation: m/s added to one twin's base velocity along its heading."""
     seed: int = 0
-    platform: str = "quadruped"
+    platform: str = "quadruped_scripted"
     run: str | None = None
     """A trained run: its final error on the same (unperturbed) windows is reported beside the floor."""
     json: str | None = None

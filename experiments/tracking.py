@@ -60,7 +60,7 @@ def step_means(per_tick: np.ndarray, env: np.ndarray, t0: np.ndarray, cfg: W.Win
 
 
 def tracking_report(args: TrackingArgs) -> dict:
-    platform = get_platform("quadruped")
+    platform = get_platform("quadruped_scripted")
     world = build_world("plane", args.seed)
     sim = Simulator(platform, world, "mujoco")
     traj = random_command_rollout(platform, world, "mujoco", jax.random.key(args.seed), args.envs, args.seconds,

@@ -54,7 +54,7 @@ def main(args: DensityArgs) -> dict:
     collections = {}
     for name, seed, envs in (("train", TRAIN_SEED, args.envs), ("validation", VAL_SEED, args.val_envs)):
         path = work / name
-        collect_main(CollectArgs(platform="quadruped", world="train", out=path, envs=envs, seconds=args.seconds,
+        collect_main(CollectArgs(platform="quadruped_scripted", world="train", out=path, envs=envs, seconds=args.seconds,
                                  backend="mujoco", seed=seed, batch_envs=128, resume=path.exists(), progress=False))
         collections[name] = path
     runs, windows = {}, {}

@@ -11,7 +11,7 @@ import pytest
 from fdm_jax.__main__ import main
 from fdm_jax.data import storage
 
-COLLECT = ["collect", "--platform", "quadruped", "--world", "plane", "--envs", "2", "--seconds", "6",
+COLLECT = ["collect", "--platform", "quadruped_scripted", "--world", "plane", "--envs", "2", "--seconds", "6",
            "--backend", "mujoco", "--no-progress"]
 
 

@@ -39,7 +39,7 @@ def log():
     """One quadruped walking 12 s under commands held 0.5 s, with what a robot logs at every tick: its
     records, qpos/qvel, the joint targets of each tick and the servo torques."""
     world = _terrain()
-    sim = Simulator("quadruped", world, backend="mujoco")
+    sim = Simulator("quadruped_scripted", world, backend="mujoco")
     rng = np.random.default_rng(0)
     n_ticks = 600
     held = rng.uniform([-0.2, -0.3, -0.6], [0.9, 0.3, 0.6], size=(n_ticks // 25, 3)).astype(np.float32)
@@ -55,7 +55,7 @@ def log():
     qpos = np.stack([np.asarray(q[0], np.float32) for q, _ in states])
     qvel = np.stack([np.asarray(v[0], np.float32) for _, v in states])
     ctrl = np.stack(ctrls)
-    platform = get_platform("quadruped")
+    platform = get_platform("quadruped_scripted")
     last = np.concatenate([np.zeros((1, 12), np.float32), ctrl])  # the action record t was measured under
     torque = np.asarray(jax.vmap(platform.joint_torque)(last, qpos, qvel))
     assert not traj["failed"].any() and traj["valid"].all()
@@ -183,7 +183,7 @@ def test_imported_windows_equal_the_collected_ones(log, store, tmp_path):
 
     # The records the importer rebuilds are the simulator's (record 0 lacks the tick before it).
     streams, _ = B.read_bag(bag, B.BagSchema(), log["names"], "position")
-    records, ticks = B.bag_records(streams, get_platform("quadruped"))
+    records, ticks = B.bag_records(streams, get_platform("quadruped_scripted"))
     assert records["pos_world"].shape == log["traj"]["pos_world"].shape and ticks[0] == T0_NS
     for name in ("pos_world", "yaw", "proprio", "energy", "base_vel", "command"):
         np.testing.assert_allclose(records[name][:, 1:], log["traj"][name][:, 1:], atol=2e-5, rtol=1e-5,
@@ -194,7 +194,7 @@ def test_imported_windows_equal_the_collected_ones(log, store, tmp_path):
     ds = open_dataset(out)
     got = ds[np.arange(len(ds))]
     assert metadata["windows"] == len(expected["t0"]) > 10 and set(got) == set(expected)
-    assert ds.metadata["safe_only"] and ds.metadata["platform"] == "quadruped" and ds.metadata["maps"] == 1
+    assert ds.metadata["safe_only"] and ds.metadata["platform"] == "quadruped_scripted" and ds.metadata["maps"] == 1
     for name, value in expected.items():
         if value.dtype.kind in "biu":
             np.testing.assert_array_equal(got[name], value, err_msg=name)

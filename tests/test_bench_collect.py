@@ -27,7 +27,7 @@ def test_the_ceiling_replays_the_physics_the_closed_loop_ran():
     from fdm_jax.sim.rollout import Simulator
     from fdm_jax.terrain import build_world
 
-    sim = Simulator("quadruped", build_world("plane", 0), "mujoco")
+    sim = Simulator("quadruped_scripted", build_world("plane", 0), "mujoco")
     qpos, qvel = sim.spawn(0, 4)
     n_ticks = 50
     controls = walk_controls(sim, qpos, qvel, n_ticks)

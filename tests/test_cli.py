@@ -19,7 +19,7 @@ def cli(*args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("args,phrase", [
-    (("collect", "--platform", "quadruped", "--world", "plane", "--out", "{tmp}/d", "--envs", "0"), "--envs must be"),
+    (("collect", "--platform", "quadruped_scripted", "--world", "plane", "--out", "{tmp}/d", "--envs", "0"), "--envs must be"),
     (("train", "--data", "{tmp}/nowhere", "--out", "{tmp}/run"), "no collection at"),
     (("eval", "--run", "{tmp}/nowhere", "--test", "{tmp}/t", "--out", "{tmp}/r"), "is not a training run"),
     (("train", "--data", "{tmp}/d", "--out", "{tmp}/run", "--epochs", "0"), "--epochs must be positive, got 0"),
@@ -45,7 +45,7 @@ def test_usage_lists_every_command_apart_from_its_description():
 
 
 def test_a_parse_error_is_one_line_naming_the_flag_the_value_and_the_type(tmp_path):
-    result = cli("collect", "--platform", "quadruped", "--world", "plane", "--out", str(tmp_path / "d"),
+    result = cli("collect", "--platform", "quadruped_scripted", "--world", "plane", "--out", str(tmp_path / "d"),
                  "--seconds", "abc")
     assert result.returncode == 2
     assert result.stderr == "python -m fdm_jax collect: error: --seconds takes FLOAT, got 'abc'\n"

@@ -74,7 +74,7 @@ def test_an_output_path_is_checked_for_what_it_must_become(tmp_path, kind, setup
 
 def test_a_collection_without_windows_names_the_fix(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
-        main(["collect", "--platform", "quadruped", "--world", "plane", "--envs", "1", "--seconds", "6",
+        main(["collect", "--platform", "quadruped_scripted", "--world", "plane", "--envs", "1", "--seconds", "6",
               "--backend", "mujoco", "--windows-per-env-s", "0", "--no-progress", "--out", str(tmp_path / "c")])
     err = capsys.readouterr().err
     assert exit_info.value.code == 2
@@ -86,7 +86,7 @@ def test_a_collection_without_windows_names_the_fix(tmp_path, capsys):
     lambda key: commands.command_next(commands.command_init(jax.random.key(0)), key),
     lambda key: commands.sample_command_sequence(key, 3),
     lambda key: commands.command_schedule(key, 2, 50, commands.CommandConfig()),
-    lambda key: commands.random_command_rollout("quadruped", None, "mujoco", key, 1, 1.0),
+    lambda key: commands.random_command_rollout("quadruped_scripted", None, "mujoco", key, 1, 1.0),
     lambda key: augment.augment_batch(key, {"history_proprio": np.zeros((1, 2, 3)),
                                             "height_scan": np.zeros((1, 4, 4))}, augment.AugmentConfig()),
 ])

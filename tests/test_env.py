@@ -27,7 +27,7 @@ def _wall_world(wall_x=1.5):
 
 @pytest.fixture(scope="module")
 def wall_sim():
-    return Simulator("quadruped", _wall_world(), backend="mujoco")
+    return Simulator("quadruped_scripted", _wall_world(), backend="mujoco")
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,7 @@ def wall_run(wall_sim):
 
 def test_records_have_documented_shapes_and_no_nans(wall_run):
     n, t = 3, 201
-    p = proprio_dim(get_platform("quadruped").n_joints)
+    p = proprio_dim(get_platform("quadruped_scripted").n_joints)
     expected = {"pos_world": (n, t, 3), "yaw": (n, t), "proprio": (n, t, p), "command": (n, t, 3),
                 "collision": (n, t), "failed": (n, t), "valid": (n, t), "unstable": (n, t), "energy": (n, t), "base_vel": (n, t, 6),
                 "episode": (n, t)}
@@ -56,7 +56,7 @@ def test_walking_into_a_wall_fails_within_one_second_of_contact(wall_run):
     first_fail = failed.argmax(axis=1)
     # Contact is first possible when the base box front (0.3 m ahead of the base origin) reaches the wall's
     # foot: the hfield (and the grid) rise linearly over the last cell before x = 1.5.
-    front_x = wall_run["pos_world"][:, :, 0] + get_platform("quadruped").base_box_half[0]
+    front_x = wall_run["pos_world"][:, :, 0] + get_platform("quadruped_scripted").base_box_half[0]
     reached = front_x >= 1.5 - RES - 0.02
     assert reached.any(axis=1).all()
     first_touch = reached.argmax(axis=1)
@@ -75,7 +75,7 @@ def test_labels_and_state_stay_frozen_after_failure(wall_run):
 @pytest.mark.parametrize("backend", ["mujoco", "mjx"])
 def test_failed_envs_respawn_at_their_pool_pose_in_a_new_episode(backend):
     """Robots 0.3 m from a wall walk into it; each restarts standing at its next pool pose, 3 m back."""
-    sim = Simulator("quadruped", _wall_world(), backend=backend)
+    sim = Simulator("quadruped_scripted", _wall_world(), backend=backend)
     qpos, qvel = sim.standing(np.array([[1.0, -1.0], [1.0, 1.0]]), np.zeros(2))
     pool_xy = np.array([[[-2.0, -1.0], [-2.0, -1.5]], [[-2.0, 1.0], [-2.0, 1.5]]])
     pool, _ = sim.standing(pool_xy.reshape(-1, 2), np.zeros(4))
@@ -108,7 +108,7 @@ def test_mujoco_backend_steps_only_live_envs(wall_sim):
 
 def test_leaving_the_world_ends_an_env_without_failure():
     heights = np.zeros((int(6 / RES) + 1, int(6 / RES) + 1), np.float32)
-    sim = Simulator("quadruped", World.from_heights(heights, RES), backend="mujoco")
+    sim = Simulator("quadruped_scripted", World.from_heights(heights, RES), backend="mujoco")
     qpos, qvel = sim.standing(np.array([[0.0, 0.0]]), np.zeros(1))
     rec = sim.run(qpos, qvel, lambda t: np.array([[1.0, 0.0, 0.0]], np.float32), 150)
     assert not rec["valid"][0, -1] and not rec["failed"][0].any()
@@ -122,7 +122,7 @@ AGREE_COMMAND = np.array([[0.6, 0.2, 0.3], [0.4, -0.2, -0.5]], np.float32)
 def flat_sims():
     """Both backends on 8 m of flat ground (one MJX compile shared by the tests that use it)."""
     world = World.from_heights(_flat(8.0), RES)
-    return {backend: Simulator("quadruped", world, backend=backend) for backend in ("mujoco", "mjx")}
+    return {backend: Simulator("quadruped_scripted", world, backend=backend) for backend in ("mujoco", "mjx")}
 
 
 def test_mjx_and_mujoco_backends_agree_over_one_second(flat_sims):
@@ -166,7 +166,7 @@ def test_a_blow_up_over_terrain_is_not_labelled_a_failure():
     world = World.from_heights(heights, RES)
     xs = world.origin[0] + RES * np.arange(heights.shape[1])
     heights[:, np.abs(xs) < 0.5] = 1.5
-    sim = Simulator("quadruped", World.from_heights(heights, RES), backend="mujoco")
+    sim = Simulator("quadruped_scripted", World.from_heights(heights, RES), backend="mujoco")
     qpos, qvel = sim.standing(np.array([[-2.0, 0.0]]), np.zeros(1))
     qvel[0, 0] = 1e12  # finite at t0, diverges in the first step
     rec = sim.run(qpos, qvel, lambda t: AGREE_COMMAND[:1], 10)

@@ -223,7 +223,7 @@ def test_candidates_forecast_again_and_become_training_windows(tmp_path):
     # Every probed candidate is one window: observation, commands, the single clone's outcome.
     windows = open_dataset(tmp_path / "windows")
     p, k = probes.commands.shape[:2]
-    assert len(windows) == p * k and windows.platform == "quadruped"
+    assert len(windows) == p * k and windows.platform == "quadruped_scripted"
     assert set(windows.fields) == {"t0", "env_id", "pose_world_t0", "commands", "future_pose", "future_failure",
                                    "history_state", "history_proprio", "history_base_vel", "height_scan", "lidar"}
     row = 1 * k + 3  # event 1, candidate 3
@@ -281,7 +281,7 @@ def test_candidate_training_fine_tunes_on_the_planners_candidates_and_navigates(
     candidate_training.SCALES["tiny"] = tiny
     base = tmp_path / "runs" / "fdm"
     for name, seed in (("round_0", 0), ("round_1", 1), ("validation", 500)):
-        collect_main(CollectArgs(platform="quadruped", world="train", out=base / "rounds" / name, envs=2,
+        collect_main(CollectArgs(platform="quadruped_scripted", world="train", out=base / "rounds" / name, envs=2,
                                  seconds=6.0, backend="mujoco", seed=seed, progress=False))
     # A small rounds model stands in for the medium one: the fine-tune takes its architecture (--init).
     rounds = ConcatDataset([open_dataset(base / "rounds" / name) for name in ("round_0", "round_1")])

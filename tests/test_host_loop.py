@@ -29,7 +29,7 @@ def per_tick_run(sim: Simulator, qpos, qvel, commands: np.ndarray, pool) -> dict
     return stack_records(records, commands, episodes)
 
 
-@pytest.mark.parametrize("platform, respawn", [("quadruped", True), ("quadruped", False), ("wheeled", True)])
+@pytest.mark.parametrize("platform, respawn", [("quadruped_scripted", True), ("quadruped_scripted", False), ("wheeled", True)])
 def test_run_matches_the_per_tick_api_bit_for_bit(platform, respawn):
     sim = Simulator(platform, build_world("train", SEED), "mujoco")
     qpos, qvel = sim.spawn(SEED, N_ENVS)

@@ -77,7 +77,7 @@ def test_mjcf_matches_platform_spec(name):
 
 
 def test_quadruped_is_anymal_like():
-    platform = get_platform("quadruped")
+    platform = get_platform("quadruped_scripted")
     model = mujoco.MjModel.from_xml_path(str(platform.mjcf_path))
     assert 45.0 < model.body_mass.sum() < 55.0
     hips_x = np.abs(np.array(platform.robot.geometry.hip_pos_base)[:, 0]).max()
@@ -87,7 +87,7 @@ def test_quadruped_is_anymal_like():
 def test_joint_torque_matches_the_actuators():
     """joint_torque (the energy label) equals MuJoCo's actuator force, saturation included."""
     rng = np.random.default_rng(0)
-    for name in ("quadruped", "wheeled"):
+    for name in ("quadruped_scripted", "wheeled"):
         platform = get_platform(name)
         model = mujoco.MjModel.from_xml_path(str(platform.mjcf_path))
         data = mujoco.MjData(model)
@@ -101,7 +101,7 @@ def test_joint_torque_matches_the_actuators():
 
 
 def test_leg_kinematics_match_mujoco():
-    platform = get_platform("quadruped")
+    platform = get_platform("quadruped_scripted")
     model = mujoco.MjModel.from_xml_path(str(platform.mjcf_path))
     data = mujoco.MjData(model)
     rng = np.random.default_rng(1)
@@ -140,7 +140,7 @@ def test_initial_pose_stands_on_the_ground(name):
 
 def test_quadruped_tracks_commands_on_plane():
     commands = np.array([[0.8, 0.0, 0.0], [0.0, 0.3, 0.0], [0.0, 0.0, 0.8]])
-    records = simulate("quadruped", plane_world(), [(0.0, 0.0, 0.0)] * 3, lambda k: commands, 10.0)
+    records = simulate("quadruped_scripted", plane_world(), [(0.0, 0.0, 0.0)] * 3, lambda k: commands, 10.0)
     settled = records["pos_world"].shape[1] // 2
     achieved = achieved_velocity(records)[:, settled:].mean(axis=1)
     assert not records["failed"].any()
@@ -150,7 +150,7 @@ def test_quadruped_tracks_commands_on_plane():
 
 def test_commands_beyond_the_gait_are_tracked_at_the_closest_feasible_one():
     """Turning at full speed exceeds the trot's envelope: it turns on the same curvature, slower."""
-    gait = get_platform("quadruped").robot.gait
+    gait = get_platform("quadruped_scripted").robot.gait
     from fdm_jax.robots.trot import feasible_command
 
     inside = jnp.array([0.8, 0.0, 0.3])
@@ -158,7 +158,7 @@ def test_commands_beyond_the_gait_are_tracked_at_the_closest_feasible_one():
     fast_turn = np.asarray(feasible_command(gait, jnp.array([1.5, 0.0, 1.0])))
     assert fast_turn[0] * fast_turn[2] == pytest.approx(gait.max_turn_accel, rel=1e-5)
     assert fast_turn[0] / fast_turn[2] == pytest.approx(1.5, rel=1e-5)
-    records = simulate("quadruped", plane_world(), [(0.0, 0.0, 0.0)], lambda k: [[1.5, 0.0, 1.0]], 10.0)
+    records = simulate("quadruped_scripted", plane_world(), [(0.0, 0.0, 0.0)], lambda k: [[1.5, 0.0, 1.0]], 10.0)
     achieved = achieved_velocity(records)[0, 250:].mean(axis=0)
     assert not records["failed"].any()
     np.testing.assert_allclose(achieved[[0, 2]], fast_turn[[0, 2]], rtol=0.15)
@@ -170,7 +170,7 @@ def test_quadruped_stands_up_to_a_minute_of_training_commands():
     seeds 1000, 1001 and 1002 at this commit; 12 and 19 without the gait's envelope)."""
     seed = 1000
     world = build_world("plane", seed)
-    records = random_command_rollout("quadruped", world, "mujoco", jax.random.key(seed), 64, 60.0)
+    records = random_command_rollout("quadruped_scripted", world, "mujoco", jax.random.key(seed), 64, 60.0)
     assert episode_ends_failed(records) <= 1
 
 
@@ -178,19 +178,19 @@ def test_perceptive_quadruped_climbs_stairs_at_three_seeds():
     """0.15 m stairs up and down, 10 tries at each of three seeds (19 of 30 at this commit: 6, 8, 5, with
     colliding shanks; the seeds `TrotConfig.shank_reach` was chosen on)."""
     world, far_end = stairs_course()
-    assert sum(crossings("quadruped", world, far_end, seed=seed) for seed in range(3)) >= 16
+    assert sum(crossings("quadruped_scripted", world, far_end, seed=seed) for seed in range(3)) >= 16
 
 
 @pytest.mark.parametrize("obstacle", ["stairs", "ramp"])
 def test_perceptive_quadruped_climbs_where_blind_one_fails(obstacle):
     world, far_end = {"stairs": stairs_course, "ramp": ramp_course}[obstacle]()
-    assert crossings("quadruped", world, far_end) >= 5
+    assert crossings("quadruped_scripted", world, far_end) >= 5
     assert crossings("quadruped_quiet", world, far_end) <= 2
 
 
 def test_both_quadrupeds_fail_on_a_step_beyond_reach():
     world, far_end = step_course(0.4)
-    for name in ("quadruped", "quadruped_quiet"):
+    for name in ("quadruped_scripted", "quadruped_quiet"):
         assert crossings(name, world, far_end, tries=5) == 0
 
 
@@ -209,7 +209,7 @@ def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
 
     cfg = LocomotionEvalConfig(seeds=(5,), flat_envs=4, flat_seconds=12.0, rises=(0.15,), stair_tries=2,
                                failing_worlds=("3d",), test_envs=4, test_seconds=12.0, floor_envs=4, nav_tiles=1)
-    figures = evaluate_platform("quadruped", cfg)
+    figures = evaluate_platform("quadruped_scripted", cfg)
     assert figures["falls"] >= 0 and figures["flat_ground"]["5"]["windows"] > 0
     assert 0.0 < figures["const_vel_final_error_m"] < 3.0
     assert 0 <= figures["stairs"]["0.15"]["5"] <= 2

@@ -47,7 +47,7 @@ def _keys(n, seed=0):
 
 @pytest.fixture(scope="module")
 def sim():
-    return Simulator("quadruped", _wall_world(), backend="mujoco")
+    return Simulator("quadruped_scripted", _wall_world(), backend="mujoco")
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +104,7 @@ def test_replaying_a_planning_event_gives_the_executed_command(loop, around_the_
 
 def test_mjx_closed_loop_scan_matches_the_mujoco_loop(loop, around_the_wall):
     _, host_run = around_the_wall
-    mjx_loop = L.ClosedLoop(Simulator("quadruped", _wall_world(), backend="mjx"), loop.policy,
+    mjx_loop = L.ClosedLoop(Simulator("quadruped_scripted", _wall_world(), backend="mjx"), loop.policy,
                             BENCH.replan_ticks, chunk_events=2)
     short = dataclasses.replace(BENCH, timeout_s=0.2)  # two planning events, one compiled chunk
     _, run = E.run_episodes(mjx_loop, heuristic_model(), MPPI, START, np.zeros(2), GOAL, _keys(2), short)
@@ -313,7 +313,7 @@ def test_navigate_main_writes_metrics_report_and_plots(tmp_path):
 @pytest.mark.parametrize("backend", ["mujoco", "mjx"])
 def test_closed_loop_respawns_ended_envs_with_a_fresh_policy_state(backend):
     """Robots 0.3 m before the wall walk into it, restart 3 m back with the fresh policy state, walk on."""
-    sim = Simulator("quadruped", _wall_world(), backend=backend)
+    sim = Simulator("quadruped_scripted", _wall_world(), backend=backend)
 
     def forward(params, grid, state, history, key):
         return {"events": state["events"] + 1}, jnp.array([0.8, 0.0, 0.0]), ()

@@ -31,7 +31,7 @@ def _wall_world() -> World:
 
 @pytest.fixture(scope="module")
 def sim():
-    return Simulator("quadruped", _wall_world(), backend="mujoco")
+    return Simulator("quadruped_scripted", _wall_world(), backend="mujoco")
 
 
 def _walking(sim, xy, ticks=30):
@@ -130,6 +130,6 @@ def test_each_robot_plans_from_its_own_state_in_any_batch_order(sim):
 
 def test_oracle_needs_the_host_backend_and_no_run(tmp_path):
     with pytest.raises(ValueError, match="backend mujoco"):
-        O.SimulatorOracle(Simulator("quadruped", _wall_world(), backend="mjx"))
+        O.SimulatorOracle(Simulator("quadruped_scripted", _wall_world(), backend="mjx"))
     with pytest.raises(ValueError, match="leave out --run"):
         N.navigate_main(N.NavigateArgs(world="nav2d", planner="oracle", out=tmp_path, run=tmp_path, episodes=1))

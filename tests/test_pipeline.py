@@ -171,7 +171,7 @@ def test_the_protocol_keeps_its_sets_apart():
 
 
 def test_a_model_reads_only_the_windows_of_robots_with_its_joints():
-    assert readable_by(C.PLATFORMS, "quadruped_quiet") == ("quadruped", "quadruped_quiet")
+    assert readable_by(C.PLATFORMS, "quadruped_quiet") == ("quadruped_scripted", "quadruped_quiet")
     assert readable_by(C.PLATFORMS, "wheeled") == ("wheeled",)
 
 

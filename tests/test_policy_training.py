@@ -310,7 +310,7 @@ def test_a_learned_platform_drives_the_simulator_and_acting_zero_is_the_scripted
     world = build_world("plane", 3)
     zero = learned_platform("quadruped", _zeroed_policy(tiny_policy[0], tmp_path / "zero"))
     runs = {}
-    for name, platform in (("scripted", "quadruped"), ("zero", zero),
+    for name, platform in (("scripted", "quadruped_scripted"), ("zero", zero),
                            ("trained", learned_platform("quadruped", tiny_policy[0]))):
         sim = Simulator(platform, world, backend="mujoco")
         qpos, qvel = sim.standing(np.array([[0.0, 0.0], [2.0, 1.0]]), np.zeros(2))
@@ -386,21 +386,36 @@ def test_each_physics_path_steps_an_env_on_its_own_variant(backend):
     np.testing.assert_array_equal(stepped[0], stepped[1])
 
 
-COMMITTED = pathlib.Path(__file__).resolve().parents[1] / "experiments/results/locomotion"
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+COMMITTED = ROOT / "experiments/results/locomotion"
 
 
-@pytest.mark.parametrize("policy", ["policy_quadruped", "policy_quadruped_terrain"])
-def test_a_committed_policy_loads_and_walks_10_s_on_a_plane(policy):
-    from fdm_jax.robots.platforms import learned_platform
+def test_the_default_quadruped_walks_10_s_on_a_plane_with_its_committed_policy():
+    from fdm_jax.robots.platforms import LearnedQuadruped
     from fdm_jax.sim.rollout import Simulator
     from fdm_jax.terrain.worlds import build_world
 
-    sim = Simulator(learned_platform("quadruped", COMMITTED / policy), build_world("plane", 4), backend="mujoco")
+    sim = Simulator("quadruped", build_world("plane", 4), backend="mujoco")
+    assert isinstance(sim.platform.robot, LearnedQuadruped)
     qpos, qvel = sim.standing(np.array([[0.0, 0.0], [1.0, 1.0], [-1.0, 2.0], [2.0, -1.0]]), np.zeros(4))
     records = sim.run(qpos, qvel, lambda t: np.tile(np.array([[0.6, 0.0, 0.2]], np.float32), (4, 1)), 500)
     assert not records["failed"].any() and records["valid"][:, -1].all()
     travelled = np.linalg.norm(records["pos_world"][:, -1, :2] - records["pos_world"][:, 0, :2], axis=-1)
     assert np.all(travelled > 2.0)
+
+
+def test_the_default_quadrupeds_policy_is_one_the_locomotion_page_measured():
+    """The packaged policy acts as the page's chosen checkpoint does: the page's figures are its figures."""
+    from fdm_jax.robots.platforms import POLICIES
+    from fdm_jax.robots.policy import load_policy
+
+    page = json.loads((COMMITTED / "results.json").read_text())
+    packaged, meta = load_policy(POLICIES / "quadruped")
+    measured = [p for p in page["policies"].values() if p["total_steps"] == meta["total_steps"]]
+    assert len(measured) == 1 and measured[0]["commit"] == meta["commit"]
+    act, _ = load_policy(ROOT / measured[0]["path"])
+    obs = jax.random.normal(jax.random.PRNGKey(0), (16, meta["observation_size"]))
+    np.testing.assert_array_equal(packaged(obs), act(obs))
 
 
 def _untrained(network, observation_size: int, action_size: int):
@@ -453,7 +468,7 @@ def test_the_learned_controller_clips_the_policys_action(tmp_path, tiny_policy):
     meta = json.loads((out / "policy.json").read_text())
     meta["train_config"]["network"]["mean_bound"] = None  # a mean of 7, which only the clip bounds
     (out / "policy.json").write_text(json.dumps(meta))
-    robot = get_platform("quadruped").robot
+    robot = get_platform("quadruped_scripted").robot
     grid = build_world("plane", 0).grid()
     qpos = robot.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(()))
     qvel, command = jnp.zeros(18), jnp.array([0.5, 0.0, 0.0])

@@ -20,7 +20,7 @@ def plane():
 
 
 def test_physics_families_edit_a_copy_and_nothing_else(plane):
-    model = build_model(get_platform("quadruped").mjcf_path, plane)
+    model = build_model(get_platform("quadruped_scripted").mjcf_path, plane)
     assert R.apply_physics(model, ("proprio_noise",)) is model
     edited = R.apply_physics(model, ("ice", "soft", "grass", "weak_motors"))
     terrain = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, TERRAIN_GEOM)
@@ -36,7 +36,7 @@ def test_physics_families_edit_a_copy_and_nothing_else(plane):
 
 
 def _walk(world, reality, seconds=3.0):
-    sim = Simulator("quadruped", world, backend="mujoco", reality=reality)
+    sim = Simulator("quadruped_scripted", world, backend="mujoco", reality=reality)
     qpos, qvel = sim.standing(np.array([[0.0, 0.0]]), np.zeros(1))
     return sim.run(qpos, qvel, lambda t: np.array([[0.8, 0.0, 0.0]], np.float32), int(seconds / 0.02))
 
@@ -50,7 +50,7 @@ def test_grass_slows_the_robot_and_weak_motors_lower_it(plane):
 
 
 def test_sensing_families_and_safe_only_windows(tmp_path):
-    fields = dict(platform="quadruped", world="2d", envs=4, seconds=12.0, batch_envs=4, backend="mujoco", seed=5,
+    fields = dict(platform="quadruped_scripted", world="2d", envs=4, seconds=12.0, batch_envs=4, backend="mujoco", seed=5,
                   safe_only=True, progress=False)
     C.collect_main(C.CollectArgs(out=tmp_path / "sim", **fields))
     C.collect_main(C.CollectArgs(out=tmp_path / "real", reality=("proprio_noise", "map_bias"), **fields))

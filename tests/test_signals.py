@@ -17,7 +17,7 @@ from fdm_jax.data import open_dataset, storage
 from fdm_jax.models.runs import load_model
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-COLLECT = ["collect", "--platform", "quadruped", "--world", "plane", "--envs", "16", "--batch-envs", "2",
+COLLECT = ["collect", "--platform", "quadruped_scripted", "--world", "plane", "--envs", "16", "--batch-envs", "2",
            "--seconds", "6", "--backend", "mujoco", "--no-progress"]
 
 

@@ -32,7 +32,8 @@ from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
 
 from fdm_jax.data import commands as commands_lib
 from fdm_jax.geometry import rotate_2d
-from fdm_jax.robots import get_platform, learned, sensors
+from fdm_jax.robots import learned, sensors
+from fdm_jax.robots.platforms import scripted_platform
 from fdm_jax.robots.kinematics import feet_world, knees_world
 from fdm_jax.sim import env as env_lib
 from fdm_jax.sim import failure as failure_lib
@@ -185,12 +186,13 @@ def randomised_models(model: mujoco.MjModel, cfg: Randomisation) -> tuple[mujoco
 
 @dataclasses.dataclass(frozen=True)
 class LocomotionConfig:
-    """platform: the body and its trot (`quadruped`: perceptive; `quadruped_quiet`: blind). residual: the
-    action scale and whether the policy observes the height scan. world/world_seed: the terrain
-    (`build_world`); ``locomotion``, legged_gym's grid of terrain that can all be walked, by default: on
-    the FDM's training world, with walls, pits and 0.4 m steps no robot crosses, policies learned to
-    stop at every edge, stairs included. push_*: a random base velocity change (m/s, horizontal) every
-    push_interval_s, legged_gym's disturbance. randomisation: friction and base mass."""
+    """platform: the learned platform this trains, on its body and trot (`scripted_platform`: `quadruped`
+    perceptive; `quadruped_quiet` blind). residual: the action scale and whether the policy observes the
+    height scan. world/world_seed: the terrain (`build_world`); ``locomotion``, legged_gym's grid of
+    terrain that can all be walked, by default: on the FDM's training world, with walls, pits and 0.4 m
+    steps no robot crosses, policies learned to stop at every edge, stairs included. push_*: a random base
+    velocity change (m/s, horizontal) every push_interval_s, legged_gym's disturbance. randomisation:
+    friction and base mass."""
 
     platform: str = "quadruped"
     world: str = "locomotion"
@@ -229,7 +231,7 @@ class LocomotionEnv(Env):
 
     def __init__(self, cfg: LocomotionConfig = LocomotionConfig(), backend: str = "auto"):
         self.cfg = cfg
-        self.platform = get_platform(cfg.platform)
+        self.platform = scripted_platform(cfg.platform)
         self.world = build_world(cfg.world, cfg.world_seed)
         self.grid = self.world.grid()
         self.model = build_model(self.platform.mjcf_path, self.world)

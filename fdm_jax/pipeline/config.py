@@ -324,7 +324,9 @@ class ScaleConfig:
     """Navigation planners: fdm (ours, trained here), pretrained (the committed model), kim (Kim et al. of the
     comparison), kim_2d (Kim et al. trained on the 2D world, as the paper plans with it), heuristic, oracle
     (the simulator as the model: the benchmark's upper bound, with the per-step goal term at 2 Hz)."""
-    platform: str = "quadruped"
+    platform: str = "quadruped_scripted"
+    """The robot every collection but the platforms stage's drives: the scripted trot, the platform of the
+    committed pretrained model, until a scale's run with the learned `quadruped` replaces that model."""
     pretrained: bool = True
     """Score the committed pretrained model beside the ones this scale trains."""
     reality: RealityConfig = RealityConfig()
@@ -362,8 +364,9 @@ class ScaleConfig:
 # Every reality family alone: physics the simulator lacks (slipping, sinking, entangling, weaker motors) and
 # sensing it lacks (noisier proprioception, a biased elevation map).
 REALITY_FAMILIES = (("ice",), ("soft",), ("grass",), ("weak_motors",), ("proprio_noise",), ("map_bias",))
-# The perceptive quadruped, the blind one with low foot clearance (Barry's "quiet" policy) and the skid-steer.
-PLATFORMS = ("quadruped", "quadruped_quiet", "wheeled")
+# The perceptive quadruped, the blind one with low foot clearance (Barry's "quiet" policy) and the skid-steer,
+# all scripted, as the scale's own robot.
+PLATFORMS = ("quadruped_scripted", "quadruped_quiet", "wheeled")
 
 SCALES = {
     # Under an hour on 2 CPU cores: about 8k training windows, test sets of about 500 windows per world, no

@@ -235,7 +235,7 @@ def score_prediction(cfg: ScaleConfig, layout: Layout, stages: Stages, runs: dic
     with_pretrained = predicted + ([PRETRAINED_RUN] if cfg.pretrained else [])
 
     def named(run: pathlib.Path):
-        return ("pretrained", load_model(run)) if run == PRETRAINED_RUN else load_run(run)
+        return ("pretrained", load_model(run, platform=cfg.platform)) if run == PRETRAINED_RUN else load_run(run)
 
     stages.run("score prediction", (report / "metrics.json").exists(), lambda: eval_main(
         EvalArgs(run=tuple(with_pretrained), test=tests, out=report), load_run=named,
@@ -279,7 +279,7 @@ def score_floor(cfg: ScaleConfig, layout: Layout, stages: Stages, runs: dict[str
 
     def floor():
         models = {"fdm": load_model(runs["fdm"]), "const_vel": ConstantVelocityModel(),
-                  **({"pretrained": load_model(PRETRAINED_RUN)} if cfg.pretrained else {})}
+                  **({"pretrained": load_model(PRETRAINED_RUN, platform=cfg.platform)} if cfg.pretrained else {})}
         result = {}
         for push in cfg.floor_pushes_mps:
             fc = FloorConfig(starts_s=cfg.floor_starts_s, push_mps=push, envs=cfg.floor_envs, platform=cfg.platform)

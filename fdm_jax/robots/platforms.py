@@ -178,25 +178,43 @@ class Platform:
         return self.robot.joint_velocities(qvel)
 
 
-PLATFORM_NAMES: tuple[str, ...] = ("quadruped", "quadruped_quiet", "wheeled")
+# The committed policies of the learned platforms, one directory (policy.msgpack + policy.json) per platform.
+POLICIES = _HERE / "policies"
+PLATFORM_NAMES: tuple[str, ...] = ("quadruped", "quadruped_scripted", "quadruped_quiet", "wheeled")
+# How each platform moves, in words (results pages name it beside the platform).
+PLATFORM_GAITS = {"quadruped": "a perceptive policy learned with brax PPO as a residual over the trot",
+                  "quadruped_scripted": "the scripted trot", "quadruped_quiet": "the scripted blind, low-clearance trot",
+                  "wheeled": "skid steer"}
+# The trot of each quadruped platform: what the scripted ones walk with and what a learned one's policy corrects.
+_TROTS = {"quadruped": trot.perceptive_config, "quadruped_scripted": trot.perceptive_config,
+          "quadruped_quiet": trot.blind_config}
 
 
 def get_platform(name: str) -> Platform:
-    """The platform called ``name`` (one of ``PLATFORM_NAMES``)."""
+    """The platform called ``name`` (one of ``PLATFORM_NAMES``): ``quadruped`` walks with its committed learned
+    policy (``POLICIES / "quadruped"``); ``quadruped_scripted`` is the same body with the trot alone;
+    ``quadruped_quiet`` the blind, low-clearance trot; ``wheeled`` the skid-steer robot."""
     if name == "quadruped":
-        return Platform(name, Quadruped())
-    if name == "quadruped_quiet":
-        return Platform(name, Quadruped(gait=trot.blind_config()))
+        return learned_platform(name, POLICIES / name)
     if name == "wheeled":
         return Platform(name, Wheeled())
+    if name in _TROTS:
+        return scripted_platform(name)
     raise ValueError(f"unknown platform {name!r}: choose one of {', '.join(PLATFORM_NAMES)}")
 
 
+def scripted_platform(name: str) -> Platform:
+    """Quadruped platform ``name``'s body walking with its trot alone: the platform itself where it is scripted,
+    the body a policy is trained on where it is learned."""
+    if name not in _TROTS:
+        raise ValueError(f"platform {name!r} has no trot: the quadrupeds are {', '.join(_TROTS)}")
+    return Platform(name, Quadruped(gait=_TROTS[name]()))
+
+
 def learned_platform(name: str, policy_dir: str | pathlib.Path) -> Platform:
-    """The body and trot of platform ``name`` (a quadruped) driven by the policy in ``policy_dir``."""
-    body = get_platform(name).robot
-    if not isinstance(body, Quadruped):
+    """Quadruped platform ``name``'s body and trot driven by the policy in ``policy_dir``."""
+    if name not in _TROTS:
         raise ValueError(f"platform {name!r} has no trot for a policy to correct: learned platforms are "
-                         "quadrupeds (quadruped, quadruped_quiet)")
+                         f"quadrupeds ({', '.join(_TROTS)})")
     learned.check_policy_dir(pathlib.Path(policy_dir))
-    return Platform(name, LearnedQuadruped(gait=body.gait, policy_dir=str(pathlib.Path(policy_dir).resolve())))
+    return Platform(name, LearnedQuadruped(gait=_TROTS[name](), policy_dir=str(pathlib.Path(policy_dir).resolve())))

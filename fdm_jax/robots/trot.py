@@ -93,7 +93,8 @@ class TrotConfig:
 
 
 def perceptive_config() -> TrotConfig:
-    """``quadruped``: the foothold-aware trot that climbs stairs and ramps."""
+    """``quadruped_scripted`` (and the trot under ``quadruped``'s policy): the foothold-aware trot that climbs
+    stairs and ramps."""
     return TrotConfig()
 
 
