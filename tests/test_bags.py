@@ -179,7 +179,8 @@ def test_imported_windows_equal_the_collected_ones(log, store, tmp_path):
     bag = tmp_path / "walk"
     write_bag(bag, log_messages(store, log), store)
     out = tmp_path / "imported"
-    metadata = B.import_bag_main(B.ImportBagArgs(bag=bag, out=out, seed=SEED, windows_per_env_s=2.0))
+    metadata = B.import_bag_main(B.ImportBagArgs(bag=bag, out=out, platform="quadruped_scripted", seed=SEED,
+                                                 windows_per_env_s=2.0))
 
     # The records the importer rebuilds are the simulator's (record 0 lacks the tick before it).
     streams, _ = B.read_bag(bag, B.BagSchema(), log["names"], "position")
