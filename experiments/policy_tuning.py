@@ -2,11 +2,14 @@
 
     python experiments/policy_tuning.py RUN [--log TUNING.jsonl]
 
+    python experiments/policy_tuning.py RUN --publish fdm_jax/robots/policies/quadruped
+
 appends one line to the log (default RUN/tuning.jsonl) for every checkpoint of the run
 (RUN/chunks/NNN/, which `train-policy` writes after every chunk) that has none yet: 0.15 and 0.20 m stair
 flights crossed of 10 at seeds 0, 1 and 2, falls and constant velocity's 5 s error on one plane (32 robots x
-30 s, seed 0). The locomotion page (`experiments/locomotion.py`) reports at seeds 7000-7002; the checkpoint
-it shows is the one chosen here.
+30 s, seed 0). The chosen checkpoint (`choose`) is the one the locomotion page (`experiments/locomotion.py`)
+reports at seeds 7000-7002 and, with --publish, the one copied (without its value network) to the directory
+a platform walks with.
 """
 
 from __future__ import annotations
@@ -22,10 +25,13 @@ from fdm_jax import configure_runtime
 from fdm_jax.eval.locomotion import LocomotionEvalConfig, crossings, flat_ground, stairs_course
 from fdm_jax.locomotion.train import finished_chunks
 from fdm_jax.robots.platforms import learned_platform
-from fdm_jax.robots.policy import META_FILE
+from fdm_jax.robots.policy import META_FILE, load_training_params, save_policy
 
 TUNING_SEEDS = (0, 1, 2)
 RISES = (0.15, 0.20)
+# The learned-locomotion issue's goals as the tuning seeds measure them.
+MAX_TRACKING_ERROR_M = 0.35
+MIN_CROSSINGS_015 = 29
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +40,8 @@ class PolicyTuningArgs:
     """A `train-policy` run directory."""
     log: pathlib.Path | None = None
     """Where the line is appended (default RUN/tuning.jsonl)."""
+    publish: pathlib.Path | None = None
+    """Copy the chosen checkpoint's policy (no value network) into this directory."""
 
 
 def unscored(run: pathlib.Path, log: pathlib.Path) -> list[pathlib.Path]:
@@ -60,15 +68,38 @@ def score(policy_dir: pathlib.Path) -> dict:
     return line
 
 
-def main(args: PolicyTuningArgs) -> list[dict]:
+def meets_goals(line: dict) -> bool:
+    return (line["flat_falls"] == 0 and line["const_vel_final_error_m"] <= MAX_TRACKING_ERROR_M
+            and sum(line["stairs_0.15"]) >= MIN_CROSSINGS_015)
+
+
+def choose(lines: list[dict]) -> dict | None:
+    """The checkpoint to report: among those meeting the goals on the tuning seeds (`meets_goals`), the one
+    that crosses the 0.20 m flight most often, then the one that tracks best; None if none meets them."""
+    eligible = [line for line in lines if meets_goals(line)]
+    return min(eligible, key=lambda line: (-sum(line["stairs_0.20"]), line["const_vel_final_error_m"]),
+               default=None)
+
+
+def publish(checkpoint: pathlib.Path, out: pathlib.Path) -> None:
+    """The checkpoint's normaliser and policy with its policy.json into `out`: what a platform loads."""
+    normalizer, policy, _ = load_training_params(checkpoint)
+    save_policy(out, normalizer, policy, json.loads((checkpoint / META_FILE).read_text()))
+
+
+def main(args: PolicyTuningArgs) -> dict | None:
+    """Scores the unscored checkpoints; returns the chosen line (published with --publish)."""
     log = args.log or args.run / "tuning.jsonl"
-    lines = []
     for chunk in unscored(args.run, log):
-        lines.append(score(chunk))
+        line = score(chunk)
         with open(log, "a") as f:
-            f.write(json.dumps(lines[-1]) + "\n")
-        print(json.dumps(lines[-1]), flush=True)
-    return lines
+            f.write(json.dumps(line) + "\n")
+        print(json.dumps(line), flush=True)
+    chosen = choose([json.loads(line) for line in log.read_text().splitlines() if line.strip()])
+    print(f"chosen: {json.dumps(chosen)}")
+    if chosen is not None and args.publish is not None:
+        publish(args.run / chosen["policy"], args.publish)
+    return chosen
 
 
 if __name__ == "__main__":

@@ -327,3 +327,16 @@ def test_policy_tuning_scores_each_finished_chunk_once_by_its_steps(tmp_path):
     assert policy_tuning.unscored(run, log) == [run / "chunks" / "000", run / "chunks" / "001"]
     log.write_text(json.dumps({"steps": 5, "policy": "elsewhere/000"}) + "\n")  # scored before the run moved
     assert policy_tuning.unscored(run, log) == [run / "chunks" / "001"]
+
+
+def test_policy_tuning_chooses_among_the_checkpoints_that_meet_the_goals_the_best_climber():
+    policy_tuning = load_experiment("policy_tuning")
+
+    def line(name, falls=0, tracking=0.3, low=(10, 10, 10), high=(5, 5, 5)):
+        return {"policy": name, "flat_falls": falls, "const_vel_final_error_m": tracking, "stairs_0.15": list(low),
+                "stairs_0.20": list(high)}
+    lines = [line("falls", falls=1, high=(10, 10, 10)), line("drifts", tracking=0.36, high=(10, 10, 10)),
+             line("stubs", low=(10, 9, 9), high=(10, 10, 10)), line("climbs", high=(9, 9, 9)),
+             line("tracks", tracking=0.25, high=(8, 9, 9)), line("tracks less", tracking=0.32, high=(9, 9, 9))]
+    assert policy_tuning.choose(lines)["policy"] == "climbs"  # the most 0.20 m crossings, then tracking
+    assert policy_tuning.choose(lines[:3]) is None

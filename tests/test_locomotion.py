@@ -203,6 +203,7 @@ def test_wheeled_does_not_move_sideways():
 
 
 def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
+    import copy
     import json
 
     from fdm_jax.eval.locomotion import LocomotionEvalConfig, evaluate_platform, render_page
@@ -218,8 +219,12 @@ def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
     assert all(0 <= f <= w for f, w in zip(failing["failing"], failing["windows"]))
     floor = figures["floor_3d"]["5"]
     assert sum(floor["windows"]) > 0 and all(d >= 0 for d in floor["distance_m"])
-    # A second platform on the same seeds gets its paired difference from the first.
-    quiet = evaluate_platform("quadruped_quiet", cfg)
+    # A second platform on the same seeds gets its paired difference from the first: here the same figures
+    # with one more failing window in each env slot that has room for it (evaluating a second robot would
+    # double the test's minutes and test nothing the first does not).
+    quiet = copy.deepcopy(figures)
+    counts = quiet["failing_windows"]["3d"]["5"]
+    counts["failing"] = [min(f + 1, w) for f, w in zip(counts["failing"], counts["windows"])]
     results = json.loads(json.dumps({"config": cfg.__dict__,
                                      "platforms": {"quadruped_scripted": figures, "quadruped_zquiet": quiet}}))
     page = render_page(results)

@@ -30,8 +30,8 @@ TINY = C.ScaleConfig(
     reality=C.RealityConfig(families=(("ice",),), envs=8, val_envs=8, test_envs=8, seconds=9.0, mix_ratio=1.0,
                             finetune_lrs=(1e-4,), finetune_epochs=1, real_only_lr_factors=(1.0,), real_only_epochs=1,
                             batch_size=16),
-    platform_awareness=C.PlatformsConfig(platforms=("quadruped", "quadruped_quiet"), envs=8, seconds=9.0, val_envs=4,
-                                         test_envs=4, epochs=1, batch_size=16, probe_envs=2))
+    platform_awareness=C.PlatformsConfig(platforms=("quadruped_scripted", "quadruped_quiet"), envs=8, seconds=9.0,
+                                         val_envs=4, test_envs=4, epochs=1, batch_size=16, probe_envs=2))
 REPORTING_STAGES = ("collect test_", "score ")
 
 
@@ -86,13 +86,14 @@ def test_every_stage_runs_and_the_page_is_its_json(tiny_run):
     assert results["seeds"]["reality test sets"] == [90800] and "## Reality gap" in text and "| ice | " in text
     plat = results["platforms"]
     for world in C.TEST_WORLDS:
-        assert set(plat["worlds"][world]["quadruped_quiet"]["methods"]) == {"quadruped", "quadruped_quiet", "const_vel"}
-        assert set(plat["worlds"][world]["quadruped_quiet"]["paired"]) == {"quadruped_quiet_vs_quadruped",
+        assert set(plat["worlds"][world]["quadruped_quiet"]["methods"]) == {"quadruped_scripted", "quadruped_quiet",
+                                                                              "const_vel"}
+        assert set(plat["worlds"][world]["quadruped_quiet"]["paired"]) == {"quadruped_quiet_vs_quadruped_scripted",
                                                                              "quadruped_quiet_vs_const_vel"}
-    assert set(plat["probes"]["stairs"]["quadruped"]["models"]) == {"quadruped", "quadruped_quiet"}
+    assert set(plat["probes"]["stairs"]["quadruped_scripted"]["models"]) == {"quadruped_scripted", "quadruped_quiet"}
     assert "## Platform awareness" in text and (out / "platform_probes.png").stat().st_size > 0
-    assert set(plat["navigation"]["rows"]) == {"quadruped", "quadruped_quiet"}
-    assert set(plat["navigation"]["paired"]) == {"quadruped_vs_quadruped_quiet"}
+    assert set(plat["navigation"]["rows"]) == {"quadruped_scripted", "quadruped_quiet"}
+    assert set(plat["navigation"]["paired"]) == {"quadruped_scripted_vs_quadruped_quiet"}
     assert results["seeds"]["platform test sets"] == [90920, 90921, 90922, 90923]
     assert results["commits"] == ["abc1234"] and not results["dirty"]
     assert not re.search(r"session|this machine", text, re.IGNORECASE)

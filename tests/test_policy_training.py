@@ -1,6 +1,7 @@
 """The policy-training env (brax `Env` over our worlds) on both physics paths, the brax shim, and PPO."""
 
 import dataclasses
+import functools
 import json
 import pathlib
 import shutil
@@ -25,10 +26,21 @@ from fdm_jax.terrain.worlds import WorldConfig
 PLANE = LocomotionConfig(world="plane", spawn_points=16, episode_s=0.2, curriculum=Curriculum(levels=1, initial_levels=1))
 
 
-def _rollout(env, n_envs, n_steps, action=0.0):
+@functools.lru_cache(maxsize=None)
+def _plane_env(backend: str) -> LocomotionEnv:
+    """The PLANE env of `backend`, built once: the tests that roll it out share its compiled functions."""
+    return LocomotionEnv(PLANE, backend=backend)
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted(env):
     wrapped = wrap_for_training(env, episode_length=env.cfg.episode_ticks)
-    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), n_envs))
-    step = jax.jit(wrapped.step)
+    return jax.jit(wrapped.reset), jax.jit(wrapped.step)
+
+
+def _rollout(env, n_envs, n_steps, action=0.0):
+    reset, step = _jitted(env)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), n_envs))
     states = [state]
     for _ in range(n_steps):
         states.append(step(states[-1], jnp.full((n_envs, env.action_size), action)))
@@ -37,7 +49,7 @@ def _rollout(env, n_envs, n_steps, action=0.0):
 
 @pytest.mark.parametrize("backend", ["mujoco", "mjx"])
 def test_env_jits_with_shapes_and_no_nan(backend):
-    env = LocomotionEnv(PLANE, backend=backend)
+    env = _plane_env(backend)
     states = _rollout(env, n_envs=2, n_steps=3)
     for state in states:
         assert state.obs.shape == (2, env.observation_size)
@@ -48,7 +60,7 @@ def test_env_jits_with_shapes_and_no_nan(backend):
 
 
 def test_an_ended_episode_restarts_at_a_fresh_spawn_with_its_counters_at_zero():
-    env = LocomotionEnv(PLANE, backend="mujoco")
+    env = _plane_env("mujoco")
     states = _rollout(env, n_envs=2, n_steps=2 * env.cfg.episode_ticks)
     ends = [k for k, s in enumerate(states) if bool(jnp.all(s.done == 1.0))]
     assert ends == [env.cfg.episode_ticks, 2 * env.cfg.episode_ticks]  # brax's step count restarted too
@@ -145,7 +157,7 @@ def test_an_episode_moves_its_env_up_down_or_round_the_curriculum():
 
 
 def test_host_tick_is_the_mujoco_backend_to_float32():
-    env = LocomotionEnv(PLANE, backend="mujoco")
+    env = _plane_env("mujoco")
     host = MujocoBackend(env.model, nthread=1)
     tick = HostTick(env.model, nthread=1)
     qpos = np.asarray(env.platform.initial_qpos(jnp.zeros(2), jnp.zeros(()), jnp.zeros(())))[None]
@@ -171,7 +183,7 @@ def test_velocity_is_tracked_in_the_commanded_heading_not_the_base_frame():
     tracking a straight command; the reference heading turns exactly by the commanded yaw rates."""
     from fdm_jax.robots import sensors
 
-    env = LocomotionEnv(PLANE, backend="mujoco")
+    env = _plane_env("mujoco")
     qpos = env.platform.initial_qpos(jnp.zeros(2), jnp.asarray(jnp.pi / 2), jnp.zeros(()))
     qvel = jnp.zeros(env.model.nv).at[:2].set(jnp.array([0.0, 0.5]))  # world frame: along its turned heading
     base = sensors.base_kinematics(qpos, qvel)
@@ -232,7 +244,7 @@ def test_two_ppo_chunks_train_checkpoint_and_save_a_loadable_policy(tiny_policy)
     assert json.loads((out / "chunks" / "001" / "policy.json").read_text()) == loaded
     with pytest.raises(ValueError, match="value"):
         load_training_params(out)  # the published policy is for acting only
-    assert loaded["observation_size"] == LocomotionEnv(PLANE, backend="mujoco").observation_size
+    assert loaded["observation_size"] == _plane_env("mujoco").observation_size
     action = act(jnp.zeros((3, loaded["observation_size"])))
     assert action.shape == (3, 12) and bool(jnp.all(jnp.isfinite(action)))
     assert loaded["train_config"]["network"]["init_noise_std"] == TINY_PPO.network.init_noise_std
@@ -329,7 +341,7 @@ def test_randomised_variants_differ_in_friction_and_mass_and_step_per_row():
     from fdm_jax.locomotion.env import Randomisation, randomised_models
     from fdm_jax.robots.learned import standing_joints
 
-    env = LocomotionEnv(PLANE, backend="mujoco")
+    env = _plane_env("mujoco")
     variants = randomised_models(env.model, Randomisation(variants=3, seed=1))
     base = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_BODY, "base")
     frictions = {round(float(v.geom_friction[0, 0]), 6) for v in variants}
@@ -374,15 +386,15 @@ def test_each_physics_path_steps_an_env_on_its_own_variant(backend):
     qpos = jnp.tile(jnp.asarray(model.qpos0, jnp.float32), (3, 1))
     qvel = jnp.zeros((3, model.nv), jnp.float32).at[:, 0].set(2.0)
     ctrl = jnp.zeros((3, model.nu), jnp.float32)
-    state = jax.vmap(physics.init_one)(qpos, qvel)
+    state = jax.jit(jax.vmap(physics.init_one))(qpos, qvel)  # MJX outside jit runs op by op: a minute
     step = jax.jit(jax.vmap(physics.advance_one))
+    moved = state
     for _ in range(15):
-        state = step(state, ctrl, jnp.array([0, 1, 0]))
-    x = np.asarray(physics.qpos_qvel(state)[0][:, 0])
+        moved = step(moved, ctrl, jnp.array([0, 1, 0]))
+    x = np.asarray(physics.qpos_qvel(moved)[0][:, 0])
     assert x[0] == x[2] and x[0] != x[1] and (x[0] > x[1]) == (frictions[0] < frictions[1])
     plain, unrandomised = physics_of(model, variants), physics_of(model)
-    stepped = [np.asarray(p.qpos_qvel(jax.vmap(p.advance_one)(jax.vmap(p.init_one)(qpos, qvel), ctrl))[0])
-               for p in (plain, unrandomised)]
+    stepped = [np.asarray(p.qpos_qvel(jax.jit(jax.vmap(p.advance_one))(state, ctrl))[0]) for p in (plain, unrandomised)]
     np.testing.assert_array_equal(stepped[0], stepped[1])
 
 

@@ -61,7 +61,7 @@ def test_mjx_envs_split_over_two_devices_give_the_same_records():
     commands = np.random.default_rng(0).uniform(-1, 1, (20, 4, 3)).astype(np.float32)
     records = []
     for mesh in (None, parallel.device_mesh(2)):
-        sim = Simulator("quadruped", world, "mjx", mesh=mesh)
+        sim = Simulator("quadruped_scripted", world, "mjx", mesh=mesh)
         qpos, qvel = sim.spawn(0, 4)
         records.append(sim.run(qpos, qvel, lambda t: commands[t], len(commands), respawn=sim.spawn_pool(1, 4, 2)))
     one, two = records
