@@ -227,7 +227,11 @@ def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
     counts["failing"] = [min(f + 1, w) for f, w in zip(counts["failing"], counts["windows"])]
     results = json.loads(json.dumps({"config": cfg.__dict__,
                                      "platforms": {"quadruped_scripted": figures, "quadruped_zquiet": quiet}}))
+    results["policies"] = {"quadruped_zquiet": {"total_steps": 1_000, "commit": "abc1234", "path": "runs/a"},
+                           "quadruped_zother": {"total_steps": 2_000, "commit": "abc1234", "path": "runs/b"}}
     page = render_page(results)
+    # One --policy flag with every run: tyro would keep only the last of two flags.
+    assert "--policy runs/a runs/b`" in page and "1,000 env steps, trained at commit abc1234 (`runs/a`)" in page
     assert f"{figures['const_vel_final_error_m']:.2f}" in page and "5 of 6" in page
     share = sum(failing["failing"]) / sum(failing["windows"])
     quiet_share = sum(quiet["failing_windows"]["3d"]["5"]["failing"]) / sum(quiet["failing_windows"]["3d"]["5"]["windows"])

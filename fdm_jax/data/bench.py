@@ -46,9 +46,10 @@ from fdm_jax.terrain import build_world
 class CollectBenchConfig:
     """envs: batch size of every measurement; *_seconds: simulated time per measurement (MJX is ~100x
     slower than MuJoCo C on a CPU, so it gets less); *_repeats: interleaved ceiling / closed-loop pairs;
-    collect_seconds: per env, for windows/s."""
+    collect_seconds: per env, for windows/s. platform: the scales' robot by default (`ScaleConfig.platform`);
+    `quadruped` measures the learned policy's closed loop."""
 
-    platform: str = "quadruped"
+    platform: str = "quadruped_scripted"
     world: str = "train"
     seed: int = 0
     envs: int = 256

@@ -262,7 +262,9 @@ def render_page(results: dict) -> str:
                      + f" | {goal} |")
     lines += _failing_and_floor_rows(cfg, platforms, names)
     command = ["python experiments/locomotion.py --out experiments/results/locomotion"]
-    command += [f"--policy {meta['path']}" for meta in results.get("policies", {}).values()]
+    paths = [meta["path"] for meta in results.get("policies", {}).values()]
+    if paths:  # one --policy with every path: tyro keeps only the last of repeated flags
+        command.append("--policy " + " ".join(paths))
     lines += ["", f"Regenerate: `{' '.join(command)}`.", ""]
     return "\n".join(lines)
 
