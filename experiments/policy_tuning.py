@@ -6,10 +6,10 @@
 
 appends one line to the log (default RUN/tuning.jsonl) for every checkpoint of the run
 (RUN/chunks/NNN/, which `train-policy` writes after every chunk) that has none yet: 0.15 and 0.20 m stair
-flights crossed of 10 at seeds 0, 1 and 2, falls and constant velocity's 5 s error on one plane (32 robots x
-30 s, seed 0). The chosen checkpoint (`choose`) is the one the locomotion page (`experiments/locomotion.py`)
-reports at seeds 7000-7002 and, with --publish, the one copied (without its value network) to the directory
-a platform walks with.
+flights crossed of 10 at seeds 0, 1 and 2, falls, constant velocity's 5 s error and the joint effort on one
+plane (32 robots x 30 s, seed 0). The chosen checkpoint (`choose`, by the rule of the run's platform) is the
+one the locomotion page (`experiments/locomotion.py`) reports at seeds 7000-7002 and, with --publish, the one
+copied (without its value network) to the directory a platform walks with.
 """
 
 from __future__ import annotations
@@ -54,29 +54,41 @@ def unscored(run: pathlib.Path, log: pathlib.Path) -> list[pathlib.Path]:
 
 
 def score(policy_dir: pathlib.Path) -> dict:
-    """The tuning figures of the policy in `policy_dir` (its steps and the directory's name with them)."""
-    platform = learned_platform("quadruped", policy_dir)
+    """The tuning figures of the policy in `policy_dir` (its steps, platform and the directory's name with
+    them)."""
+    meta = json.loads((policy_dir / META_FILE).read_text())
+    name = meta["train_config"]["env"]["platform"]
+    platform = learned_platform(name, policy_dir)
     started = time.time()
-    line = {"steps": json.loads((policy_dir / META_FILE).read_text())["total_steps"],
-            "policy": f"{policy_dir.parent.name}/{policy_dir.name}"}
+    line = {"steps": meta["total_steps"], "platform": name, "policy": f"{policy_dir.parent.name}/{policy_dir.name}"}
     for rise in RISES:
         world, far_end = stairs_course(rise)
         line[f"stairs_{rise:.2f}"] = [crossings(platform, world, far_end, seed=seed) for seed in TUNING_SEEDS]
     flat = flat_ground(platform, TUNING_SEEDS[0], LocomotionEvalConfig(flat_envs=32, flat_seconds=30.0))
     line.update(flat_falls=flat["falls"], const_vel_final_error_m=round(flat["const_vel_final_error_m"], 3),
-                seconds=round(time.time() - started))
+                energy_per_tick=round(flat["energy_per_tick"], 4), seconds=round(time.time() - started))
     return line
 
 
+def _platform(line: dict) -> str:
+    return line.get("platform", "quadruped")  # lines scored before they named it are the perceptive run's
+
+
 def meets_goals(line: dict) -> bool:
-    return (line["flat_falls"] == 0 and line["const_vel_final_error_m"] <= MAX_TRACKING_ERROR_M
-            and sum(line["stairs_0.15"]) >= MIN_CROSSINGS_015)
+    """Both platforms: no fall and tracking within MAX_TRACKING_ERROR_M; the perceptive one also crosses
+    the 0.15 m flight MIN_CROSSINGS_015 of 30 times (the blind one is not asked to climb)."""
+    walks = line["flat_falls"] == 0 and line["const_vel_final_error_m"] <= MAX_TRACKING_ERROR_M
+    return walks and (_platform(line) != "quadruped" or sum(line["stairs_0.15"]) >= MIN_CROSSINGS_015)
 
 
 def choose(lines: list[dict]) -> dict | None:
-    """The checkpoint to report: among those meeting the goals on the tuning seeds (`meets_goals`), the one
-    that crosses the 0.20 m flight most often, then the one that tracks best; None if none meets them."""
+    """The checkpoint to report: among those meeting the goals on the tuning seeds (`meets_goals`), for the
+    perceptive quadruped the one that crosses the 0.20 m flight most often, then the one that tracks best;
+    for the quiet one the one with the least joint effort on the plane (what its torque penalty asks for),
+    then the one that tracks best. None if none meets them."""
     eligible = [line for line in lines if meets_goals(line)]
+    if eligible and _platform(eligible[0]) == "quadruped_quiet":
+        return min(eligible, key=lambda line: (line["energy_per_tick"], line["const_vel_final_error_m"]))
     return min(eligible, key=lambda line: (-sum(line["stairs_0.20"]), line["const_vel_final_error_m"]),
                default=None)
 

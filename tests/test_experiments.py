@@ -340,3 +340,15 @@ def test_policy_tuning_chooses_among_the_checkpoints_that_meet_the_goals_the_bes
              line("tracks", tracking=0.25, high=(8, 9, 9)), line("tracks less", tracking=0.32, high=(9, 9, 9))]
     assert policy_tuning.choose(lines)["policy"] == "climbs"  # the most 0.20 m crossings, then tracking
     assert policy_tuning.choose(lines[:3]) is None
+
+
+def test_policy_tuning_chooses_the_quiet_policy_that_walks_with_the_least_effort_whatever_it_climbs():
+    policy_tuning = load_experiment("policy_tuning")
+
+    def line(name, falls=0, tracking=0.3, energy=1.0):
+        return {"policy": name, "platform": "quadruped_quiet", "flat_falls": falls, "const_vel_final_error_m": tracking,
+                "energy_per_tick": energy, "stairs_0.15": [0, 0, 0], "stairs_0.20": [0, 0, 0]}
+    lines = [line("falls", falls=1, energy=0.1), line("drifts", tracking=0.4, energy=0.2), line("strains", energy=2.0),
+             line("quiet", energy=0.5), line("quiet, tracks better", tracking=0.2, energy=0.5)]
+    assert policy_tuning.choose(lines)["policy"] == "quiet, tracks better"
+    assert policy_tuning.choose(lines[:2]) is None

@@ -212,7 +212,7 @@ def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
                                failing_worlds=("3d",), test_envs=4, test_seconds=12.0, floor_envs=4, nav_tiles=1)
     figures = evaluate_platform("quadruped_scripted", cfg)
     assert figures["falls"] >= 0 and figures["flat_ground"]["5"]["windows"] > 0
-    assert 0.0 < figures["const_vel_final_error_m"] < 3.0
+    assert 0.0 < figures["const_vel_final_error_m"] < 3.0 and figures["flat_ground"]["5"]["energy_per_tick"] > 0
     assert 0 <= figures["stairs"]["0.15"]["5"] <= 2
     failing = figures["failing_windows"]["3d"]["5"]
     assert len(failing["windows"]) == 4 and sum(failing["windows"]) > 0

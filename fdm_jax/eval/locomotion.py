@@ -34,7 +34,7 @@ from fdm_jax.geometry import integrate_velocities
 from fdm_jax.models.integrate import PREDICTION_DT_S
 from fdm_jax.plan.episodes import BenchmarkConfig
 from fdm_jax.plan.navigate import NavigateArgs, setup_benchmark
-from fdm_jax.sim.env import CONTROL_DT
+from fdm_jax.sim.env import CONTROL_DT, frozen
 from fdm_jax.sim.rollout import Simulator
 from fdm_jax.stats import bootstrap_interval
 from fdm_jax.terrain import build_world
@@ -142,15 +142,17 @@ class LocomotionEvalConfig:
 
 
 def flat_ground(platform, seed: int, cfg: LocomotionEvalConfig) -> dict:
-    """Falls and constant velocity's 5 s error on the non-failing windows of one plane rollout."""
+    """Falls, constant velocity's 5 s error on the non-failing windows and the mean joint effort per tick
+    (`TickRecord.energy`, over the ticks of envs still walking) of one plane rollout."""
     world = build_world("plane", seed)
     sim = Simulator(platform, world, "mujoco")
     traj = random_command_rollout(sim.platform, world, "mujoco", jax.random.key(seed), cfg.flat_envs,
                                   cfg.flat_seconds, simulator=sim)
     windows, _, _ = plane_windows(traj)
     error = final_errors(windows["commands"], windows["future_pose"])
+    walking = ~frozen(traj["failed"], traj["valid"])
     return {"falls": episode_ends_failed(traj), "windows": int(len(error)),
-            "const_vel_final_error_m": float(error.mean())}
+            "const_vel_final_error_m": float(error.mean()), "energy_per_tick": float(traj["energy"][walking].mean())}
 
 
 def failing_windows(platform, world_name: str, seed: int, cfg: LocomotionEvalConfig) -> dict:
