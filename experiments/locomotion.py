@@ -1,4 +1,4 @@
-"""The locomotion page: the scripted trot beside learned policies, every figure of
+"""The locomotion page: the scripted gaits beside learned policies, every figure of
 `fdm_jax.eval.locomotion` at the same seeds.
 
     python experiments/locomotion.py --out experiments/results/locomotion --policy runs/policy
@@ -28,7 +28,8 @@ from fdm_jax.robots.platforms import learned_platform
 class LocomotionPageArgs:
     out: pathlib.Path = pathlib.Path("experiments/results/locomotion")
     policy: tuple[pathlib.Path, ...] = ()
-    """Directories of `train-policy` runs of the perceptive quadruped, each measured beside the trot."""
+    """Directories of `train-policy` runs (or their chunks) of either learned platform, each measured beside
+    its scripted gait (`SCRIPTED_GAITS`)."""
     fresh: bool = False
     """Measure every platform again, even those OUT/results.json holds."""
 
@@ -42,22 +43,30 @@ def _earlier(out: pathlib.Path, config: dict, fresh: bool) -> dict:
     return results["platforms"] if results["config"] == config else {}
 
 
+# The scripted gait under each learned platform's residual policy, what its figures are paired with.
+SCRIPTED_GAITS = {"quadruped": "quadruped_scripted", "quadruped_quiet": "quadruped_quiet"}
+
+
 def main(args: LocomotionPageArgs) -> dict:
     cfg, commit = LocomotionEvalConfig(), checkout_commit()
     config = json.loads(json.dumps(dataclasses.asdict(cfg)))
     earlier = _earlier(args.out, config, args.fresh)
     platforms = {"quadruped_scripted": earlier.get("quadruped_scripted")}
-    policies = {}
+    policies, learned = {}, {}
     for path in args.policy:
         meta = json.loads((path / "policy.json").read_text())
-        name = f"quadruped_learned_{meta['total_steps'] // 1_000_000}M"
+        platform = meta["train_config"]["env"]["platform"]
+        name = f"{platform}_learned_{meta['total_steps'] // 1_000_000}M"
         policies[name] = {"total_steps": meta["total_steps"], "commit": meta["commit"], "path": str(path)}
+        if platform != "quadruped":  # the perceptive quadruped's entries name neither (`baseline_of`)
+            policies[name].update(platform=platform, baseline=SCRIPTED_GAITS[platform])
+        learned[name] = learned_platform(platform, path)
+        platforms.setdefault(SCRIPTED_GAITS[platform], earlier.get(SCRIPTED_GAITS[platform]))
         kept = earlier.get(name)
         platforms[name] = kept if kept is not None and kept.get("policy") == policies[name] else None
     for name, entry in platforms.items():
         if entry is None:
-            platform = "quadruped_scripted" if name not in policies else learned_platform("quadruped", policies[name]["path"])
-            platforms[name] = {**evaluate_platform(platform, cfg), "measured_at": commit,
+            platforms[name] = {**evaluate_platform(learned.get(name, name), cfg), "measured_at": commit,
                                **({"policy": policies[name]} if name in policies else {})}
     results = {"config": config, "platforms": platforms, "policies": policies}
     args.out.mkdir(parents=True, exist_ok=True)

@@ -225,17 +225,26 @@ def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
     quiet = copy.deepcopy(figures)
     counts = quiet["failing_windows"]["3d"]["5"]
     counts["failing"] = [min(f + 1, w) for f, w in zip(counts["failing"], counts["windows"])]
-    results = json.loads(json.dumps({"config": cfg.__dict__,
-                                     "platforms": {"quadruped_scripted": figures, "quadruped_zquiet": quiet}}))
-    results["policies"] = {"quadruped_zquiet": {"total_steps": 1_000, "commit": "abc1234", "path": "runs/a"},
-                           "quadruped_zother": {"total_steps": 2_000, "commit": "abc1234", "path": "runs/b"}}
+    # A third, learned on another scripted gait (here one that never fails), is paired with that gait.
+    steady = copy.deepcopy(figures)
+    steady["failing_windows"]["3d"]["5"]["failing"] = [0] * len(counts["failing"])
+    results = json.loads(json.dumps({"config": cfg.__dict__, "platforms": {
+        "quadruped_scripted": figures, "quadruped_zquiet": quiet, "quadruped_zsteady": steady,
+        "quadruped_zsteady_learned": quiet}}))
+    results["policies"] = {
+        "quadruped_zquiet": {"total_steps": 1_000, "commit": "abc1234", "path": "runs/a"},
+        "quadruped_zsteady_learned": {"total_steps": 2_000, "commit": "abc1234", "path": "runs/b",
+                                      "baseline": "quadruped_zsteady"}}
     page = render_page(results)
     # One --policy flag with every run: tyro would keep only the last of two flags.
-    assert "--policy runs/a runs/b`" in page and "1,000 env steps, trained at commit abc1234 (`runs/a`)" in page
+    assert "--policy runs/a runs/b`" in page
+    assert "residual over `quadruped_scripted`, 1,000 env steps, trained at commit abc1234 (`runs/a`)" in page
     assert f"{figures['const_vel_final_error_m']:.2f}" in page and "5 of 6" in page
     share = sum(failing["failing"]) / sum(failing["windows"])
     quiet_share = sum(quiet["failing_windows"]["3d"]["5"]["failing"]) / sum(quiet["failing_windows"]["3d"]["5"]["windows"])
-    assert f"{share:.2f} | {quiet_share:.2f} ({quiet_share - share:+.2f} " in page
+    # Columns: the gaits (the trot first), then the policies, each against its own gait.
+    assert (f"{share:.2f} | 0.00 | {quiet_share:.2f} ({quiet_share - share:+.2f} " in page
+            and f" | {quiet_share:.2f} ({quiet_share:+.2f} " in page)
     oracle = figures["oracle_nav3d"]["5"]
     assert oracle["kind"][0] in ("stairs", "ramp") and oracle["success"][0] + oracle["failed"][0] + \
         oracle["timed_out"][0] == 1  # each tile ends one way

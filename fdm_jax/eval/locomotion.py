@@ -231,10 +231,19 @@ def evaluate_platform(platform, cfg: LocomotionEvalConfig = LocomotionEvalConfig
     }
 
 
+def baseline_of(results: dict, name: str) -> str | None:
+    """The scripted gait a learned entry of results.json is paired with (its policy's `baseline`; entries
+    that name none are the perceptive quadruped's, paired with the trot); None for a scripted entry."""
+    policy = results.get("policies", {}).get(name)
+    return None if policy is None else policy.get("baseline", "quadruped_scripted")
+
+
 def render_page(results: dict) -> str:
-    """The locomotion page (markdown) from `experiments/locomotion.py`'s results.json alone."""
+    """The locomotion page (markdown) from `experiments/locomotion.py`'s results.json alone: the scripted
+    gaits first, then the learned policies, each paired with its own scripted gait."""
     cfg, platforms = results["config"], results["platforms"]
-    names = sorted(platforms, key=lambda name: (name != "quadruped_scripted", name))  # JSON sorts its keys
+    # JSON sorts its keys: the scripted gaits first, the trot leading.
+    names = sorted(platforms, key=lambda n: (baseline_of(results, n) is not None, n != "quadruped_scripted", n))
     seeds = ", ".join(str(s) for s in cfg["seeds"])
     lines = ["# Locomotion: the scripted trot and learned policies, measured through the collection path", "",
              f"Seeds {seeds}; every figure from `Simulator` on MuJoCo C with the platform's own controller "
@@ -242,7 +251,8 @@ def render_page(results: dict) -> str:
     for name in names:
         policy, parts = results.get("policies", {}).get(name), []
         if policy is not None:
-            parts.append(f"brax PPO, {policy['total_steps']:,} env steps, trained at commit {policy['commit']} "
+            parts.append(f"brax PPO residual over `{baseline_of(results, name)}`, {policy['total_steps']:,} env "
+                         f"steps, trained at commit {policy['commit']} "
                          f"(`{policy['path']}`)")
         if "measured_at" in platforms[name]:
             parts.append(f"measured at commit {platforms[name]['measured_at']}")
@@ -262,7 +272,7 @@ def render_page(results: dict) -> str:
         goal = f"{3 * tries - 1} of {3 * tries}" if abs(rise - 0.15) < 1e-9 else "stated"
         lines.append(f"| {rise:.2f} m stairs crossed at 0.5 m/s, of {tries} per seed | " + " | ".join(cells)
                      + f" | {goal} |")
-    lines += _failing_and_floor_rows(cfg, platforms, names)
+    lines += _failing_and_floor_rows(cfg, platforms, names, {n: baseline_of(results, n) for n in names})
     command = ["python experiments/locomotion.py --out experiments/results/locomotion"]
     paths = [meta["path"] for meta in results.get("policies", {}).values()]
     if paths:  # one --policy with every path: tyro keeps only the last of repeated flags
@@ -271,18 +281,21 @@ def render_page(results: dict) -> str:
     return "\n".join(lines)
 
 
-def _failing_and_floor_rows(cfg: dict, platforms: dict, names: list[str]) -> list[str]:
-    """Rows of the failing share per test world and of the 3d floor, each platform beside the first
-    (the scripted trot) with a paired interval over env slots."""
-    seeds, first = cfg["seeds"], names[0]
+def _failing_and_floor_rows(cfg: dict, platforms: dict, names: list[str], baselines: dict) -> list[str]:
+    """Rows of the failing share per test world and of the 3d floor, each learned policy with a paired
+    interval over env slots against its scripted gait (`baselines`: name -> that gait, None for a gait)."""
+    seeds, against = cfg["seeds"], "its scripted gait"
     envs = f"{cfg['test_envs']} robots x {cfg['test_seconds']:g} s per seed"
     rows = []
 
     def cells(series, combine, unit):
-        num0, den0 = series(first)
-        out = [f"{ratio_of_sums(num0, den0):.{unit}f}"]
-        for name in names[1:]:
+        out = []
+        for name in names:
             num, den = series(name)
+            if baselines[name] is None:
+                out.append(f"{ratio_of_sums(num, den):.{unit}f}")
+                continue
+            num0, den0 = series(baselines[name])
             value, ci = combine(ratio_of_sums(num, den), ratio_of_sums(num0, den0)), \
                 paired_env_interval((num, num0), (den, den0), combine)
             interval = "no interval" if ci is None else f"[{ci[0]:+.{unit}f}, {ci[1]:+.{unit}f}]"
@@ -294,12 +307,12 @@ def _failing_and_floor_rows(cfg: dict, platforms: dict, names: list[str]) -> lis
         series = lambda n, w=world: (_per_env(platforms[n]["failing_windows"][w], "failing", seeds),
                                      _per_env(platforms[n]["failing_windows"][w], "windows", seeds))
         rows.append(f"| share of the {world} world's windows that end in a failure ({envs}; a policy's "
-                    f"difference from `{first}`, paired over env slots) | " + " | ".join(cells(series, difference, 2))
+                    f"difference from {against}, paired over env slots) | " + " | ".join(cells(series, difference, 2))
                     + " | side by side |")
     series = lambda n: (_per_env(platforms[n]["floor_3d"], "distance_m", seeds),
                         _per_env(platforms[n]["floor_3d"], "windows", seeds))
     rows.append(f"| predictability floor, 3d: twins' mean final distance after 5 s (m; {cfg['floor_envs']} robots per "
-                f"seed; a policy's ratio to `{first}` - 1, paired over env slots) | "
+                f"seed; a policy's ratio to {against} - 1, paired over env slots) | "
                 + " | ".join(cells(series, lambda a, b: a / b - 1.0, 2)) + " | at most half the trot's |")
     tiles = f"{cfg['nav_tiles']} tiles per seed"
     rows.append(f"| the oracle on nav3d: tiles reached / failed on / timed out on ({tiles}, summed) | "
@@ -307,7 +320,7 @@ def _failing_and_floor_rows(cfg: dict, platforms: dict, names: list[str]) -> lis
                 + " | time-outs below 5 % |")
     series = lambda n: (_per_env(platforms[n]["oracle_nav3d"], "timed_out", seeds),
                         np.ones(len(seeds) * cfg["nav_tiles"]))
-    rows.append(f"| share of nav3d tiles the oracle times out on ({tiles}; a policy's difference from `{first}`, "
+    rows.append(f"| share of nav3d tiles the oracle times out on ({tiles}; a policy's difference from {against}, "
                 "paired over tiles) | " + " | ".join(cells(series, difference, 2)) + " | below 0.05 |")
     return rows
 
