@@ -352,3 +352,31 @@ def test_policy_tuning_chooses_the_quiet_policy_that_walks_with_the_least_effort
              line("quiet", energy=0.5), line("quiet, tracks better", tracking=0.2, energy=0.5)]
     assert policy_tuning.choose(lines)["policy"] == "quiet, tracks better"
     assert policy_tuning.choose(lines[:2]) is None
+
+
+def test_the_locomotion_page_keeps_what_it_measured_and_measures_each_policy_beside_its_own_gait(tmp_path, monkeypatch):
+    import copy
+    import shutil
+
+    page = load_experiment("locomotion")
+    committed = ROOT / "experiments" / "results" / "locomotion"
+    shutil.copy(committed / "results.json", tmp_path / "results.json")
+    figures = json.loads((committed / "results.json").read_text())["platforms"]["quadruped_scripted"]
+    measured = []
+    monkeypatch.setattr(page, "evaluate_platform",
+                        lambda platform, cfg: measured.append(getattr(platform, "name", platform)) or copy.deepcopy(figures))
+    monkeypatch.chdir(ROOT)  # the committed entries name their runs relative to the repository
+    chunks = tuple(pathlib.Path(f"experiments/results/locomotion/policy_quadruped_terrain/chunks/{c}") for c in ("002", "004"))
+    page.main(page.LocomotionPageArgs(out=tmp_path, policy=chunks))
+    assert measured == []  # every entry is the committed one
+    assert (tmp_path / "README.md").read_text() == (committed / "README.md").read_text()
+    # A quiet run's policy brings its own gait, the blind trot, measured beside it and paired with it.
+    quiet = tmp_path / "quiet"
+    shutil.copytree(chunks[0], quiet)
+    meta = json.loads((quiet / "policy.json").read_text())
+    meta["train_config"]["env"]["platform"] = "quadruped_quiet"
+    (quiet / "policy.json").write_text(json.dumps(meta))
+    results = page.main(page.LocomotionPageArgs(out=tmp_path, policy=chunks + (quiet,)))
+    assert measured == ["quadruped_quiet", "quadruped_quiet"]  # the blind trot, then the policy over it
+    assert results["policies"]["quadruped_quiet_learned_15M"]["baseline"] == "quadruped_quiet"
+    assert "residual over `quadruped_quiet`" in (tmp_path / "README.md").read_text()
