@@ -240,6 +240,8 @@ def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
     assert "--policy runs/a runs/b`" in page
     assert "residual over `quadruped_scripted`, 1,000 env steps, trained at commit abc1234 (`runs/a`)" in page
     assert f"{figures['const_vel_final_error_m']:.2f}" in page and "5 of 6" in page
+    highest = "0.15" if figures["stairs"]["0.15"]["5"] == 2 else "none"  # 90 % of 2 tries: both
+    assert f"at every seed (m) | {highest} | {highest} |" in page
     share = sum(failing["failing"]) / sum(failing["windows"])
     quiet_share = sum(quiet["failing_windows"]["3d"]["5"]["failing"]) / sum(quiet["failing_windows"]["3d"]["5"]["windows"])
     # Columns: the gaits (the trot first), then the policies, each against its own gait.

@@ -272,6 +272,8 @@ def render_page(results: dict) -> str:
         goal = f"{3 * tries - 1} of {3 * tries}" if abs(rise - 0.15) < 1e-9 else "stated"
         lines.append(f"| {rise:.2f} m stairs crossed at 0.5 m/s, of {tries} per seed | " + " | ".join(cells)
                      + f" | {goal} |")
+    lines.append(f"| highest riser crossed at least {HIGHEST_RISER_SHARE:.0%} of the time at every seed (m) | "
+                 + " | ".join(_highest_riser(platforms[n]["stairs"], cfg) for n in names) + " | stated |")
     lines += _failing_and_floor_rows(cfg, platforms, names, {n: baseline_of(results, n) for n in names})
     command = ["python experiments/locomotion.py --out experiments/results/locomotion"]
     paths = [meta["path"] for meta in results.get("policies", {}).values()]
@@ -279,6 +281,18 @@ def render_page(results: dict) -> str:
         command.append("--policy " + " ".join(paths))
     lines += ["", f"Regenerate: `{' '.join(command)}`.", ""]
     return "\n".join(lines)
+
+
+# The learned-locomotion issue's "highest riser climbed 9 of 10 times": at every seed, not in sum.
+HIGHEST_RISER_SHARE = 0.9
+
+
+def _highest_riser(stairs: dict, cfg: dict) -> str:
+    """The highest of the page's risers crossed at least HIGHEST_RISER_SHARE of the tries at every seed
+    ("none" if not even the lowest is)."""
+    crossed = [rise for rise in cfg["rises"] if all(stairs[f"{rise:.2f}"][str(s)] >= HIGHEST_RISER_SHARE * cfg["stair_tries"]
+                                                 for s in cfg["seeds"])]
+    return f"{max(crossed):.2f}" if crossed else "none"
 
 
 def _failing_and_floor_rows(cfg: dict, platforms: dict, names: list[str], baselines: dict) -> list[str]:
