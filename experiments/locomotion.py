@@ -47,27 +47,33 @@ def _earlier(out: pathlib.Path, config: dict, fresh: bool) -> dict:
 SCRIPTED_GAITS = {"quadruped": "quadruped_scripted", "quadruped_quiet": "quadruped_quiet"}
 
 
+def _same_policy(measured: dict, wanted: dict) -> bool:
+    """Whether an entry measured the wanted policy: the same run directory after the same steps at the same
+    commit (what else an entry records follows from those)."""
+    return all(measured.get(key) == wanted[key] for key in ("total_steps", "commit", "path"))
+
+
 def main(args: LocomotionPageArgs) -> dict:
     cfg, commit = LocomotionEvalConfig(), checkout_commit()
     config = json.loads(json.dumps(dataclasses.asdict(cfg)))
     earlier = _earlier(args.out, config, args.fresh)
     platforms = {"quadruped_scripted": earlier.get("quadruped_scripted")}
-    policies, learned = {}, {}
+    policies = {}
     for path in args.policy:
         meta = json.loads((path / "policy.json").read_text())
         platform = meta["train_config"]["env"]["platform"]
         name = f"{platform}_learned_{meta['total_steps'] // 1_000_000}M"
-        policies[name] = {"total_steps": meta["total_steps"], "commit": meta["commit"], "path": str(path)}
-        if platform != "quadruped":  # the perceptive quadruped's entries name neither (`baseline_of`)
-            policies[name].update(platform=platform, baseline=SCRIPTED_GAITS[platform])
-        learned[name] = learned_platform(platform, path)
+        policies[name] = {"total_steps": meta["total_steps"], "commit": meta["commit"], "path": str(path),
+                          "platform": platform, "baseline": SCRIPTED_GAITS[platform]}
         platforms.setdefault(SCRIPTED_GAITS[platform], earlier.get(SCRIPTED_GAITS[platform]))
         kept = earlier.get(name)
-        platforms[name] = kept if kept is not None and kept.get("policy") == policies[name] else None
+        platforms[name] = kept if kept is not None and _same_policy(kept["policy"], policies[name]) else None
     for name, entry in platforms.items():
         if entry is None:
-            platforms[name] = {**evaluate_platform(learned.get(name, name), cfg), "measured_at": commit,
-                               **({"policy": policies[name]} if name in policies else {})}
+            policy = policies.get(name)
+            platform = name if policy is None else learned_platform(policy["platform"], policy["path"])
+            platforms[name] = {**evaluate_platform(platform, cfg), "measured_at": commit,
+                               **({"policy": policy} if policy is not None else {})}
     results = {"config": config, "platforms": platforms, "policies": policies}
     args.out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.out / "results.json", results)

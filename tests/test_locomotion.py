@@ -232,7 +232,8 @@ def test_the_locomotion_page_is_its_json_for_a_small_evaluation():
         "quadruped_scripted": figures, "quadruped_zquiet": quiet, "quadruped_zsteady": steady,
         "quadruped_zsteady_learned": quiet}}))
     results["policies"] = {
-        "quadruped_zquiet": {"total_steps": 1_000, "commit": "abc1234", "path": "runs/a"},
+        "quadruped_zquiet": {"total_steps": 1_000, "commit": "abc1234", "path": "runs/a",
+                             "baseline": "quadruped_scripted"},
         "quadruped_zsteady_learned": {"total_steps": 2_000, "commit": "abc1234", "path": "runs/b",
                                       "baseline": "quadruped_zsteady"}}
     page = render_page(results)

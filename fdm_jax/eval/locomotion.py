@@ -232,10 +232,10 @@ def evaluate_platform(platform, cfg: LocomotionEvalConfig = LocomotionEvalConfig
 
 
 def baseline_of(results: dict, name: str) -> str | None:
-    """The scripted gait a learned entry of results.json is paired with (its policy's `baseline`; entries
-    that name none are the perceptive quadruped's, paired with the trot); None for a scripted entry."""
+    """The scripted gait a learned entry of results.json is paired with (its policy's `baseline`); None for
+    a scripted entry."""
     policy = results.get("policies", {}).get(name)
-    return None if policy is None else policy.get("baseline", "quadruped_scripted")
+    return None if policy is None else policy["baseline"]
 
 
 def render_page(results: dict) -> str:
